@@ -1,0 +1,16 @@
+"""``mpc-stl scenarios``: placeholder until its issue lands."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scenarios", help="(not available yet)")
+    p.set_defaults(func=execute)
+
+
+def execute(args: argparse.Namespace) -> int:
+    print("mpc-stl scenarios: not available yet", file=sys.stderr)
+    return 1

@@ -1,0 +1,487 @@
+"""The STL formula tree: arithmetic expressions, predicates and temporal operators.
+
+Nodes are small frozen dataclasses. Python operators build formulas (``a & b``, ``a | b``,
+``~a``, ``a >> b`` for implication); ``str(formula)`` prints text that ``parse`` reads back.
+Interval bounds are in seconds; ``b=None`` means unbounded (the rest of the signal).
+Every evaluator (numpy semantics, CasADi encoding) works on the negation normal form
+``formula.nnf()``, where ``Not`` only survives around nothing: predicates absorb it exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+# --------------------------------------------------------------------------- expressions
+
+
+class Expr:
+    """An arithmetic expression over signals; ``apply`` evaluates it with any array type."""
+
+    precedence: ClassVar[int] = 100
+
+    def signals(self) -> frozenset[str]:
+        raise NotImplementedError
+
+    def apply(self, values: dict, abs_fn) -> object:
+        """Evaluate with ``values[name]`` as leaves (numpy arrays or CasADi SX) and ``abs_fn``."""
+        raise NotImplementedError
+
+    def is_constant(self) -> bool:
+        return not self.signals()
+
+    # arithmetic sugar, so predicates can be built in Python: Var("x") - 3 > Var("y")
+    def __add__(self, other: Expr | float) -> Expr:
+        return BinOp("+", self, as_expr(other))
+
+    def __radd__(self, other: float) -> Expr:
+        return BinOp("+", as_expr(other), self)
+
+    def __sub__(self, other: Expr | float) -> Expr:
+        return BinOp("-", self, as_expr(other))
+
+    def __rsub__(self, other: float) -> Expr:
+        return BinOp("-", as_expr(other), self)
+
+    def __mul__(self, other: Expr | float) -> Expr:
+        return BinOp("*", self, as_expr(other))
+
+    def __rmul__(self, other: float) -> Expr:
+        return BinOp("*", as_expr(other), self)
+
+    def __truediv__(self, other: Expr | float) -> Expr:
+        return BinOp("/", self, as_expr(other))
+
+    def __neg__(self) -> Expr:
+        return Neg(self)
+
+    def __abs__(self) -> Expr:
+        return Abs(self)
+
+    def __lt__(self, other: Expr | float) -> Predicate:  # type: ignore[override]
+        return Predicate(self, "<", as_expr(other))
+
+    def __le__(self, other: Expr | float) -> Predicate:  # type: ignore[override]
+        return Predicate(self, "<=", as_expr(other))
+
+    def __gt__(self, other: Expr | float) -> Predicate:  # type: ignore[override]
+        return Predicate(self, ">", as_expr(other))
+
+    def __ge__(self, other: Expr | float) -> Predicate:  # type: ignore[override]
+        return Predicate(self, ">=", as_expr(other))
+
+
+def as_expr(value: Expr | float | int) -> Expr:
+    if isinstance(value, Expr):
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TypeError(f"expected an expression or a number, got {value!r}")
+    return Const(float(value))
+
+
+@dataclass(frozen=True, eq=True)
+class Var(Expr):
+    name: str
+
+    def signals(self) -> frozenset[str]:
+        return frozenset({self.name})
+
+    def apply(self, values: dict, abs_fn) -> object:
+        return values[self.name]
+
+    def __str__(self) -> str:
+        return self.name
+
+
+@dataclass(frozen=True, eq=True)
+class Const(Expr):
+    value: float
+
+    def signals(self) -> frozenset[str]:
+        return frozenset()
+
+    def apply(self, values: dict, abs_fn) -> object:
+        return self.value
+
+    def __str__(self) -> str:
+        return repr(self.value) if self.value >= 0 else f"({self.value!r})"
+
+
+_BINOP_PRECEDENCE = {"+": 1, "-": 1, "*": 2, "/": 2}
+
+
+@dataclass(frozen=True, eq=True)
+class BinOp(Expr):
+    op: str
+    left: Expr
+    right: Expr
+
+    def __post_init__(self) -> None:
+        if self.op not in _BINOP_PRECEDENCE:
+            raise ValueError(f"unknown arithmetic operator {self.op!r}")
+
+    @property
+    def precedence(self) -> int:  # type: ignore[override]
+        return _BINOP_PRECEDENCE[self.op]
+
+    def signals(self) -> frozenset[str]:
+        return self.left.signals() | self.right.signals()
+
+    def apply(self, values: dict, abs_fn) -> object:
+        a = self.left.apply(values, abs_fn)
+        b = self.right.apply(values, abs_fn)
+        if self.op == "+":
+            return a + b
+        if self.op == "-":
+            return a - b
+        if self.op == "*":
+            return a * b
+        return a / b
+
+    def __str__(self) -> str:
+        left = _wrap(self.left, self.precedence, strict=False)
+        right = _wrap(self.right, self.precedence, strict=self.op in "-/")
+        return f"{left} {self.op} {right}"
+
+
+@dataclass(frozen=True, eq=True)
+class Neg(Expr):
+    operand: Expr
+    precedence: ClassVar[int] = 3
+
+    def signals(self) -> frozenset[str]:
+        return self.operand.signals()
+
+    def apply(self, values: dict, abs_fn) -> object:
+        return -self.operand.apply(values, abs_fn)
+
+    def __str__(self) -> str:
+        return f"-{_wrap(self.operand, self.precedence, strict=True)}"
+
+
+@dataclass(frozen=True, eq=True)
+class Abs(Expr):
+    operand: Expr
+
+    def signals(self) -> frozenset[str]:
+        return self.operand.signals()
+
+    def apply(self, values: dict, abs_fn) -> object:
+        return abs_fn(self.operand.apply(values, abs_fn))
+
+    def __str__(self) -> str:
+        return f"abs({self.operand})"
+
+
+def _wrap(expr: Expr, parent: int, strict: bool) -> str:
+    inner = str(expr)
+    if expr.precedence < parent or (strict and expr.precedence == parent):
+        return f"({inner})"
+    return inner
+
+
+# --------------------------------------------------------------------------- formulas
+
+
+def _fmt_time(value: float) -> str:
+    return repr(int(value)) if float(value).is_integer() else repr(float(value))
+
+
+def _fmt_interval(a: float, b: float | None) -> str:
+    if b is None and a == 0:
+        return ""
+    if b is None:
+        raise ValueError("an interval with a lower bound needs an upper bound in text form")
+    return f"[{_fmt_time(a)},{_fmt_time(b)}]"
+
+
+class Formula:
+    """Base of all STL nodes: combinators, metadata, and evaluation entry points."""
+
+    # --- combinators
+    def __and__(self, other: Formula) -> Formula:
+        return And((*_flatten(self, And), *_flatten(other, And)))
+
+    def __or__(self, other: Formula) -> Formula:
+        return Or((*_flatten(self, Or), *_flatten(other, Or)))
+
+    def __invert__(self) -> Formula:
+        return Not(self)
+
+    def __rshift__(self, other: Formula) -> Formula:
+        return Implies(self, other)
+
+    def implies(self, other: Formula) -> Formula:
+        return Implies(self, other)
+
+    # --- metadata
+    def children(self) -> tuple[Formula, ...]:
+        return ()
+
+    @property
+    def signals(self) -> frozenset[str]:
+        """Names of all signals the formula reads."""
+        out: frozenset[str] = frozenset()
+        for child in self.children():
+            out |= child.signals
+        return out
+
+    @property
+    def horizon(self) -> float:
+        """Seconds of signal the formula needs after the evaluation time (unbounded: 0 + rest)."""
+        return max((c.horizon for c in self.children()), default=0.0)
+
+    @property
+    def bounded(self) -> bool:
+        """False when some temporal operator is unbounded (it then reads the rest of the signal)."""
+        return all(c.bounded for c in self.children())
+
+    def nnf(self) -> Formula:
+        """Negation normal form: negations pushed into predicates (exact for robustness)."""
+        raise NotImplementedError
+
+    def negated_nnf(self) -> Formula:
+        """NNF of ``not self``."""
+        raise NotImplementedError
+
+    # --- evaluation, implemented in mpc_stl.stl.semantics
+    def robustness(self, signals, dt: float, t: float = 0.0, semantics: str = "space", **params):
+        """Robustness at time ``t`` (seconds) of signals sampled every ``dt``."""
+        from mpc_stl.stl.semantics import robustness
+
+        return robustness(self, signals, dt=dt, t=t, semantics=semantics, **params)
+
+    def trace(self, signals, dt: float, semantics: str = "space", **params):
+        """Robustness at every sample where the formula's horizon fits in the signal."""
+        from mpc_stl.stl.semantics import trace
+
+        return trace(self, signals, dt=dt, semantics=semantics, **params)
+
+
+def _flatten(formula: Formula, kind: type) -> tuple[Formula, ...]:
+    return formula.children() if type(formula) is kind else (formula,)
+
+
+_FLIP = {"<": ">=", "<=": ">", ">": "<=", ">=": "<"}
+
+
+@dataclass(frozen=True)
+class Predicate(Formula):
+    """``lhs op rhs``; robustness ``rhs - lhs`` for ``<``/``<=``, ``lhs - rhs`` for ``>``/``>=``."""
+
+    lhs: Expr
+    op: str
+    rhs: Expr
+
+    def __post_init__(self) -> None:
+        if self.op not in _FLIP:
+            raise ValueError(f"unknown comparison {self.op!r}")
+
+    @property
+    def signals(self) -> frozenset[str]:
+        return self.lhs.signals() | self.rhs.signals()
+
+    def margin(self, values: dict, abs_fn) -> object:
+        """The signed margin (robustness) of the predicate, for arrays or CasADi symbols."""
+        lhs = self.lhs.apply(values, abs_fn)
+        rhs = self.rhs.apply(values, abs_fn)
+        return rhs - lhs if self.op in ("<", "<=") else lhs - rhs
+
+    def nnf(self) -> Formula:
+        return self
+
+    def negated_nnf(self) -> Formula:
+        return Predicate(self.lhs, _FLIP[self.op], self.rhs)
+
+    def __str__(self) -> str:
+        return f"{self.lhs} {self.op} {self.rhs}"
+
+
+@dataclass(frozen=True)
+class Not(Formula):
+    child: Formula
+
+    def children(self) -> tuple[Formula, ...]:
+        return (self.child,)
+
+    def nnf(self) -> Formula:
+        return self.child.negated_nnf()
+
+    def negated_nnf(self) -> Formula:
+        return self.child.nnf()
+
+    def __str__(self) -> str:
+        return f"not ({self.child})"
+
+
+@dataclass(frozen=True)
+class And(Formula):
+    operands: tuple[Formula, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.operands) < 1:
+            raise ValueError("'and' needs at least one operand")
+
+    def children(self) -> tuple[Formula, ...]:
+        return self.operands
+
+    def nnf(self) -> Formula:
+        return And(tuple(c.nnf() for c in self.operands))
+
+    def negated_nnf(self) -> Formula:
+        return Or(tuple(c.negated_nnf() for c in self.operands))
+
+    def __str__(self) -> str:
+        return " and ".join(f"({c})" for c in self.operands)
+
+
+@dataclass(frozen=True)
+class Or(Formula):
+    operands: tuple[Formula, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.operands) < 1:
+            raise ValueError("'or' needs at least one operand")
+
+    def children(self) -> tuple[Formula, ...]:
+        return self.operands
+
+    def nnf(self) -> Formula:
+        return Or(tuple(c.nnf() for c in self.operands))
+
+    def negated_nnf(self) -> Formula:
+        return And(tuple(c.negated_nnf() for c in self.operands))
+
+    def __str__(self) -> str:
+        return " or ".join(f"({c})" for c in self.operands)
+
+
+@dataclass(frozen=True)
+class Implies(Formula):
+    left: Formula
+    right: Formula
+
+    def children(self) -> tuple[Formula, ...]:
+        return (self.left, self.right)
+
+    def nnf(self) -> Formula:
+        return Or((self.left.negated_nnf(), self.right.nnf()))
+
+    def negated_nnf(self) -> Formula:
+        return And((self.left.nnf(), self.right.negated_nnf()))
+
+    def __str__(self) -> str:
+        return f"({self.left}) implies ({self.right})"
+
+
+def _check_interval(a: float, b: float | None) -> None:
+    if not (math.isfinite(a) and a >= 0):
+        raise ValueError(f"interval lower bound must be a finite number >= 0, got {a}")
+    if b is not None and not (math.isfinite(b) and b >= a):
+        raise ValueError(f"interval [{a}, {b}] must have upper bound >= lower bound")
+
+
+@dataclass(frozen=True)
+class _Temporal(Formula):
+    """Shared metadata of the unary temporal operators."""
+
+    child: Formula
+    a: float = 0.0
+    b: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_interval(self.a, self.b)
+
+    def children(self) -> tuple[Formula, ...]:
+        return (self.child,)
+
+    @property
+    def horizon(self) -> float:
+        end = self.a if self.b is None else self.b
+        return end + self.child.horizon
+
+    @property
+    def bounded(self) -> bool:
+        return self.b is not None and self.child.bounded
+
+
+@dataclass(frozen=True)
+class Always(_Temporal):
+    def nnf(self) -> Formula:
+        return Always(self.child.nnf(), self.a, self.b)
+
+    def negated_nnf(self) -> Formula:
+        return Eventually(self.child.negated_nnf(), self.a, self.b)
+
+    def __str__(self) -> str:
+        return f"always{_fmt_interval(self.a, self.b)}({self.child})"
+
+
+@dataclass(frozen=True)
+class Eventually(_Temporal):
+    def nnf(self) -> Formula:
+        return Eventually(self.child.nnf(), self.a, self.b)
+
+    def negated_nnf(self) -> Formula:
+        return Always(self.child.negated_nnf(), self.a, self.b)
+
+    def __str__(self) -> str:
+        return f"eventually{_fmt_interval(self.a, self.b)}({self.child})"
+
+
+@dataclass(frozen=True)
+class _Binary(Formula):
+    left: Formula
+    right: Formula
+    a: float = 0.0
+    b: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_interval(self.a, self.b)
+
+    def children(self) -> tuple[Formula, ...]:
+        return (self.left, self.right)
+
+    @property
+    def horizon(self) -> float:
+        end = self.a if self.b is None else self.b
+        return end + max(self.left.horizon, self.right.horizon)
+
+    @property
+    def bounded(self) -> bool:
+        return self.b is not None and self.left.bounded and self.right.bounded
+
+
+@dataclass(frozen=True)
+class Until(_Binary):
+    """``left until[a,b] right`` with rtamt's discrete-time convention (see DESIGN.md).
+
+    ``r(t) = max_{t' in [t+a, t+b]} min(r_right(t'), min_{t'' in [t, t'-1]} r_left(t''))``.
+    """
+
+    def nnf(self) -> Formula:
+        return Until(self.left.nnf(), self.right.nnf(), self.a, self.b)
+
+    def negated_nnf(self) -> Formula:
+        return Release(self.left.negated_nnf(), self.right.negated_nnf(), self.a, self.b)
+
+    def __str__(self) -> str:
+        return f"({self.left}) until{_fmt_interval(self.a, self.b)} ({self.right})"
+
+
+@dataclass(frozen=True)
+class Release(_Binary):
+    """The dual of until, only produced by ``nnf``: ``not((not left) until (not right))``.
+
+    ``r(t) = min_{t' in [t+a, t+b]} max(r_right(t'), max_{t'' in [t, t'-1]} r_left(t''))``.
+    """
+
+    def nnf(self) -> Formula:
+        return Release(self.left.nnf(), self.right.nnf(), self.a, self.b)
+
+    def negated_nnf(self) -> Formula:
+        return Until(self.left.negated_nnf(), self.right.negated_nnf(), self.a, self.b)
+
+    def __str__(self) -> str:
+        return str(Not(Until(Not(self.left), Not(self.right), self.a, self.b)))

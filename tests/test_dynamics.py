@@ -1,0 +1,38 @@
+import casadi as ca
+import numpy as np
+import pytest
+
+from mpc_stl import DoubleIntegrator, Dynamics, ProblemError, Unicycle
+
+
+def test_unicycle_straight_and_turning():
+    dyn = Unicycle(0.1)
+    assert dyn.state_names == ("x", "y", "theta") and dyn.input_names == ("v", "omega")
+    xs = dyn.simulate([0, 0, 0], np.tile([1.0, 0.0], (10, 1)))
+    np.testing.assert_allclose(xs[-1], [1.0, 0.0, 0.0], atol=1e-12)
+    # a full circle of radius 1 at v = 1, omega = 1 returns to the start (RK4 accuracy)
+    n = round(2 * np.pi / 0.01)
+    xs = Unicycle(0.01).simulate([0, 0, 0], np.tile([1.0, 1.0], (n, 1)))
+    np.testing.assert_allclose(xs[-1, :2], [0, 0], atol=5e-3)
+
+
+def test_double_integrator_exact_discretisation():
+    dyn = DoubleIntegrator(2, dt=0.5)
+    xs = dyn.simulate([0, 0, 1, 0], np.tile([2.0, -1.0], (4, 1)))
+    t = 2.0
+    np.testing.assert_allclose(xs[-1], [1 * t + 0.5 * 2 * t**2, -0.5 * t**2, 1 + 2 * t, -t])
+    a, b = dyn.linearize(np.zeros(4), np.zeros(2))
+    np.testing.assert_allclose(a, dyn.A)
+    np.testing.assert_allclose(b, dyn.B)
+
+
+def test_custom_dynamics_and_bad_shapes():
+    x = ca.SX.sym("x", 1)
+    u = ca.SX.sym("u", 1)
+    f = ca.Function("f", [x, u], [x + 0.1 * u])
+    dyn = Dynamics.from_casadi(f, ["p"], ["w"], dt=0.1)
+    assert dyn.simulate([0], [[1], [1]])[-1, 0] == pytest.approx(0.2)
+    with pytest.raises(ProblemError, match="sizes"):
+        Dynamics.from_casadi(f, ["p", "q"], ["w"], dt=0.1)
+    with pytest.raises(ProblemError, match="dt"):
+        Dynamics.from_casadi(f, ["p"], ["w"], dt=0)
