@@ -141,7 +141,7 @@ class BinOp(Expr):
 
     def __str__(self) -> str:
         left = _wrap(self.left, self.precedence, strict=False)
-        right = _wrap(self.right, self.precedence, strict=self.op in "-/")
+        right = _wrap(self.right, self.precedence, strict=True)  # x + (y + z) stays a tree
         return f"{left} {self.op} {right}"
 
 

@@ -1,0 +1,563 @@
+"""CasADi SX encoding of STL robustness, for NLP planners (MILP-free, sound).
+
+``encode`` turns a formula and a mapping of signals (CasADi SX columns: decision variables,
+parameters, numbers) into a scalar robustness expression plus auxiliary variables ``w`` and
+constraints ``g``. At every point where the bounds on ``w`` and ``g`` hold, the robustness is
+``<=`` the exact space robustness of the signals, so a positive optimum certifies the spec.
+
+min-nodes (``and``, ``always``, the inner min of ``until``, the outer min of ``release``):
+  ``epigraph``  one variable ``r`` with ``r <= child_i`` (exact at the optimum: the objective
+                pushes ``r`` up), or
+  ``smooth``    the log-sum-exp soft-min ``-1/k log sum exp(-k r_i)`` (an expression, <= min).
+max-nodes (``or``, ``eventually``, the outer max of ``until``, the inner max of ``release``):
+  ``smooth``    Boltzmann ``sum r_i e^{k r_i} / sum e^{k r_i}`` or ``smooth_max="lse"``
+                ``1/k log sum exp(k r_i) - ln(m)/k`` (expressions, both <= max), or
+  ``bilinear``  ``sum lambda_i r_i`` with ``lambda`` in the simplex (exact: max over lambda).
+
+The smooth formulas are exactly those of the numpy ``smooth`` semantics (``semantics.py``).
+Only what the root at time ``t`` reads is built (memoised per node and sample); one-child nodes
+pass through and all-constant nodes fold to numbers.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from functools import partial
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from mpc_stl.errors import ProblemError, SignalError, SpecError
+from mpc_stl.stl.ast import (
+    Always,
+    And,
+    Eventually,
+    Formula,
+    Or,
+    Predicate,
+    Release,
+    Until,
+)
+from mpc_stl.stl.parser import parse
+from mpc_stl.stl.semantics import to_steps
+
+MIN_ENCODINGS = ("epigraph", "smooth")
+MAX_ENCODINGS = ("smooth", "bilinear")
+SMOOTH_MAXES = ("boltzmann", "lse")
+
+
+@dataclass(frozen=True)
+class Encoding:
+    """The robustness of a formula as CasADi SX, with auxiliary variables and constraints.
+
+    ``robustness`` <= exact space robustness whenever ``lbw <= w <= ubw`` and
+    ``lbg <= g <= ubg``. ``w_guess`` (an expression of the signals only) is a feasible, natural
+    value of ``w`` for given signal values: use it to warm-start ``w`` from a trajectory.
+    """
+
+    robustness: ca.SX
+    w: ca.SX
+    lbw: np.ndarray
+    ubw: np.ndarray
+    g: ca.SX
+    lbg: np.ndarray
+    ubg: np.ndarray
+    w_guess: ca.SX
+    min_encoding: str
+    max_encoding: str
+    k: float
+    smooth_max: str = "boltzmann"
+
+    def describe(self) -> str:
+        """One line: which encodings were used and the problem sizes they add."""
+        if self.min_encoding == "smooth":
+            min_text = f"smooth (log-sum-exp, k={self.k:g})"
+        else:
+            min_text = "epigraph"
+        if self.max_encoding == "smooth":
+            name = "Boltzmann" if self.smooth_max == "boltzmann" else "log-sum-exp"
+            max_text = f"smooth ({name}, k={self.k:g})"
+        else:
+            max_text = "bilinear (simplex weights)"
+        return (
+            f"min: {min_text}, max: {max_text}; "
+            f"{self.w.numel()} auxiliary variables, {self.g.numel()} constraints"
+        )
+
+
+def encode(
+    formula: Formula | str,
+    signals: Mapping[str, ca.SX | np.ndarray | Sequence],
+    dt: float,
+    t: float = 0.0,
+    *,
+    min_encoding: str = "epigraph",
+    max_encoding: str = "smooth",
+    k: float = 10.0,
+    smooth_max: str = "boltzmann",
+) -> Encoding:
+    """Encode the robustness of ``formula`` at time ``t`` (seconds) as CasADi SX.
+
+    ``formula`` is a tree or spec text (parsed). ``signals[name]`` is an SX column or numeric
+    vector, sample ``i`` at time ``i * dt``. Raises SignalError for unknown / short / malformed
+    signals and bounds that are not multiples of ``dt``; ProblemError for unknown encoding
+    names or a bad ``k``; SpecError for a text that does not parse.
+    """
+    _check_options(min_encoding, max_encoding, k, smooth_max)
+    if isinstance(formula, str):
+        formula = parse(formula)
+    if not isinstance(formula, Formula):
+        raise SpecError(f"expected an STL formula or its text, got {type(formula).__name__}")
+    if not isinstance(signals, Mapping):
+        raise SignalError(f"signals must be a mapping name -> vector, got {type(signals).__name__}")
+    root = formula.nnf()
+    if not (_is_real(dt) and math.isfinite(dt) and dt > 0):
+        raise SignalError(f"dt must be a finite number > 0, got {dt!r}")
+    if not (_is_real(t) and math.isfinite(t) and t >= 0):
+        raise SignalError(f"t must be a finite number >= 0, got {t!r}")
+    columns, n = _columns(root, signals)
+    start = to_steps(t, dt, "evaluation time t")
+    builder = _Builder(
+        root, columns, n, start, dt, min_encoding, max_encoding, float(k), smooth_max
+    )
+    value = builder.value(root, start)
+    return builder.result(value.expr)
+
+
+# --------------------------------------------------------------------------- smooth formulas
+
+
+def soft_min(values: ca.SX, k: float) -> ca.SX:
+    """``-1/k log sum exp(-k r_i)``, shifted by the exact min for stability (<= min)."""
+    low = ca.mmin(values)
+    return low - ca.log(ca.sum1(ca.exp(-k * (values - low)))) / k
+
+
+def boltzmann_max(values: ca.SX, k: float) -> ca.SX:
+    """``sum r_i e^{k r_i} / sum e^{k r_i}``, shifted by the exact max (a mean, so <= max)."""
+    high = ca.mmax(values)
+    weights = ca.exp(k * (values - high))
+    return high + ca.dot(values - high, weights) / ca.sum1(weights)
+
+
+def lse_max(values: ca.SX, k: float) -> ca.SX:
+    """``1/k log sum exp(k r_i) - ln(m)/k``, shifted by the exact max (<= max)."""
+    high = ca.mmax(values)
+    count = values.numel()
+    return high + (ca.log(ca.sum1(ca.exp(k * (values - high)))) - math.log(count)) / k
+
+
+_SMOOTH_MAX: dict[str, Callable[[ca.SX, float], ca.SX]] = {
+    "boltzmann": boltzmann_max,
+    "lse": lse_max,
+}
+
+
+# --------------------------------------------------------------------------- input checks
+
+
+def _check_options(min_encoding: str, max_encoding: str, k: float, smooth_max: str) -> None:
+    for what, value, allowed in (
+        ("min_encoding", min_encoding, MIN_ENCODINGS),
+        ("max_encoding", max_encoding, MAX_ENCODINGS),
+        ("smooth_max", smooth_max, SMOOTH_MAXES),
+    ):
+        if value not in allowed:
+            raise ProblemError(f"unknown {what} {value!r}; choose one of {', '.join(allowed)}")
+    if not (_is_real(k) and math.isfinite(k) and k > 0):
+        raise ProblemError(f"smoothing temperature k must be a finite number > 0, got {k!r}")
+
+
+def _columns(root: Formula, signals: Mapping) -> tuple[dict[str, ca.SX], int | None]:
+    """The signals the formula reads, as SX columns of one common length (None: reads none)."""
+    missing = sorted(root.signals - set(signals))
+    if missing:
+        known = ", ".join(sorted(signals)) or "none"
+        raise SignalError(f"unknown signal(s) {', '.join(missing)}; known signals: {known}")
+    columns = {name: _column(name, signals[name]) for name in sorted(root.signals)}
+    lengths = {col.numel() for col in columns.values()}
+    if len(lengths) > 1:
+        listing = ", ".join(f"{name}: {col.numel()}" for name, col in columns.items())
+        raise SignalError(f"signals must all have the same length, got {listing}")
+    if lengths == {0}:
+        raise SignalError("signals are empty")
+    return columns, lengths.pop() if lengths else None
+
+
+def _column(name: str, value: object) -> ca.SX:
+    if isinstance(value, ca.MX):
+        raise SignalError(f"signal {name!r} is a CasADi MX; the encoding needs SX (or numbers)")
+    if isinstance(value, ca.SX | ca.DM):
+        if not (value.is_column() or value.is_row()):
+            raise SignalError(f"signal {name!r} must be a vector, got shape {value.shape}")
+        column = ca.SX(value).reshape((value.numel(), 1))
+        numbers = [float(e) for e in ca.vertsplit(column) if e.is_constant()]
+        _check_finite(name, np.asarray(numbers))
+        return column
+    if isinstance(value, Sequence) and any(isinstance(v, ca.SX) for v in value):
+        if not all(_is_scalar(v) for v in value):
+            raise SignalError(f"signal {name!r} mixes CasADi SX with non-scalar entries")
+        return _column(name, ca.vertcat(*[ca.SX(v) for v in value]))
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise SignalError(f"signal {name!r} is not numeric or CasADi SX: {value!r:.80}") from None
+    if array.ndim != 1:
+        raise SignalError(f"signal {name!r} must be 1-D, got shape {array.shape}")
+    _check_finite(name, array)
+    return ca.SX(array.reshape(-1, 1))
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _is_scalar(value: object) -> bool:
+    return value.numel() == 1 if isinstance(value, ca.SX) else _is_real(value)
+
+
+def _check_finite(name: str, array: np.ndarray) -> None:
+    bad = np.flatnonzero(~np.isfinite(array))
+    if bad.size:
+        raise SignalError(f"signal {name!r} has a non-finite value at sample {bad[0]}")
+
+
+# --------------------------------------------------------------------------- the builder
+
+
+class _Term(NamedTuple):
+    """A node's value: ``expr`` in (signals, w) and ``guess`` = expr at ``w = w_guess``."""
+
+    expr: ca.SX
+    guess: ca.SX
+
+
+class _Builder:
+    """Builds node values on demand, collecting auxiliary variables and constraints."""
+
+    def __init__(
+        self,
+        root: Formula,
+        columns: dict[str, ca.SX],
+        n: int | None,
+        start: int,
+        dt: float,
+        min_encoding: str,
+        max_encoding: str,
+        k: float,
+        smooth_max: str,
+    ) -> None:
+        self.columns = columns
+        self.dt = dt
+        self.min_encoding = min_encoding
+        self.max_encoding = max_encoding
+        self.k = k
+        self.smooth_max = smooth_max
+        self._key: dict[int, int] = {}  # id(node) -> key shared by equal sub-formulas
+        self._interval: dict[int, tuple[int, int | None]] = {}
+        self._reach: dict[int, int] = {}
+        self._margins: dict[int, list[ca.SX]] = {}
+        self._memo: dict[tuple[int, int], _Term] = {}
+        self._w: list[tuple[ca.SX, ca.SX, float, float]] = []  # (variables, guess, lb, ub)
+        self._g: list[tuple[ca.SX, float, float]] = []  # (constraints, lb, ub)
+        self._n_w = 0
+        self._index(root, {})
+        needed = start + self.reach(root)
+        self.n = needed + 1 if n is None else n  # constants only: any length fits
+        if needed > self.n - 1:
+            raise SignalError(
+                f"signals too short: the formula needs samples up to t = {needed * dt:g} s "
+                f"(evaluated at t = {start * dt:g} s, horizon {root.horizon:g} s), but they "
+                f"cover only [0, {(self.n - 1) * dt:g}] s ({self.n} samples, dt = {dt:g})"
+            )
+
+    # --- structure: keys, interval steps and reach (samples read after the evaluation time)
+
+    def _index(self, node: Formula, canon: dict[Formula, int]) -> None:
+        if id(node) in self._key:
+            return
+        for child in node.children():
+            self._index(child, canon)
+        key = canon.setdefault(node, len(canon))
+        self._key[id(node)] = key
+        if key in self._reach:
+            return
+        reach = max((self._reach[self._key[id(c)]] for c in node.children()), default=0)
+        if isinstance(node, Always | Eventually | Until | Release):
+            a, b = _interval_steps(node, self.dt)
+            self._interval[key] = (a, b)
+            reach += a if b is None else b
+        self._reach[key] = reach
+
+    def reach(self, node: Formula) -> int:
+        return self._reach[self._key[id(node)]]
+
+    def _window(self, node: Formula, i: int) -> range:
+        a, b = self._interval[self._key[id(node)]]
+        end = self.n - 1 - max(self.reach(c) for c in node.children()) if b is None else i + b
+        return range(i + a, end + 1)
+
+    # --- node values
+
+    def value(self, node: Formula, i: int) -> _Term:
+        key = (self._key[id(node)], i)
+        term = self._memo.get(key)
+        if term is None:
+            term = self._build(node, i)
+            self._memo[key] = term
+        return term
+
+    def _build(self, node: Formula, i: int) -> _Term:
+        if isinstance(node, Predicate):
+            margin = self._margin(node)[i]
+            if margin.is_constant() and not math.isfinite(float(margin)):
+                raise SignalError(f"predicate {_short(node)} is not finite at sample {i}")
+            return _Term(margin, margin)
+        if isinstance(node, And):
+            return self.minimum([self.value(c, i) for c in node.operands])
+        if isinstance(node, Or):
+            return self.maximum([self.value(c, i) for c in node.operands])
+        if isinstance(node, Always):
+            return self.minimum([self.value(node.child, j) for j in self._window(node, i)])
+        if isinstance(node, Eventually):
+            return self.maximum([self.value(node.child, j) for j in self._window(node, i)])
+        if isinstance(node, Until | Release):
+            return self._until(node, i)
+        raise TypeError(f"unexpected node in negation normal form: {node!r}")
+
+    def _margin(self, node: Predicate) -> list[ca.SX]:
+        key = self._key[id(node)]
+        if key not in self._margins:
+            column = ca.SX(node.margin(self.columns, ca.fabs))
+            if column.numel() == 1:  # a predicate of constants
+                column = ca.repmat(column, self.n, 1)
+            self._margins[key] = ca.vertsplit(column)
+        return self._margins[key]
+
+    def _until(self, node: Until | Release, i: int) -> _Term:
+        """``outer_{j in window} inner(right(j), left(i), ..., left(j-1))``.
+
+        Until: outer max, inner min; release: outer min, inner max. The inner operation over the
+        growing prefix ``left(i..j-1)`` is built incrementally (a few nodes per step), which keeps
+        the size linear in the window.
+        """
+        if isinstance(node, Until):
+            outer, prefix = self.maximum, _Chain(self.minimum)
+        elif self.max_encoding == "smooth":
+            outer, prefix = self.minimum, _SmoothMaxPrefix(self.k, self.smooth_max)
+        else:
+            outer, prefix = self.minimum, _Chain(self.maximum)
+        window = self._window(node, i)
+        terms = []
+        for j in range(i, window.stop):
+            if j >= window.start:
+                terms.append(prefix.close(self.value(node.right, j)))
+            if j + 1 < window.stop:
+                prefix.add(self.value(node.left, j))
+        return outer(terms)
+
+    # --- min / max nodes
+
+    def minimum(self, terms: list[_Term]) -> _Term:
+        """A min-node over ``terms`` (epigraph variable or soft-min expression)."""
+        if len(terms) == 1:
+            return terms[0]
+        consts, syms = _split(terms)
+        if self.min_encoding == "smooth":  # log-sum-exp is associative: merge the constants
+            soft = partial(soft_min, k=self.k)
+            return _smooth([*syms, *([_const(soft(ca.vertcat(*consts)))] if consts else [])], soft)
+        bound = ca.mmin(ca.vertcat(*consts)) if consts else None
+        if not syms:
+            return _const(bound)
+        r = ca.SX.sym(f"rho_{self._n_w}")
+        guess = ca.mmin(ca.vertcat(*[t.guess for t in syms], *consts))
+        self._add_w(r, guess, -math.inf, math.inf if bound is None else float(bound))
+        self._add_g(r - ca.vertcat(*[t.expr for t in syms]), -math.inf, 0.0)
+        return _Term(r, guess)
+
+    def maximum(self, terms: list[_Term]) -> _Term:
+        """A max-node over ``terms`` (smooth max expression or simplex convex combination)."""
+        if len(terms) == 1:
+            return terms[0]
+        if self.max_encoding == "smooth":  # not associative: constants are not merged
+            return _smooth(terms, partial(_SMOOTH_MAX[self.smooth_max], k=self.k))
+        consts, syms = _split(terms)
+        parts = [*syms, *([_const(ca.mmax(ca.vertcat(*consts)))] if consts else [])]
+        if len(parts) == 1:
+            return parts[0]
+        guesses = ca.vertcat(*[p.guess for p in parts])
+        lam = ca.SX.sym(f"lambda_{self._n_w}", len(parts))
+        self._add_w(lam, _one_hot_argmax(guesses), 0.0, 1.0)
+        self._add_g(ca.sum1(lam) - 1.0, 0.0, 0.0)
+        return _Term(ca.dot(lam, ca.vertcat(*[p.expr for p in parts])), ca.mmax(guesses))
+
+    # --- collected problem pieces, as blocks (an SX column and one bound pair for all of it)
+
+    def _add_w(self, var: ca.SX, guess: ca.SX, lower: float, upper: float) -> None:
+        self._w.append((var, guess, lower, upper))
+        self._n_w += var.numel()
+
+    def _add_g(self, expr: ca.SX, lower: float, upper: float) -> None:
+        self._g.append((expr, lower, upper))
+
+    def result(self, robustness: ca.SX) -> Encoding:
+        w, w_guess, lbw, ubw = _stack(self._w, 2)
+        g, lbg, ubg = _stack(self._g, 1)
+        return Encoding(
+            robustness=ca.SX(robustness),
+            w=w,
+            lbw=lbw,
+            ubw=ubw,
+            g=g,
+            lbg=lbg,
+            ubg=ubg,
+            w_guess=w_guess,
+            min_encoding=self.min_encoding,
+            max_encoding=self.max_encoding,
+            k=self.k,
+            smooth_max=self.smooth_max,
+        )
+
+
+class _Chain:
+    """The inner operation of until / release over a growing prefix, as a chain of binary nodes.
+
+    Exact for the epigraph min and the bilinear max, and for the soft-min too: log-sum-exp is
+    associative, so the chain equals the flat soft-min over the prefix.
+    """
+
+    def __init__(self, combine: Callable[[list[_Term]], _Term]) -> None:
+        self.combine = combine
+        self.prefix: _Term | None = None
+
+    def add(self, term: _Term) -> None:
+        self.prefix = term if self.prefix is None else self.combine([self.prefix, term])
+
+    def close(self, term: _Term) -> _Term:
+        """The inner operation over ``term`` and the prefix so far."""
+        return term if self.prefix is None else self.combine([term, self.prefix])
+
+
+class _SmoothMaxPrefix:
+    """A flat smooth max over a growing prefix (the inner max of release), kept as sums.
+
+    The smooth max is not associative, so a chain of binary nodes would not be the flat formula
+    that the numpy semantics uses. Keeping the stabilised sums ``sum e^{k(r - M)}`` and
+    ``sum r e^{k(r - M)}`` with the running max ``M`` gives the flat value exactly, with a
+    constant number of nodes per step.
+    """
+
+    def __init__(self, k: float, kind: str) -> None:
+        self.k = k
+        self.kind = kind
+        self.sums: tuple[_Sums, _Sums | None] | None = None  # for expr and guess (None: same)
+
+    def add(self, term: _Term) -> None:
+        self.sums = self._plus(term)
+
+    def close(self, term: _Term) -> _Term:
+        if self.sums is None:
+            return term
+        expr_sums, guess_sums = self._plus(term)
+        expr = expr_sums.value(self.kind, self.k)
+        return _Term(expr, expr if guess_sums is None else guess_sums.value(self.kind, self.k))
+
+    def _plus(self, term: _Term) -> tuple[_Sums, _Sums | None]:
+        shared = term.guess is term.expr and (self.sums is None or self.sums[1] is None)
+        if self.sums is None:
+            return _Sums.of(term.expr), None if shared else _Sums.of(term.guess)
+        expr_sums, guess_sums = self.sums
+        guess_sums = guess_sums or expr_sums
+        return (
+            expr_sums.plus(term.expr, self.k),
+            None if shared else guess_sums.plus(term.guess, self.k),
+        )
+
+
+class _Sums(NamedTuple):
+    """Stabilised sums of a flat smooth max: running max, ``sum e^{k(r-M)}``, ``sum r e^{..}``."""
+
+    high: ca.SX
+    weights: ca.SX
+    weighted: ca.SX
+    count: int
+
+    @staticmethod
+    def of(value: ca.SX) -> _Sums:
+        return _Sums(value, ca.SX(1.0), value, 1)
+
+    def plus(self, value: ca.SX, k: float) -> _Sums:
+        high = ca.fmax(self.high, value)
+        old = ca.exp(k * (self.high - high))
+        new = ca.exp(k * (value - high))
+        return _Sums(
+            high, self.weights * old + new, self.weighted * old + value * new, self.count + 1
+        )
+
+    def value(self, kind: str, k: float) -> ca.SX:
+        if kind == "boltzmann":
+            return self.weighted / self.weights
+        return self.high + (ca.log(self.weights) - math.log(self.count)) / k
+
+
+def _smooth(parts: list[_Term], combine: Callable[[ca.SX], ca.SX]) -> _Term:
+    """An expression node (all-constant parts fold to a constant through SX arithmetic)."""
+    if len(parts) == 1:
+        return parts[0]
+    expr = combine(ca.vertcat(*[p.expr for p in parts]))
+    if all(p.guess is p.expr for p in parts):  # no auxiliary variable below: guess = value
+        return _Term(expr, expr)
+    return _Term(expr, combine(ca.vertcat(*[p.guess for p in parts])))
+
+
+def _split(terms: list[_Term]) -> tuple[list[ca.SX], list[_Term]]:
+    consts = [t.expr for t in terms if t.expr.is_constant()]
+    syms = [t for t in terms if not t.expr.is_constant()]
+    return consts, syms
+
+
+def _const(value: ca.SX) -> _Term:
+    return _Term(value, value)
+
+
+def _one_hot_argmax(values: ca.SX) -> ca.SX:
+    """Simplex weights ``e_j`` for the first ``j`` attaining the max (ties: the first one)."""
+    is_max = ca.ge(values, ca.mmax(values))
+    taken = ca.cumsum(is_max) - is_max  # how many maxima come before each entry
+    return is_max * ca.eq(taken, 0)
+
+
+def _stack(blocks: list[tuple], n_sx: int) -> tuple:
+    """Concatenate blocks ``(sx_1 .. sx_n, lower, upper)`` into columns and bound arrays."""
+    if not blocks:
+        empty = np.zeros(0)
+        return (*([ca.SX(0, 1)] * n_sx), empty, empty)
+    columns = [ca.vertcat(*[b[idx] for b in blocks]) for idx in range(n_sx)]
+    sizes = [b[0].numel() for b in blocks]
+    lower = np.repeat([b[n_sx] for b in blocks], sizes).astype(float)
+    upper = np.repeat([b[n_sx + 1] for b in blocks], sizes).astype(float)
+    return (*columns, lower, upper)
+
+
+def _interval_steps(
+    node: Always | Eventually | Until | Release, dt: float
+) -> tuple[int, int | None]:
+    """The node's bounds in samples (SignalError naming the node if not multiples of dt)."""
+    try:
+        return to_steps(node.a, dt, "lower bound"), (
+            None if node.b is None else to_steps(node.b, dt, "upper bound")
+        )
+    except SignalError as err:
+        raise SignalError(f"{err} in {_short(node)}") from None
+
+
+def _short(node: Formula, width: int = 60) -> str:
+    try:
+        text = str(node)
+    except ValueError:  # no text form (a lower bound without an upper one)
+        text = repr(node)
+    return text if len(text) <= width else text[: width - 3] + "..."

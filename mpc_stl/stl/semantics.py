@@ -1,0 +1,375 @@
+"""Numpy robustness of STL formulas on sampled signals: ``space``, ``smooth`` and ``varnai``.
+
+Every evaluator works on ``formula.nnf()`` and computes each sub-formula once, as a full trace
+over the signal (vectorised; see :mod:`mpc_stl.stl.windows`). A sub-formula with horizon ``h``
+samples has a trace of ``n - h`` values: sample ``i`` is its robustness at time ``i * dt``.
+Unbounded operators read their child up to the child's last defined sample.
+
+- ``space``: the exact discrete-time robustness (rtamt's conventions, including until's).
+- ``smooth`` (``k``, ``smooth_max``): every min/max of the NNF replaced by a smooth function that
+  never exceeds it (Gilpin, Kurtz & Lin 2021), so ``smooth <= space`` and ``smooth > 0`` proves
+  satisfaction. Soft-min ``-1/k log sum exp(-k r_i)``; soft-max either the Boltzmann mean
+  ``sum r_i e^{k r_i} / sum e^{k r_i}`` (default) or ``1/k log sum exp(k r_i) - ln(m)/k``.
+- ``varnai`` (``nu``): the paper's Eq. 3-4 (Varnai & Dimarogonas 2020) for every min, its dual
+  ``-varnai_and(-r)`` for every max. Not sound; it tends to ``space`` as ``nu`` grows.
+
+The m-ary operators act on a node's values as one flat set: an ``and`` over its operands, a
+window over its samples, until's inner min over ``{q(t+j), p(t), ..., p(t+j-1)}`` and its outer
+max over the offsets ``j``.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mpc_stl.errors import SignalError, SpecError
+from mpc_stl.stl import windows
+from mpc_stl.stl.ast import (
+    Always,
+    And,
+    Eventually,
+    Formula,
+    Or,
+    Predicate,
+    Release,
+    Until,
+    _Binary,
+    _Temporal,
+)
+from mpc_stl.stl.windows import Reducer
+
+SEMANTICS = ("space", "smooth", "varnai")
+SMOOTH_MAX = ("boltzmann", "lse")
+_DEFAULTS: dict[str, dict[str, Any]] = {
+    "space": {},
+    "smooth": {"k": 10.0, "smooth_max": "boltzmann"},
+    "varnai": {"nu": 5.0},
+}
+_REL_TOL = 1e-9
+
+# --------------------------------------------------------------------------- m-ary reducers
+
+
+def space_min(values: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """Exact min over the last axis (entries with ``valid == False`` ignored)."""
+    return np.min(values, axis=-1, initial=np.inf, where=True if valid is None else valid)
+
+
+def space_max(values: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """Exact max over the last axis (entries with ``valid == False`` ignored)."""
+    return np.max(values, axis=-1, initial=-np.inf, where=True if valid is None else valid)
+
+
+def _weights(values: np.ndarray, valid: np.ndarray | None, center: np.ndarray, scale: float):
+    """``d = values - center`` and ``w = exp(scale * d)``, both zero where not valid."""
+    d = values - center[..., None]
+    if valid is None:
+        return d, np.exp(scale * d)
+    d = np.where(valid, d, 0.0)
+    return d, np.where(valid, np.exp(scale * d), 0.0)
+
+
+def soft_min(values: np.ndarray, valid: np.ndarray | None, k: float) -> np.ndarray:
+    """``-1/k log sum exp(-k r_i)`` (<= min), shifted by the min for stability."""
+    m = space_min(values, valid)
+    _, w = _weights(values, valid, m, -k)
+    return m - np.log(w.sum(axis=-1)) / k
+
+
+def boltzmann_max(values: np.ndarray, valid: np.ndarray | None, k: float) -> np.ndarray:
+    """``sum r_i e^{k r_i} / sum e^{k r_i}`` (<= max), shifted by the max for stability."""
+    m = space_max(values, valid)
+    d, w = _weights(values, valid, m, k)
+    return m + (d * w).sum(axis=-1) / w.sum(axis=-1)
+
+
+def lse_max(values: np.ndarray, valid: np.ndarray | None, k: float) -> np.ndarray:
+    """``1/k log sum exp(k r_i) - ln(m)/k`` (<= max), ``m`` the number of values."""
+    m = space_max(values, valid)
+    _, w = _weights(values, valid, m, k)
+    count = values.shape[-1] if valid is None else valid.sum(axis=-1)
+    return m + (np.log(w.sum(axis=-1)) - np.log(count)) / k
+
+
+def varnai_and(values: np.ndarray, valid: np.ndarray | None, nu: float) -> np.ndarray:
+    """The paper's Eq. 3-4 over the last axis.
+
+    ``rho_i = (r_i - r_min) / r_min``; if ``r_min < 0``:
+    ``sum(r_min e^{rho_i} e^{nu rho_i}) / sum e^{nu rho_i}``; if ``r_min > 0``:
+    ``sum(r_i e^{-nu rho_i}) / sum e^{-nu rho_i}``; if ``r_min == 0``: 0. In both cases the
+    exponent is ``-nu |rho_i| <= 0``, so nothing overflows.
+    """
+    r_min = space_min(values, valid)
+    safe = np.where(r_min == 0, 1.0, r_min)[..., None]
+    with np.errstate(over="ignore"):
+        rho = np.abs((values - r_min[..., None]) / safe)
+    w = np.exp(-nu * rho)
+    if valid is not None:
+        w = np.where(valid, w, 0.0)
+    term = np.where(r_min[..., None] < 0, r_min[..., None] * np.exp(-rho), values)
+    out = (w * term).sum(axis=-1) / w.sum(axis=-1)
+    return np.where(r_min == 0, 0.0, out)
+
+
+def varnai_or(values: np.ndarray, valid: np.ndarray | None, nu: float) -> np.ndarray:
+    """The dual of :func:`varnai_and`: ``-varnai_and(-r)``."""
+    return -varnai_and(-values, valid, nu)
+
+
+@dataclass(frozen=True)
+class _Ops:
+    """The min/max pair of one semantics; ``exact`` selects the fast exact kernels."""
+
+    conj: Reducer
+    disj: Reducer
+    exact: bool = False
+
+
+def _ops(semantics: str, params: dict[str, Any]) -> _Ops:
+    """Validate the semantics name and its parameters; return its reducers."""
+    if semantics not in _DEFAULTS:
+        raise SpecError(f"unknown semantics {semantics!r}; choose one of {', '.join(SEMANTICS)}")
+    unknown = sorted(set(params) - set(_DEFAULTS[semantics]))
+    if unknown:
+        allowed = ", ".join(_DEFAULTS[semantics]) or "none"
+        raise SpecError(
+            f"semantics {semantics!r} takes no parameter {', '.join(unknown)} (allowed: {allowed})"
+        )
+    p = {**_DEFAULTS[semantics], **params}
+    if semantics == "space":
+        return _Ops(space_min, space_max, exact=True)
+    if semantics == "varnai":
+        nu = _positive(p["nu"], "nu")
+        return _Ops(lambda v, m: varnai_and(v, m, nu), lambda v, m: varnai_or(v, m, nu))
+    k = _positive(p["k"], "k")
+    if p["smooth_max"] not in SMOOTH_MAX:
+        raise SpecError(
+            f"smooth_max must be one of {', '.join(SMOOTH_MAX)}, got {p['smooth_max']!r}"
+        )
+    soft_max = boltzmann_max if p["smooth_max"] == "boltzmann" else lse_max
+    return _Ops(lambda v, m: soft_min(v, m, k), lambda v, m: soft_max(v, m, k))
+
+
+def _positive(value: Any, name: str) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise SpecError(f"{name} must be a positive number, got {value!r}") from None
+    if not (math.isfinite(out) and out > 0):
+        raise SpecError(f"{name} must be a positive finite number, got {value!r}")
+    return out
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _check_dt(dt: Any) -> float:
+    try:
+        out = float(dt)
+    except (TypeError, ValueError):
+        raise SignalError(f"dt must be a positive number of seconds, got {dt!r}") from None
+    if not (math.isfinite(out) and out > 0):
+        raise SignalError(f"dt must be a positive finite number of seconds, got {dt!r}")
+    return out
+
+
+def to_steps(seconds: float, dt: float, what: str) -> int:
+    """``seconds / dt`` as an integer; :class:`SignalError` unless it is (nearly) one."""
+    ratio = seconds / dt
+    steps = round(ratio)
+    if abs(ratio - steps) > _REL_TOL * max(1.0, abs(ratio)):
+        raise SignalError(f"{what} = {seconds:g} s is not a multiple of dt = {dt:g} s")
+    return steps
+
+
+def _arrays(names: frozenset[str], signals: Any) -> tuple[dict[str, np.ndarray], int]:
+    """Validated float arrays of the signals in ``names`` and their common length."""
+    if not isinstance(signals, Mapping):
+        raise SignalError(
+            f"signals must be a mapping name -> 1-D array, got {type(signals).__name__}"
+        )
+    missing = sorted(names - set(signals))
+    if missing:
+        known = ", ".join(sorted(map(str, signals))) or "none"
+        raise SignalError(f"unknown signal(s) {', '.join(missing)}; known signals: {known}")
+    used = sorted(names) or [next(iter(signals), None)]
+    if used == [None]:
+        raise SignalError("no signals given: the signal length is unknown")
+    arrays = {name: _array(name, signals[name]) for name in used}
+    lengths = {name: len(a) for name, a in arrays.items()}
+    if len(set(lengths.values())) > 1:
+        listing = ", ".join(f"{name}: {n}" for name, n in lengths.items())
+        raise SignalError(f"signals must all have the same length, got {listing}")
+    return {name: arrays[name] for name in names}, lengths[used[0]]
+
+
+def _array(name: str, values: Any) -> np.ndarray:
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise SignalError(f"signal {name!r} is not a numeric array") from None
+    if arr.ndim != 1:
+        raise SignalError(f"signal {name!r} must be 1-D, got shape {arr.shape}")
+    if len(arr) == 0:
+        raise SignalError(f"signal {name!r} is empty")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise SignalError(f"signal {name!r} has a non-finite value ({arr[i]}) at index {i}")
+    return arr
+
+
+def _label(node: Formula) -> str:
+    text = str(node)
+    return repr(text if len(text) <= 60 else text[:57] + "...")
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+class _Evaluator:
+    """Traces of the sub-formulas of one NNF formula, each computed once."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], n: int, dt: float, ops: _Ops) -> None:
+        self.arrays, self.n, self.dt, self.ops = arrays, n, dt, ops
+        self._traces: dict[Formula, np.ndarray] = {}
+        self._horizons: dict[Formula, int] = {}
+
+    def bounds(self, node: _Temporal | _Binary) -> tuple[int, int | None]:
+        lo = to_steps(node.a, self.dt, f"the lower bound of {_label(node)}")
+        hi = (
+            None
+            if node.b is None
+            else to_steps(node.b, self.dt, f"the upper bound of {_label(node)}")
+        )
+        return lo, hi
+
+    def horizon(self, node: Formula) -> int:
+        """Samples the node reads after its evaluation time (validates every bound)."""
+        if node not in self._horizons:
+            below = max((self.horizon(c) for c in node.children()), default=0)
+            if isinstance(node, _Temporal | _Binary):
+                lo, hi = self.bounds(node)
+                below += lo if hi is None else hi
+            self._horizons[node] = below
+        return self._horizons[node]
+
+    def trace(self, node: Formula) -> np.ndarray:
+        if node not in self._traces:
+            self._traces[node] = self._compute(node)
+        return self._traces[node]
+
+    def _compute(self, node: Formula) -> np.ndarray:
+        ops = self.ops
+        if isinstance(node, Predicate):
+            return self._predicate(node)
+        if isinstance(node, And | Or):
+            kids = [self.trace(c) for c in node.operands]
+            m = min(len(k) for k in kids)
+            stacked = np.stack([k[:m] for k in kids], axis=-1)
+            return (ops.conj if isinstance(node, And) else ops.disj)(stacked, None)
+        if isinstance(node, Always | Eventually):
+            child = self.trace(node.child)
+            lo, hi = self.bounds(node)
+            if ops.exact:
+                return windows.window_extreme(child, lo, hi, take_max=isinstance(node, Eventually))
+            reducer = ops.disj if isinstance(node, Eventually) else ops.conj
+            return windows.window_reduce(child, lo, hi, reducer)
+        if isinstance(node, Until | Release):
+            left, right = self.trace(node.left), self.trace(node.right)
+            m = min(len(left), len(right))
+            left, right = left[:m], right[:m]
+            lo, hi = self.bounds(node)
+            release = isinstance(node, Release)
+            if ops.exact:
+                if release:
+                    return -windows.until_extreme(-left, -right, lo, hi)
+                return windows.until_extreme(left, right, lo, hi)
+            inner, outer = (ops.disj, ops.conj) if release else (ops.conj, ops.disj)
+            return windows.until_reduce(left, right, lo, hi, inner, outer)
+        raise SpecError(f"cannot evaluate {type(node).__name__} nodes; use formula.nnf()")
+
+    def _predicate(self, node: Predicate) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            margin = np.asarray(node.margin(self.arrays, np.abs), dtype=float)
+        margin = np.broadcast_to(margin, (self.n,))
+        bad = ~np.isfinite(margin)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise SignalError(
+                f"predicate {_label(node)} is not finite at index {i} (division by zero?)"
+            )
+        return margin
+
+
+def _prepare(formula: Formula | str, signals: Any, dt: Any, semantics: str, params: dict):
+    """Shared set-up: NNF, validated arrays, reducers, an evaluator and the horizon in samples."""
+    if isinstance(formula, str):
+        from mpc_stl.stl.parser import parse
+
+        formula = parse(formula)
+    if not isinstance(formula, Formula):
+        raise SpecError(f"expected an STL formula, got {type(formula).__name__}")
+    ops = _ops(semantics, params)
+    dt = _check_dt(dt)
+    nnf = formula.nnf()
+    arrays, n = _arrays(nnf.signals, signals)
+    ev = _Evaluator(arrays, n, dt, ops)
+    return nnf, ev, ev.horizon(nnf)
+
+
+def _too_short(needed: int, n: int, dt: float, t: float = 0.0) -> SignalError:
+    return SignalError(
+        f"signal too short: the formula needs {needed * dt:g} s after t = {t:g} s "
+        f"({needed + 1 + round(t / dt)} samples), the signals cover {(n - 1) * dt:g} s "
+        f"({n} samples)"
+    )
+
+
+def trace(
+    formula: Formula | str,
+    signals: Mapping[str, Any],
+    dt: float,
+    semantics: str = "space",
+    **params: Any,
+) -> np.ndarray:
+    """Robustness at every sample where the formula's horizon fits.
+
+    Returns ``n - h`` values (``n`` samples, ``h = horizon / dt``); value ``i`` is the
+    robustness at time ``i * dt``. Raises :class:`SignalError` when ``n <= h``.
+    """
+    nnf, ev, h = _prepare(formula, signals, dt, semantics, params)
+    if ev.n <= h:
+        raise _too_short(h, ev.n, ev.dt)
+    return np.array(ev.trace(nnf))
+
+
+def robustness(
+    formula: Formula | str,
+    signals: Mapping[str, Any],
+    dt: float,
+    t: float = 0.0,
+    semantics: str = "space",
+    **params: Any,
+) -> float:
+    """Robustness at time ``t`` (seconds, a multiple of ``dt``) of signals sampled every ``dt``.
+
+    Only the samples the formula reads are evaluated: ``[t, t + horizon]`` for a bounded formula,
+    ``[t, end]`` otherwise.
+    """
+    nnf, ev, h = _prepare(formula, signals, dt, semantics, params)
+    if not (isinstance(t, numbers.Real) and math.isfinite(t) and t >= 0):
+        raise SignalError(f"t must be a finite time >= 0 in seconds, got {t!r}")
+    start = to_steps(float(t), ev.dt, "t")
+    if start + h >= ev.n:
+        raise _too_short(h, ev.n, ev.dt, float(t))
+    stop = start + h + 1 if nnf.bounded else ev.n
+    window = {name: a[start:stop] for name, a in ev.arrays.items()}
+    sliced = _Evaluator(window, stop - start, ev.dt, ev.ops)
+    return float(sliced.trace(nnf)[0])

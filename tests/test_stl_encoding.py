@@ -1,0 +1,458 @@
+"""The CasADi encoding of STL robustness: exactness, soundness, sizes, errors, toy NLPs."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mpc_stl.errors import ProblemError, SignalError, SpecError
+from mpc_stl.stl.ast import (
+    Abs,
+    Always,
+    And,
+    Eventually,
+    Formula,
+    Not,
+    Or,
+    Release,
+    Until,
+    Var,
+)
+from mpc_stl.stl.encoding import Encoding, encode
+from mpc_stl.stl.parser import parse
+from mpc_stl.stl.semantics import robustness
+
+COMBOS = [(lo, hi) for lo in ("epigraph", "smooth") for hi in ("smooth", "bilinear")]
+NAMES = ("a", "b", "c")
+# IPOPT relaxes bounds by 1e-8 by default: a weight lambda_i = -1e-8 on an epigraph child that
+# it drives to -1e4 (free below, and it no longer matters) adds 1e-4 of unsound robustness.
+QUIET = {
+    "ipopt.print_level": 0,
+    "print_time": False,
+    "ipopt.sb": "yes",
+    "ipopt.bound_relax_factor": 0.0,
+}
+
+# --------------------------------------------------------------------------- random formulas
+
+
+def _predicates() -> st.SearchStrategy[Formula]:
+    name = st.sampled_from(NAMES)
+    level = st.integers(-3, 3).map(lambda v: v / 2)
+    return st.one_of(
+        st.builds(lambda n, c: Var(n) > c, name, level),
+        st.builds(lambda n, c: Var(n) <= c, name, level),
+        st.builds(lambda n, m, c: Var(n) - Var(m) < c, name, name, level),
+        st.builds(lambda n, m, c: Abs(Var(n) - 0.5 * Var(m)) >= c, name, name, level),
+    )
+
+
+def _interval(draw) -> tuple[float, float | None]:
+    """Bounds in seconds; 1 in 6 unbounded (from 0, the only unbounded form text can write)."""
+    if draw(st.integers(0, 5)) == 0:
+        return 0.0, None
+    a = draw(st.integers(0, 2))
+    return float(a), float(a + draw(st.integers(0, 3)))
+
+
+@st.composite
+def _temporal(draw, children: st.SearchStrategy[Formula]) -> Formula:
+    kind = draw(st.sampled_from(["always", "eventually", "until", "release", "not"]))
+    a, b = _interval(draw)
+    if kind == "always":
+        return Always(draw(children), a, b)
+    if kind == "eventually":
+        return Eventually(draw(children), a, b)
+    if kind == "not":
+        return Not(draw(children))
+    node = Until if kind == "until" else Release
+    return node(draw(children), draw(children), a, b)
+
+
+def _formulas() -> st.SearchStrategy[Formula]:
+    return st.recursive(
+        _predicates(),
+        lambda kids: st.one_of(
+            st.lists(kids, min_size=1, max_size=3).map(lambda c: And(tuple(c))),
+            st.lists(kids, min_size=1, max_size=3).map(lambda c: Or(tuple(c))),
+            _temporal(kids),
+        ),
+        max_leaves=6,
+    )
+
+
+@st.composite
+def _cases(draw):
+    """A formula, dt, evaluation step, and seeded signal values long enough for its horizon."""
+    formula = draw(_formulas())
+    dt = draw(st.sampled_from([1.0, 0.5]))
+    start = draw(st.integers(0, 2))
+    extra = draw(st.integers(0, 3))
+    n = start + round(formula.horizon / dt) + 1 + extra
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    # half-integer values make ties (exercises the argmax tie-breaking of the guesses)
+    coarse = draw(st.booleans())
+    values = {
+        name: (rng.integers(-4, 5, n) / 2 if coarse else rng.normal(0, 1.5, n)) for name in NAMES
+    }
+    return formula, dt, start, values
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _symbols(n: int, names=NAMES) -> dict[str, ca.SX]:
+    return {name: ca.SX.sym(name, n) for name in names}
+
+
+def _functions(enc: Encoding, symbols: dict[str, ca.SX]) -> ca.Function:
+    sig = ca.vertcat(*symbols.values())
+    return ca.Function("enc", [sig, enc.w], [enc.robustness, enc.g, enc.w_guess])
+
+
+def _stack(values: dict[str, np.ndarray]) -> np.ndarray:
+    return np.concatenate([values[name] for name in NAMES])
+
+
+def _feasible_point(enc: Encoding, f: ca.Function, sig: np.ndarray, rng) -> np.ndarray:
+    """A random feasible ``w``: random simplex weights, epigraph variables below their bounds.
+
+    Epigraph rows are ``r - child <= 0`` where the child only uses earlier variables, so the
+    variables are set in order: ``r = min(children) - slack``.
+    """
+    n_w = enc.w.numel()
+    w = np.zeros(n_w)
+    rows, cols = ca.jacobian(enc.g, enc.w).sparsity().get_triplet()
+    rows, cols = np.asarray(rows, dtype=int), np.asarray(cols, dtype=int)
+    equality = enc.lbg == enc.ubg
+    for row in np.flatnonzero(equality):  # one simplex per equality row
+        block = cols[rows == row]
+        w[block] = rng.dirichlet(np.full(block.size, 0.5)) if rng.random() < 0.7 else 0.0
+        if not w[block].any():
+            w[block[rng.integers(block.size)]] = 1.0
+    last = np.full(enc.g.numel(), -1)
+    np.maximum.at(last, rows, cols)
+    for var in np.flatnonzero(np.isinf(enc.lbw)):
+        mine = np.flatnonzero((last == var) & ~equality)
+        w[var] = 0.0
+        _, g, _ = f(sig, w)
+        children = -np.asarray(g).ravel()[mine]
+        slack = rng.exponential(0.5) if rng.random() < 0.6 else 0.0
+        w[var] = min(children.min(), enc.ubw[var]) - slack
+    return w
+
+
+def _check_feasible(enc: Encoding, g: np.ndarray, w: np.ndarray, tol: float = 1e-9) -> None:
+    assert np.all(g >= enc.lbg - tol) and np.all(g <= enc.ubg + tol)
+    assert np.all(w >= enc.lbw - tol) and np.all(w <= enc.ubw + tol)
+
+
+# --------------------------------------------------------------------------- properties
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    case=_cases(), k=st.sampled_from([0.5, 3.0, 10.0]), kind=st.sampled_from(["boltzmann", "lse"])
+)
+def test_smooth_encoding_equals_numpy_smooth_semantics(case, k, kind):
+    formula, dt, start, values = case
+    symbols = _symbols(len(values["a"]))
+    enc = encode(
+        formula,
+        symbols,
+        dt,
+        start * dt,
+        min_encoding="smooth",
+        max_encoding="smooth",
+        k=k,
+        smooth_max=kind,
+    )
+    assert enc.w.numel() == 0 and enc.g.numel() == 0
+    value = float(_functions(enc, symbols)(_stack(values), [])[0])
+    expected = robustness(formula, values, dt, start * dt, "smooth", k=k, smooth_max=kind)
+    assert value == pytest.approx(expected, rel=1e-9, abs=1e-9)
+
+
+WIDE = [
+    Release(Var("a") > 0.5, Var("b") < 0.0, 0.2, 1.5),
+    Until(Var("a") > -1.0, Var("b") > 1.0, 0.0, 2.0),
+    Always(Eventually((Var("a") > 0) | (Var("c") < 0), 0.0, 0.8) & (Var("b") < 1.0), 0.5, 1.5),
+    Not(Until(Var("a") < 1.0, Eventually(Var("b") > 0.5, 0.0, 0.5), 0.0)),  # unbounded
+    Eventually(Release(Var("c") > 0, Var("a") + Var("b") < 1.0, 0.0, 1.0), 0.0, 1.0),
+]
+
+
+@pytest.mark.parametrize("formula", WIDE, ids=range(len(WIDE)))
+@pytest.mark.parametrize("kind", ["boltzmann", "lse"])
+def test_smooth_encoding_equals_numpy_smooth_on_wide_windows(formula, kind):
+    rng = np.random.default_rng(7)
+    n, dt = 41, 0.1
+    values = {name: rng.normal(0.0, 1.0, n) for name in NAMES}
+    symbols = _symbols(n)
+    for t in (0.0, 0.3):
+        enc = encode(
+            formula, symbols, dt, t, min_encoding="smooth", max_encoding="smooth", smooth_max=kind
+        )
+        value = float(_functions(enc, symbols)(_stack(values), [])[0])
+        expected = robustness(formula, values, dt, t, "smooth", k=10.0, smooth_max=kind)
+        assert value == pytest.approx(expected, rel=1e-9, abs=1e-9)
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=_cases(), combo=st.sampled_from(COMBOS), seed=st.integers(0, 2**32 - 1))
+def test_encoded_robustness_is_sound_at_random_feasible_points(case, combo, seed):
+    formula, dt, start, values = case
+    symbols = _symbols(len(values["a"]))
+    enc = encode(formula, symbols, dt, start * dt, min_encoding=combo[0], max_encoding=combo[1])
+    f = _functions(enc, symbols)
+    sig = _stack(values)
+    exact = robustness(formula, values, dt, start * dt)
+    # the warm start is feasible; with exact min / max encodings it is the exact robustness
+    rob, g, w_guess = (np.asarray(v).ravel() for v in f(sig, np.zeros(enc.w.numel())))
+    rob, g, _ = (np.asarray(v).ravel() for v in f(sig, w_guess))
+    _check_feasible(enc, g, w_guess)
+    if combo == ("epigraph", "bilinear"):
+        assert rob[0] == pytest.approx(exact, abs=1e-9)
+    rng = np.random.default_rng(seed)
+    for _ in range(3):
+        w = _feasible_point(enc, f, sig, rng)
+        rob, g, _ = (np.asarray(v).ravel() for v in f(sig, w))
+        _check_feasible(enc, g, w)
+        assert rob[0] <= exact + 1e-9
+
+
+# --------------------------------------------------------------------------- structure and sizes
+
+
+def _obstacle_spec(n_obstacles: int) -> Formula:
+    """The planner's typical safety part: stay out of each obstacle's box for 20 s."""
+    inside = "x > o{0}_xlb and x < o{0}_xub and y > o{0}_ylb and y < o{0}_yub"
+    return parse(
+        " and ".join(f"always[0,20](not ({inside.format(o)}))" for o in range(n_obstacles))
+    )
+
+
+def _obstacle_signals(n: int, n_obstacles: int) -> dict[str, ca.SX]:
+    signals = {"x": ca.SX.sym("x", n), "y": ca.SX.sym("y", n)}
+    for o in range(n_obstacles):
+        for side in ("xlb", "xub", "ylb", "yub"):
+            signals[f"o{o}_{side}"] = ca.SX.sym(f"o{o}_{side}", n)
+    return signals
+
+
+@pytest.mark.parametrize("combo", COMBOS)
+def test_planner_spec_sizes_are_linear_and_sparse(combo):
+    n, n_obs = 201, 5
+    signals = _obstacle_signals(n, n_obs)
+    enc = encode(_obstacle_spec(n_obs), signals, 0.1, min_encoding=combo[0], max_encoding=combo[1])
+    n_or = n * n_obs  # one 4-way disjunction per obstacle and sample
+    expected = {
+        ("epigraph", "smooth"): (n_obs + 1, n_or + n_obs),
+        ("epigraph", "bilinear"): (n_obs + 1 + 4 * n_or, n_or + n_obs + n_or),
+        ("smooth", "smooth"): (0, 0),
+        ("smooth", "bilinear"): (4 * n_or, n_or),
+    }[combo]
+    assert (enc.w.numel(), enc.g.numel()) == expected
+    assert enc.lbw.shape == enc.ubw.shape == (enc.w.numel(),)
+    assert enc.lbg.shape == enc.ubg.shape == (enc.g.numel(),)
+    decision = ca.vertcat(signals["x"], signals["y"], enc.w)
+    if enc.g.numel():
+        jac = ca.jacobian(enc.g, decision).sparsity()
+        assert jac.nnz() <= 12 * enc.g.numel()  # a handful of entries per row: sparse
+    assert f"{enc.w.numel()} auxiliary variables" in enc.describe()
+
+
+def test_only_the_samples_the_root_reads_are_built():
+    x = ca.SX.sym("x", 100)
+    enc = encode(Always(Var("x") > 0, 0.0, 2.0), {"x": x}, 1.0, t=5.0)
+    assert enc.w.numel() == 1 and enc.g.numel() == 3
+    used = set(np.asarray(ca.jacobian(enc.g, x).sparsity().get_triplet()[1]).tolist())
+    assert used == {5, 6, 7}
+    # nested windows read only the union of their ranges
+    enc = encode(Eventually(Always(Var("x") > 0, 0.0, 1.0), 1.0, 2.0), {"x": x}, 1.0)
+    used = set(np.asarray(ca.jacobian(enc.g, x).sparsity().get_triplet()[1]).tolist())
+    assert used == {1, 2, 3}
+
+
+def test_single_children_pass_through_and_constants_fold():
+    x = ca.SX.sym("x", 5)
+    enc = encode(And((Or((Var("x") > 1,)),)), {"x": x}, 1.0, t=2.0)
+    assert enc.w.numel() == 0 and ca.is_equal(enc.robustness, x[2] - 1, 2)
+    light = np.array([1.0, 1.0, 0.0, 0.0, 0.0])
+    enc = encode(
+        Eventually(Var("red") < 0.5, 0.0, 4.0), {"red": light}, 1.0, max_encoding="bilinear"
+    )
+    assert enc.w.numel() == 0 and float(enc.robustness) == pytest.approx(0.5)
+    # constants merge into an epigraph's upper bound instead of constraints
+    enc = encode(Always((Var("red") < 0.5) & (Var("x") < 3), 0.0, 4.0), {"red": light, "x": x}, 1.0)
+    assert enc.ubw.min() == pytest.approx(-0.5)
+
+
+def test_describe_names_the_encodings():
+    x = ca.SX.sym("x", 4)
+    spec = Eventually(Var("x") > 0, 0.0, 3.0) & Always(Var("x") < 2, 0.0, 3.0)
+    text = encode(spec, {"x": x}, 1.0, max_encoding="smooth", smooth_max="lse", k=5).describe()
+    assert text.startswith("min: epigraph, max: smooth (log-sum-exp, k=5)")
+    text = encode(spec, {"x": x}, 1.0, min_encoding="smooth", max_encoding="bilinear").describe()
+    assert text.startswith("min: smooth (log-sum-exp, k=10), max: bilinear")
+
+
+def test_numeric_and_mixed_signals():
+    x = ca.SX.sym("x", 4)
+    spec = Always(Var("x") > Var("lb"), 0.0, 3.0)
+    lb = [0.0, 1.0, 2.0, 1.0]
+    for given_lb in (lb, np.array(lb), ca.DM(lb), ca.SX(ca.DM(lb)).T):
+        enc = encode(spec, {"x": x, "lb": given_lb}, 1.0)
+        f = ca.Function("g", [x, enc.w], [enc.g])
+        g = np.asarray(f([5.0, 5.0, 5.0, 5.0], [0.0])).ravel()
+        np.testing.assert_allclose(-g, [5.0, 4.0, 3.0, 4.0])
+    elements = [x[0], 1.0, x[2], 2.0]  # a list of SX scalars and numbers
+    enc = encode(Eventually(Var("z") > 0, 0.0, 3.0), {"z": elements}, 1.0, max_encoding="bilinear")
+    assert enc.w.numel() == 3  # x0, x2 and the merged constants
+
+
+# --------------------------------------------------------------------------- errors
+
+
+@pytest.mark.parametrize(
+    ("signals", "kwargs", "error", "match"),
+    [
+        ({"y": np.zeros(5)}, {}, SignalError, r"unknown signal\(s\) x; known signals: y"),
+        ({"x": np.zeros(3)}, {}, SignalError, "too short"),
+        ({"x": np.zeros(5)}, {"t": 2.0}, SignalError, "too short"),
+        ({"x": np.zeros(50)}, {"dt": 0.3}, SignalError, "not a multiple of dt"),
+        ({"x": np.zeros(50)}, {"t": 0.5}, SignalError, "evaluation time"),
+        ({"x": [0, 1, np.nan, 0, 0]}, {}, SignalError, "non-finite value at sample 2"),
+        ({"x": np.zeros((5, 2))}, {}, SignalError, "must be 1-D"),
+        ({"x": ["a"] * 5}, {}, SignalError, "not numeric"),
+        ({"x": ca.MX.sym("x", 5)}, {}, SignalError, "MX"),
+        ({"x": ca.SX.sym("x", 5, 2)}, {}, SignalError, "must be a vector"),
+        ({"x": np.zeros(5)}, {"dt": 0.0}, SignalError, "dt must be"),
+        ({"x": np.zeros(5)}, {"min_encoding": "bilinear"}, ProblemError, "min_encoding"),
+        ({"x": np.zeros(5)}, {"max_encoding": "epigraph"}, ProblemError, "max_encoding"),
+        ({"x": np.zeros(5)}, {"smooth_max": "softmax"}, ProblemError, "smooth_max"),
+        ({"x": np.zeros(5)}, {"k": -1.0}, ProblemError, "k must be"),
+    ],
+)
+def test_bad_input_raises_one_clear_error(signals, kwargs, error, match):
+    spec = Always(Var("x") > 0, 0.0, 4.0)
+    kwargs = {"dt": 1.0, **kwargs}
+    with pytest.raises(error, match=match):
+        encode(spec, signals, **kwargs)
+
+
+def test_spec_text_is_parsed_and_bad_arguments_rejected():
+    x = ca.SX.sym("x", 6)
+    text = "eventually[0,2](x > 1 or x < -1) and (x < 2 until[1,3] x > 0)"
+    values = np.array([0.5, -0.2, 1.4, 0.3, 1.1, -0.7])
+    for spec in (text, parse(text)):
+        enc = encode(spec, {"x": x}, 1.0, min_encoding="smooth", k=4.0)
+        value = float(ca.Function("r", [x], [enc.robustness])(values))
+        expected = robustness(text, {"x": values}, 1.0, semantics="smooth", k=4.0)
+        assert value == pytest.approx(expected, rel=1e-9)
+    with pytest.raises(SpecError):
+        encode("always[0,2](x >", {"x": x}, 1.0)
+    with pytest.raises(SpecError, match="expected an STL formula"):
+        encode(Var("x"), {"x": x}, 1.0)
+    with pytest.raises(SignalError, match="mapping"):
+        encode(text, [x], 1.0)
+
+
+def test_length_mismatch_and_division_by_zero():
+    with pytest.raises(SignalError, match="same length"):
+        encode(Var("x") > Var("y"), {"x": np.zeros(3), "y": np.zeros(4)}, 1.0)
+    with pytest.raises(SignalError, match="not finite at sample 0"):
+        encode(Var("x") / Var("y") > 0, {"x": np.ones(3), "y": np.zeros(3)}, 1.0)
+
+
+# --------------------------------------------------------------------------- toy optimisation
+
+
+def _box(xlo: float, xhi: float, ylo: float, yhi: float) -> Formula:
+    return And((Var("x") > xlo, Var("x") < xhi, Var("y") > ylo, Var("y") < yhi))
+
+
+REACH_AVOID = And(
+    (
+        Always(Not(_box(1.5, 2.5, -0.6, 0.6)), 0.0, 5.0),
+        Eventually(_box(3.5, 4.5, 1.5, 2.5) | _box(3.5, 4.5, -2.5, -1.5), 3.0, 5.0),
+    )
+)
+
+
+def _gap_bound(node: Formula, dt: float, min_encoding: str, max_encoding: str, k: float) -> float:
+    """Upper bound on (exact - encoded) at an optimum: sum of per-level smoothing gaps.
+
+    Soft-min: ln(m)/k below the min; Boltzmann: at most (m - 1)/(e k) below the max.
+    """
+    node = node.nnf()
+    kids = node.children()
+    if not kids:
+        return 0.0
+    m = len(kids) if isinstance(node, And | Or) else round((node.b - node.a) / dt) + 1
+    below = max(_gap_bound(c, dt, min_encoding, max_encoding, k) for c in kids)
+    if isinstance(node, And | Always):
+        return below + (math.log(m) / k if min_encoding == "smooth" else 0.0)
+    return below + ((m - 1) / (math.e * k) if max_encoding == "smooth" else 0.0)
+
+
+def _solve_signal_nlp(spec, n, dt, rate, x_bounds, y_bounds, guess, combo, k=10.0):
+    """Maximise the encoded robustness over free x, y samples with a rate limit, start at 0."""
+    x, y = ca.SX.sym("x", n), ca.SX.sym("y", n)
+    enc = encode(spec, {"x": x, "y": y}, dt, min_encoding=combo[0], max_encoding=combo[1], k=k)
+    rates = ca.vertcat(ca.diff(x), ca.diff(y))
+    z = ca.vertcat(x, y, enc.w)
+    g = ca.vertcat(rates, enc.g)
+    objective = -enc.robustness + 1e-6 * ca.sumsqr(rates)
+    solver = ca.nlpsol("toy", "ipopt", {"x": z, "f": objective, "g": g}, QUIET)
+    lbz = np.r_[0.0, np.full(n - 1, x_bounds[0]), 0.0, np.full(n - 1, y_bounds[0]), enc.lbw]
+    ubz = np.r_[0.0, np.full(n - 1, x_bounds[1]), 0.0, np.full(n - 1, y_bounds[1]), enc.ubw]
+    lbg = np.r_[np.full(2 * (n - 1), -rate), enc.lbg]
+    ubg = np.r_[np.full(2 * (n - 1), rate), enc.ubg]
+    warm = ca.Function("warm", [x, y], [enc.w_guess])
+    w0 = np.asarray(warm(guess[0], guess[1])).ravel()
+    sol = solver(x0=np.r_[guess[0], guess[1], w0], lbx=lbz, ubx=ubz, lbg=lbg, ubg=ubg)
+    assert solver.stats()["success"], solver.stats()["return_status"]
+    z_opt = np.asarray(sol["x"]).ravel()
+    encoded = -float(sol["f"]) + 1e-6 * float(np.sum(np.diff(z_opt[: 2 * n].reshape(2, n)) ** 2))
+    signals = {"x": z_opt[:n], "y": z_opt[n : 2 * n]}
+    return encoded, robustness(spec, signals, dt)
+
+
+@pytest.mark.parametrize("combo", COMBOS)
+def test_ipopt_reach_avoid_optimum_is_sound_and_tight(combo):
+    n, dt, k = 21, 0.25, 10.0
+    guess = (np.linspace(0.0, 4.0, n), np.linspace(0.0, 2.0, n))  # skims the obstacle's corner
+    encoded, exact = _solve_signal_nlp(
+        REACH_AVOID, n, dt, 0.5, (-5.0, 5.0), (-5.0, 5.0), guess, combo, k
+    )
+    assert exact > 0.2  # the spec is met with margin: goal reached around the obstacle
+    assert encoded <= exact + 1e-6
+    assert exact - encoded <= _gap_bound(REACH_AVOID, dt, *combo, k) + 1e-3
+
+
+def test_bilinear_finds_the_hand_computed_optimum():
+    """1-D: x(0) = 0, |dx| <= 0.1 per step; reach x > 0.5 or x < -0.3 in [0.5, 1] s while
+    always -0.7 < x < 0.35. Going down, min(-0.3 - x, x + 0.7) peaks at x = -0.5: 0.2
+    (reachable from step 5, the window's first sample); going up is capped at 0.35 - 0.5."""
+    spec = Eventually((Var("x") > 0.5) | (Var("x") < -0.3), 0.5, 1.0) & Always(
+        (Var("x") < 0.35) & (Var("x") > -0.7), 0.0, 1.0
+    )
+    n = 11
+    encoded, exact = _solve_signal_nlp(
+        spec,
+        n,
+        0.1,
+        0.1,
+        (-2.0, 2.0),
+        (0.0, 0.0),
+        (np.zeros(n), np.zeros(n)),
+        ("epigraph", "bilinear"),
+    )
+    assert encoded == pytest.approx(0.2, abs=1e-6)
+    assert exact == pytest.approx(0.2, abs=1e-6)

@@ -1,0 +1,211 @@
+"""The STL text parser: syntax, precedence, definitions, round trips and error messages."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mpc_stl.errors import SpecError
+from mpc_stl.stl import (
+    Abs,
+    Always,
+    And,
+    BinOp,
+    Const,
+    Eventually,
+    Implies,
+    Neg,
+    Not,
+    Or,
+    Predicate,
+    Until,
+    Var,
+    parse,
+)
+
+x, y, z = Var("x"), Var("y"), Var("z")
+px, py, pz = x > 0.0, y > 0.0, z > 0.0
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("x > 0", px),
+        ("x >= 1e-3", x >= 0.001),
+        ("x < .5", x < 0.5),
+        ("x <= 5.", x <= 5.0),
+        ("x + 2 * y > -3", Predicate(BinOp("+", x, BinOp("*", Const(2.0), y)), ">", Const(-3.0))),
+        ("x - y - z > 0", Predicate(BinOp("-", BinOp("-", x, y), z), ">", Const(0.0))),
+        ("x / (y + 1) > 0", Predicate(BinOp("/", x, BinOp("+", y, Const(1.0))), ">", Const(0.0))),
+        ("-x > abs(y - 1)", Predicate(Neg(x), ">", Abs(BinOp("-", y, Const(1.0))))),
+        ("x > 0 or y > 0 and z > 0", Or((px, And((py, pz))))),
+        ("not x > 0 and y > 0", And((Not(px), py))),
+        ("x > 0 -> y > 0 -> z > 0", Implies(px, Implies(py, pz))),
+        ("x > 0 or y > 0 implies z > 0", Implies(Or((px, py)), pz)),
+        ("x > 0 and y > 0 and z > 0", And((px, py, pz))),
+        ("(x > 0 and y > 0) and z > 0", And((And((px, py)), pz))),
+        ("x > 0 until[1,2] y > 0 and z > 0", And((Until(px, py, 1.0, 2.0), pz))),
+        ("always[0,5] x > 0 and y > 0", And((Always(px, 0.0, 5.0), py))),
+        ("always[0:5](x > 0)", Always(px, 0.0, 5.0)),
+        ("eventually[0.5,1.5](x > 0)", Eventually(px, 0.5, 1.5)),
+        ("always(x > 0)", Always(px)),
+        ("eventually x > 0", Eventually(px)),
+        ("x > 0 until y > 0", Until(px, py)),
+        ("always[0,2](eventually[1,3](x > 0))", Always(Eventually(px, 1.0, 3.0), 0.0, 2.0)),
+        ("x > 0 # a comment\n  and y > 0", And((px, py))),
+    ],
+)
+def test_parses(text: str, expected) -> None:
+    assert parse(text) == expected
+
+
+def test_aliases_equal_keywords() -> None:
+    words = (
+        "always[0,1](x > 0) and eventually(y > 0) or not (z > 0) implies (x > 0) until[0,2] (y > 0)"
+    )
+    symbols = "G[0,1](x > 0) & F(y > 0) | !(z > 0) -> (x > 0) U[0,2] (y > 0)"
+    doubled = "G[0,1](x > 0) && F(y > 0) || !(z > 0) -> (x > 0) U[0:2] (y > 0)"
+    assert parse(words) == parse(symbols) == parse(doubled)
+
+
+def test_keywords_are_whole_words() -> None:
+    assert parse("Gx > 0 and andy < 1 and x>0and y<1").signals == frozenset(
+        {"Gx", "andy", "x", "y"}
+    )
+
+
+# --------------------------------------------------------------------------- definitions
+
+
+def test_definitions_argument_text_and_formula() -> None:
+    spec = parse(
+        "always[0,2](safe and near)", {"safe": "x > 0 and y > 0", "near": Eventually(pz, 0, 1)}
+    )
+    assert spec == Always(And((And((px, py)), Eventually(pz, 0.0, 1.0))), 0.0, 2.0)
+
+
+def test_definitions_in_text_any_order_and_expressions() -> None:
+    text = """
+        ok := close and x > 0   # uses a later definition
+        close := dist < 1
+        dist := abs(x - y)
+        always[0,3](ok)
+    """
+    dist = Abs(BinOp("-", x, y))
+    assert parse(text) == Always(And((dist < 1.0, px)), 0.0, 3.0)
+
+
+@pytest.mark.parametrize(
+    ("text", "definitions", "match"),
+    [
+        ("a := b and x > 0\nb := a or y > 0\na", None, "cyclic definitions: a -> b -> a"),
+        ("a := a and x > 0\na", None, "cyclic definitions: a -> a"),
+        ("a", {"a": "b", "b": "a"}, "cyclic definitions: a -> b -> a"),
+        ("a := x > 0\na := y > 0\na", None, "'a' is already defined earlier"),
+        ("a := x > 0\na", {"a": "y > 0"}, "already defined in the definitions argument"),
+        ("a", {"a": "x > "}, "definition 'a': unexpected end of text"),
+        ("a", {"and": "x > 0"}, "invalid definition name 'and'"),
+        ("a", {"a": 3}, "must be text or a formula"),
+        ("a := x > 0", None, "ends with a definition"),
+        ("d := x + 1\nd", None, "found the arithmetic expression 'x \\+ 1.0'"),
+    ],
+)
+def test_definition_errors(text, definitions, match) -> None:
+    with pytest.raises(SpecError, match=match):
+        parse(text, definitions)
+
+
+# --------------------------------------------------------------------------- round trips
+
+names = st.sampled_from(["x", "y", "car1_xlb"])
+leaf = st.one_of(names.map(Var), st.floats(-1e3, 1e3, allow_nan=False).map(Const))
+exprs = st.recursive(
+    leaf,
+    lambda e: st.one_of(
+        st.builds(BinOp, st.sampled_from(["+", "-", "*", "/"]), e, e),
+        st.builds(Neg, e.filter(lambda v: not isinstance(v, Const))),
+        st.builds(Abs, e),
+    ),
+    max_leaves=4,
+)
+bounds = st.one_of(
+    st.just((0.0, None)),
+    st.tuples(st.sampled_from([0.0, 0.1, 1.0, 2.5]), st.sampled_from([0.0, 0.3, 4.0])).map(
+        lambda p: (p[0], p[0] + p[1])
+    ),
+)
+formulas = st.recursive(
+    st.builds(Predicate, exprs, st.sampled_from(["<", "<=", ">", ">="]), exprs),
+    lambda f: st.one_of(
+        st.builds(Not, f),
+        # a one-operand And prints as its operand, so round trips start at two
+        st.lists(f, min_size=2, max_size=3).map(lambda c: And(tuple(c))),
+        st.lists(f, min_size=2, max_size=3).map(lambda c: Or(tuple(c))),
+        st.builds(Implies, f, f),
+        st.builds(lambda c, b: Always(c, *b), f, bounds),
+        st.builds(lambda c, b: Eventually(c, *b), f, bounds),
+        st.builds(lambda a, c, b: Until(a, c, *b), f, f, bounds),
+    ),
+    max_leaves=6,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(formulas)
+def test_str_parses_back_to_an_equal_formula(formula) -> None:
+    assert parse(str(formula)) == formula
+
+
+def test_release_prints_as_negated_until() -> None:
+    release = Not(Until(px, py, 1.0, 2.0)).nnf()
+    assert parse(str(release)).nnf() == release
+
+
+# --------------------------------------------------------------------------- errors
+
+
+@pytest.mark.parametrize(
+    ("text", "line", "column", "match"),
+    [
+        ("", 1, 1, "empty specification"),
+        ("  \n ", 1, 1, "empty specification"),
+        ("always[0,5](x > 0", 1, 18, "unexpected end of text; expected '\\)'"),
+        ("(x > 0))", 1, 8, "unexpected '\\)'"),
+        ("always[0,5(x > 0)", 1, 11, "unexpected '\\('"),
+        ("always[5,0](x > 0)", 1, 7, "empty interval \\[5,0\\]"),
+        ("always[-1,2](x > 0)", 1, 8, "bounds must be >= 0"),
+        ("always[1](x > 0)", 1, 7, "needs two bounds"),
+        ("x > ", 1, 5, "unexpected end of text; expected an operand"),
+        ("x > 0 and", 1, 10, "expected an operand"),
+        ("and x > 0", 1, 1, "unexpected 'and'"),
+        ("x > 0 y > 0", 1, 7, "unexpected 'y'"),
+        ("x > 0 xor y > 0", 1, 7, "unexpected 'xor'"),
+        ("x ** 2 > 0", 1, 4, "unexpected '\\*'"),
+        ("x @ 2 > 0", 1, 3, "unexpected character '@'"),
+        ("1 < x < 2", 1, 7, "comparison chains are not supported"),
+        ("x > 0 U y > 0 U z > 0", 1, 15, "chained 'until'"),
+        ("x > 1.2.3", 1, 8, "unexpected '.3'"),
+        ("x > 1e999", 1, 5, "out of range"),
+        ("(x > 0) + 1 > 0", 1, 2, "expected an arithmetic expression, found the formula"),
+        ("abs(x > 0) > 1", 1, 5, "expected an arithmetic expression"),
+        ("x + 1", 1, 1, "expected a formula"),
+        ("always[0,1](x)", 1, 13, "expected a formula"),
+        ("x > 0 and\n  y +", 2, 6, "unexpected end of text"),
+        ("x > 0 and\n  (y > 0))", 2, 10, "unexpected '\\)'"),
+        ("G := x > 0\nG", 1, 3, "':=' defines a name"),
+    ],
+)
+def test_malformed_text(text: str, line: int, column: int, match: str) -> None:
+    with pytest.raises(SpecError, match=match) as info:
+        parse(text)
+    err = info.value
+    assert isinstance(err, ValueError)
+    assert (err.line, err.column) == (line, column)
+    assert f"line {line}, column {column}" in str(err)
+    assert str(err).splitlines()[-1] == "  " + " " * (column - 1) + "^"
+
+
+def test_not_text() -> None:
+    with pytest.raises(SpecError, match="must be text"):
+        parse(42)  # type: ignore[arg-type]

@@ -1,0 +1,371 @@
+"""Numpy semantics: vectorised traces against a literal per-sample reference, the smooth and
+Varnai properties, hand-computed values, and bad-input errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mpc_stl.errors import SignalError, SpecError
+from mpc_stl.stl import (
+    Always,
+    And,
+    Const,
+    Eventually,
+    Formula,
+    Implies,
+    Not,
+    Or,
+    Predicate,
+    Release,
+    Until,
+    Var,
+    parse,
+    robustness,
+    trace,
+)
+from mpc_stl.stl.windows import until_extreme
+
+# --------------------------------------------------------------------------- literal reference
+
+LITERAL = {
+    "space": (min, max),
+    "smooth": (
+        lambda r, k: -math.log(sum(math.exp(-k * x) for x in r)) / k,
+        lambda r, k: sum(x * math.exp(k * x) for x in r) / sum(math.exp(k * x) for x in r),
+    ),
+    "lse": (
+        None,
+        lambda r, k: math.log(sum(math.exp(k * x) for x in r)) / k - math.log(len(r)) / k,
+    ),
+}
+
+
+def literal_varnai_and(r: list[float], nu: float) -> float:
+    """The paper's Eq. 3-4, written exactly as printed."""
+    r_min = min(r)
+    if r_min == 0:
+        return 0.0
+    rho = [(x - r_min) / r_min for x in r]
+    if r_min < 0:
+        num = sum(r_min * math.exp(p) * math.exp(nu * p) for p in rho)
+        return num / sum(math.exp(nu * p) for p in rho)
+    return sum(x * math.exp(-nu * p) for x, p in zip(r, rho, strict=True)) / sum(
+        math.exp(-nu * p) for p in rho
+    )
+
+
+def literal_ops(semantics: str, params: dict):
+    if semantics == "space":
+        return min, max
+    if semantics == "varnai":
+        nu = params["nu"]
+        return (lambda r: literal_varnai_and(r, nu)), (
+            lambda r: -literal_varnai_and([-x for x in r], nu)
+        )
+    k = params["k"]
+    soft_max = LITERAL["lse" if params.get("smooth_max") == "lse" else "smooth"][1]
+    return (lambda r: LITERAL["smooth"][0](r, k)), (lambda r: soft_max(r, k))
+
+
+def steps(node: Formula) -> int:
+    return round(node.horizon)  # dt = 1 in the reference
+
+
+def reference(node: Formula, signals: dict, n: int, t: int, conj, disj) -> float:
+    """Robustness at sample ``t`` straight from the definitions (dt = 1, one sample at a time)."""
+    if isinstance(node, Predicate):
+        return float(np.broadcast_to(node.margin(signals, np.abs), (n,))[t])
+    if isinstance(node, And | Or):
+        values = [reference(c, signals, n, t, conj, disj) for c in node.operands]
+        return (conj if isinstance(node, And) else disj)(values)
+    lo = int(node.a)
+    if isinstance(node, Always | Eventually):
+        hi = int(node.b) if node.b is not None else n - 1 - steps(node.child) - t
+        values = [reference(node.child, signals, n, t + j, conj, disj) for j in range(lo, hi + 1)]
+        return (disj if isinstance(node, Eventually) else conj)(values)
+    last = (
+        int(node.b) if node.b is not None else n - 1 - max(steps(node.left), steps(node.right)) - t
+    )
+    inner, outer = (disj, conj) if isinstance(node, Release) else (conj, disj)
+    terms = []
+    for j in range(lo, last + 1):
+        values = [reference(node.right, signals, n, t + j, conj, disj)]
+        values += [reference(node.left, signals, n, t + i, conj, disj) for i in range(j)]
+        terms.append(inner(values))
+    return outer(terms)
+
+
+# --------------------------------------------------------------------------- strategies
+
+NAMES = ("x", "y")
+names = st.sampled_from(NAMES)
+exprs = st.one_of(
+    names.map(Var),
+    st.builds(lambda a, b: Var(a) - Var(b), names, names),
+    names.map(lambda a: abs(Var(a))),
+    names.map(lambda a: -Var(a)),
+    st.builds(lambda a, c: Var(a) * c, names, st.sampled_from([0.5, -2.0])),
+)
+predicates = st.builds(
+    Predicate,
+    exprs,
+    st.sampled_from(["<", "<=", ">", ">="]),
+    st.sampled_from([0.0, 0.5, -1.0]).map(Const),
+)
+intervals = st.one_of(
+    st.just((0.0, None)),
+    st.tuples(st.integers(0, 2), st.integers(0, 3)).map(
+        lambda p: (float(p[0]), float(p[0] + p[1]))
+    ),
+)
+
+
+def _extend(kids):
+    return st.one_of(
+        st.builds(Not, kids),
+        st.lists(kids, min_size=1, max_size=3).map(lambda ops: And(tuple(ops))),
+        st.lists(kids, min_size=1, max_size=3).map(lambda ops: Or(tuple(ops))),
+        st.builds(Implies, kids, kids),
+        st.builds(lambda c, i: Always(c, *i), kids, intervals),
+        st.builds(lambda c, i: Eventually(c, *i), kids, intervals),
+        st.builds(lambda a, b, i: Until(a, b, *i), kids, kids, intervals),
+    )
+
+
+formulas = st.recursive(predicates, _extend, max_leaves=5)
+SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def draw_signals(data, formula: Formula, dt: float = 1.0, bound: float = 3.0) -> dict:
+    n = round(formula.horizon / dt) + 1 + data.draw(st.integers(0, 4))
+    value = st.floats(-bound, bound, allow_nan=False, allow_subnormal=False)
+    return {name: np.array(data.draw(st.lists(value, min_size=n, max_size=n))) for name in NAMES}
+
+
+# --------------------------------------------------------------------------- traces
+
+
+@pytest.mark.parametrize(
+    ("semantics", "params"),
+    [
+        ("space", {}),
+        ("smooth", {"k": 3.0}),
+        ("smooth", {"k": 3.0, "smooth_max": "lse"}),
+        ("varnai", {"nu": 2.0}),
+    ],
+)
+@SETTINGS
+@given(formula=formulas, data=st.data())
+def test_trace_matches_literal_reference(semantics, params, formula, data) -> None:
+    signals = draw_signals(data, formula)
+    n = len(signals["x"])
+    values = trace(formula, signals, 1.0, semantics, **params)
+    assert len(values) == n - steps(formula)
+    conj, disj = literal_ops(semantics, params)
+    nnf = formula.nnf()
+    expected = [reference(nnf, signals, n, t, conj, disj) for t in range(len(values))]
+    np.testing.assert_allclose(values, expected, rtol=1e-9, atol=1e-9)
+
+
+@SETTINGS
+@given(formula=formulas, data=st.data())
+def test_robustness_at_t_is_the_trace_and_time_invariant(formula, data) -> None:
+    dt = 0.5
+    signals = draw_signals(data, formula, dt)
+    values = trace(formula, signals, dt, "smooth", k=4.0)
+    assert len(values) == len(signals["x"]) - round(formula.horizon / dt)
+    for i in range(len(values)):
+        at_t = robustness(formula, signals, dt, t=i * dt, semantics="smooth", k=4.0)
+        shifted = {name: v[i:] for name, v in signals.items()}
+        assert at_t == pytest.approx(values[i], abs=1e-12)
+        assert robustness(formula, shifted, dt, semantics="smooth", k=4.0) == pytest.approx(
+            at_t, abs=1e-12
+        )
+
+
+@pytest.mark.parametrize("smooth_max", ["boltzmann", "lse"])
+@SETTINGS
+@given(formula=formulas, data=st.data(), k=st.sampled_from([0.5, 5.0, 50.0]))
+def test_smooth_never_exceeds_space(smooth_max, formula, data, k) -> None:
+    signals = draw_signals(data, formula, bound=20.0)
+    space = trace(formula, signals, 1.0)
+    smooth = trace(formula, signals, 1.0, "smooth", k=k, smooth_max=smooth_max)
+    assert np.all(smooth <= space + 1e-9)
+
+
+@SETTINGS
+@given(formula=formulas, data=st.data())
+def test_smooth_and_varnai_tend_to_space(formula, data) -> None:
+    signals = draw_signals(data, formula)
+    space = trace(formula, signals, 1.0)
+    gaps = [np.max(space - trace(formula, signals, 1.0, "smooth", k=k)) for k in (1e2, 1e4, 1e6)]
+    assert gaps[2] <= 1e-3
+    assert gaps[2] <= gaps[0] + 1e-12
+    varnai = trace(formula, signals, 1.0, "varnai", nu=1e6)
+    np.testing.assert_allclose(varnai, space, atol=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("lo", "hi"), [(0, 0), (0, 1), (0, 37), (5, 5), (3, 64), (7, None), (0, None)]
+)
+def test_exact_until_kernel_on_long_windows(lo: int, hi: int | None) -> None:
+    rng = np.random.default_rng(lo + (hi or 99))
+    p, q = rng.normal(size=(2, 150))
+    got = until_extreme(p, q, lo, hi)
+    n_out = 150 - (lo if hi is None else hi)
+    expected = [
+        max(min([q[t + j], *p[t : t + j]]) for j in range(lo, (149 - t if hi is None else hi) + 1))
+        for t in range(n_out)
+    ]
+    np.testing.assert_allclose(got, expected, rtol=0, atol=0)
+
+
+def test_long_signal_trace() -> None:
+    rng = np.random.default_rng(3)
+    x = np.cumsum(rng.normal(size=100_000)) * 0.01
+    window = np.lib.stride_tricks.sliding_window_view
+    expected = window(window(x, 11).max(axis=1), 51).min(axis=1)
+    values = trace("always[0,5](eventually[0,1](x > 0))", {"x": x}, 0.1)
+    np.testing.assert_array_equal(values, expected)
+    spec = "always[0,5](eventually[0,1](x > 0)) and (x > -10) until (x > 1)"
+    assert trace(spec, {"x": x}, 0.1)[0] == robustness(spec, {"x": x}, 0.1)
+
+
+# --------------------------------------------------------------------------- hand-computed values
+
+
+def _constant(**values: float) -> dict[str, np.ndarray]:
+    return {name: np.array([v]) for name, v in values.items()}
+
+
+def test_varnai_hand_computed() -> None:
+    spec = parse("x > 0 and y > 0 and z > 0")
+    positive = (1 + 2 * math.exp(-5) + 3 * math.exp(-10)) / (1 + math.exp(-5) + math.exp(-10))
+    assert robustness(spec, _constant(x=1, y=2, z=3), 1, semantics="varnai") == pytest.approx(
+        positive, rel=1e-12
+    )
+    # r = (-1, 1, 1): r_min = -1, rho = (0, -2, -2)
+    negative = -(1 + 2 * math.exp(-2) * math.exp(-10)) / (1 + 2 * math.exp(-10))
+    assert robustness(spec, _constant(x=-1, y=1, z=1), 1, semantics="varnai") == pytest.approx(
+        negative, rel=1e-12
+    )
+    assert robustness(spec, _constant(x=0, y=2, z=3), 1, semantics="varnai") == 0.0
+    dual = parse("x > 0 or y > 0 or z > 0")
+    assert robustness(
+        dual, _constant(x=-1, y=-2, z=-3), 1, semantics="varnai", nu=5
+    ) == pytest.approx(-positive)
+
+
+def test_smooth_hand_computed() -> None:
+    signals = {"x": np.array([1.0, 2.0, 4.0])}
+    k = 2.0
+    soft_min = -math.log(math.exp(-2) + math.exp(-4) + math.exp(-8)) / k
+    boltzmann = (math.exp(2) + 2 * math.exp(4) + 4 * math.exp(8)) / (
+        math.exp(2) + math.exp(4) + math.exp(8)
+    )
+    lse = math.log(math.exp(2) + math.exp(4) + math.exp(8)) / k - math.log(3) / k
+    assert robustness("always[0,2](x > 0)", signals, 1, semantics="smooth", k=k) == pytest.approx(
+        soft_min
+    )
+    assert robustness(
+        "eventually[0,2](x > 0)", signals, 1, semantics="smooth", k=k
+    ) == pytest.approx(boltzmann)
+    assert robustness(
+        "eventually[0,2](x > 0)", signals, 1, semantics="smooth", k=k, smooth_max="lse"
+    ) == pytest.approx(lse)
+
+
+def test_smooth_is_stable_for_large_values_and_k() -> None:
+    signals = {"x": np.array([1e4, 2e4, 3e4])}
+    assert robustness("always[0,2](x > 0)", signals, 1, semantics="smooth", k=100) == pytest.approx(
+        1e4
+    )
+    assert robustness(
+        "eventually[0,2](x > 0)", signals, 1, semantics="smooth", k=100
+    ) == pytest.approx(3e4)
+
+
+def test_until_follows_rtamt_convention() -> None:
+    # (p U[1,2] q)(0) = max(min(q(1), p(0)), min(q(2), p(0), p(1)))
+    p, q = np.array([5.0, -1.0, 0.0]), np.array([0.0, 2.0, 7.0])
+    assert robustness("(p > 0) until[1,2] (q > 0)", {"p": p, "q": q}, 1.0) == 2.0
+    assert robustness("(p > 0) until[0,2] (q > 0)", {"p": p, "q": q}, 1.0) == 2.0
+    assert robustness("(p > 0) until (q > 0)", {"p": p, "q": q}, 1.0) == 2.0
+
+
+def test_formula_methods_and_bounds_in_seconds() -> None:
+    x = np.arange(11.0)
+    spec = parse("always[0.2,0.5](x > 3)")
+    assert spec.robustness({"x": x}, 0.1) == -1.0
+    assert spec.robustness({"x": x}, 0.1, t=0.3) == 2.0
+    assert list(spec.trace({"x": x}, 0.1)) == [-1.0, 0.0, 1.0, 2.0, 3.0, 4.0]
+
+
+# --------------------------------------------------------------------------- errors
+
+X = {"x": np.arange(10.0)}
+
+
+@pytest.mark.parametrize(
+    ("call", "error", "match"),
+    [
+        (lambda: robustness("y > 0", X, 1), SignalError, "unknown signal.*y.*known signals: x"),
+        (
+            lambda: robustness("x > 0", {"x": [0, 1, np.nan]}, 1),
+            SignalError,
+            "'x'.*non-finite.*index 2",
+        ),
+        (lambda: robustness("x > 0", {"x": [0, np.inf]}, 1), SignalError, "'x'.*index 1"),
+        (lambda: robustness("x > 0", {"x": np.zeros((3, 2))}, 1), SignalError, "1-D"),
+        (lambda: robustness("x > 0", {"x": []}, 1), SignalError, "empty"),
+        (lambda: robustness("x > 0", {"x": ["a", "b"]}, 1), SignalError, "not a numeric"),
+        (
+            lambda: robustness("x > y", {"x": [1, 2], "y": [1, 2, 3]}, 1),
+            SignalError,
+            "same length.*x: 2.*y: 3",
+        ),
+        (
+            lambda: robustness("always[0,20](x > 0)", X, 1),
+            SignalError,
+            r"needs 20 s.*cover 9 s \(10 samples\)",
+        ),
+        (lambda: robustness("always[0,5](x > 0)", X, 1, t=6), SignalError, "too short.*t = 6"),
+        (lambda: trace("always[0,10](x > 0)", X, 1), SignalError, "too short"),
+        (
+            lambda: robustness("always[0,0.25](x > 0)", X, 0.1),
+            SignalError,
+            "upper bound.*0.25 s.*multiple of dt",
+        ),
+        (lambda: robustness("x > 0", X, 0.1, t=0.05), SignalError, "t = 0.05 s is not a multiple"),
+        (lambda: robustness("x > 0", X, 1, t=-1), SignalError, "t must be"),
+        (lambda: robustness("x > 0", X, 0), SignalError, "dt must be"),
+        (
+            lambda: robustness("x > 0", X, 1, semantics="fuzzy"),
+            SpecError,
+            "unknown semantics 'fuzzy'",
+        ),
+        (lambda: robustness("x > 0", X, 1, semantics="smooth", nu=3), SpecError, "no parameter nu"),
+        (
+            lambda: robustness("x > 0", X, 1, semantics="smooth", k=0),
+            SpecError,
+            "k must be a positive",
+        ),
+        (
+            lambda: robustness("x > 0", X, 1, semantics="smooth", smooth_max="max"),
+            SpecError,
+            "smooth_max",
+        ),
+        (lambda: trace("1 / (x - 3) > 0", X, 1), SignalError, "not finite at index 3"),
+        (lambda: robustness("x > 0", [1, 2], 1), SignalError, "mapping"),
+        (lambda: robustness("1 > 0", {}, 1), SignalError, "no signals"),
+    ],
+)
+def test_bad_input_errors(call, error, match) -> None:
+    with pytest.raises(error, match=match) as info:
+        call()
+    assert isinstance(info.value, ValueError)
