@@ -1,0 +1,49 @@
+"""The explicit-duration (Yu / Levinson) forward recursion used for reproduction.
+
+Input is the residual-duration table of step 0, ``initial[i, d-1] = P(z_0 = i, the visit lasts
+d more steps including step 0)``. A visit of state ``i`` entered at step ``s`` with duration
+``d ~ pmf[i]`` ends at ``s + d - 1``; the mass ending at ``t`` re-enters the chain at ``t + 1``
+through the transition matrix. The loop carries only the renewal equation, pushing each
+entering mass forward over its duration distribution (one K x K product and one
+``(max_duration, K)`` update a step); the occupancy ``P(z_t = i)`` is then a vectorised
+convolution of the entering masses with the survival functions ``P(D > j)``. Terminal states
+(all-zero transition rows) keep their mass, so each row sums to 1 without renormalisation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+
+def forward_variable(
+    initial: np.ndarray, transmat: np.ndarray, pmf: np.ndarray, n_steps: int
+) -> np.ndarray:
+    """``(n_steps, K)`` state probabilities from ``initial`` ``(K, Dmax)`` and ``pmf`` ``(K, Dmax)``."""
+    k, d_max = pmf.shape
+    terminal = transmat.sum(axis=1) == 0.0
+    trans_t = np.ascontiguousarray(transmat.T)
+    pmf_t = np.ascontiguousarray(pmf.T)
+    m = min(n_steps, d_max)
+    ending = np.zeros((n_steps + d_max, k))  # ending[t]: mass whose visit ends at step t
+    ending[:m] = initial[:, :m].T
+    entering = np.zeros((n_steps, k))  # entering[t]: mass starting a visit at step t >= 1
+    push = np.empty((d_max, k))
+    for t in range(n_steps - 1):
+        e = trans_t @ ending[t]
+        entering[t + 1] = e
+        np.multiply(pmf_t, e, out=push)
+        ending[t + 1 : t + 1 + d_max] += push
+    # P(D > j) for j = 0..Dmax-1; terminal visits never end and are added as cumulative sums.
+    survival = np.concatenate([np.ones((k, 1)), 1.0 - np.cumsum(pmf, axis=1)[:, :-1]], axis=1)
+    survival = np.maximum(survival, 0.0)
+    survival[terminal] = 0.0
+    padded = np.concatenate([np.zeros((d_max - 1, k)), entering])
+    occupancy = np.einsum(
+        "tkj,kj->tk", sliding_window_view(padded, d_max, axis=0), survival[:, ::-1]
+    )
+    occupancy[:, terminal] += np.cumsum(entering[:, terminal], axis=0)
+    remaining = np.cumsum(initial[:, ::-1], axis=1)[:, ::-1]  # [:, j] = P(visit covers step j)
+    occupancy[:m] += remaining[:, :m].T * ~terminal
+    occupancy[:, terminal] += initial[terminal].sum(axis=1)
+    return occupancy

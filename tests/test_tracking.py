@@ -1,0 +1,150 @@
+import casadi as ca
+import numpy as np
+import pytest
+
+from hsmm import HSMM, pose_to_features
+from hsmm.plot import plot_model
+from mpc_stl import DoubleIntegrator, ProblemError, Unicycle
+from mpc_stl.tracking import track, unicycle_features
+
+
+def _batch_lqr_cost(dyn, x0, means, prec, r, select):
+    """The same quadratic tracking problem solved as one least-squares system."""
+    n, nx, nu = len(means) - 1, dyn.nx, dyn.nu
+    c = np.eye(nx)[select]
+    sx = np.zeros(((n + 1) * nx, nx))
+    su = np.zeros(((n + 1) * nx, n * nu))
+    pw = np.eye(nx)
+    for k in range(n + 1):
+        sx[k * nx : (k + 1) * nx] = pw
+        for j in range(k):
+            su[k * nx : (k + 1) * nx, j * nu : (j + 1) * nu] = (
+                np.linalg.matrix_power(dyn.A, k - 1 - j) @ dyn.B
+            )
+        pw = dyn.A @ pw
+    big_c = np.kron(np.eye(n + 1), c)
+    big_p = np.zeros(((n + 1) * len(select),) * 2)
+    for k in range(n + 1):
+        big_p[k * len(select) : (k + 1) * len(select), k * len(select) : (k + 1) * len(select)] = (
+            prec[k]
+        )
+    g = big_c @ su
+    h = g.T @ big_p @ g + np.kron(np.eye(n), r)
+    resid0 = big_c @ sx @ x0 - means.ravel()
+    u = np.linalg.solve(h, -g.T @ big_p @ resid0)
+    e = resid0 + g @ u
+    return float(e @ big_p @ e + u @ np.kron(np.eye(n), r) @ u)
+
+
+def test_linear_model_is_exact_lqr():
+    dyn = DoubleIntegrator(2, dt=0.1)
+    n = 30
+    s = np.linspace(0, 3, n + 1)
+    means = np.column_stack([s, np.sin(s)])
+    rng = np.random.default_rng(0)
+    prec = np.einsum("tij,tkj->tik", m := rng.normal(size=(n + 1, 2, 2)), m) + 0.1 * np.eye(2)
+    x0 = np.array([0.2, -0.1, 0.0, 0.5])
+    res = track(dyn, x0, means, prec, features=("x", "y"), R=[0.01, 0.02])
+    assert res.converged and res.iterations <= 2
+    assert res.cost == pytest.approx(
+        _batch_lqr_cost(dyn, x0, means, prec, np.diag([0.01, 0.02]), [0, 1]), rel=1e-9
+    )
+    np.testing.assert_allclose(res.x, dyn.simulate(x0, res.u), atol=1e-12)
+
+
+def _ipopt_cost(dyn, x0, means, prec, r, lb, ub):
+    n = len(means) - 1
+    xs = ca.SX.sym("x", 3, n + 1)
+    us = ca.SX.sym("u", 2, n)
+    cost, g = 0, [xs[:, 0] - x0]
+    for k in range(n + 1):
+        e = unicycle_features(xs[:, k]) - means[k]
+        cost += ca.mtimes([e.T, prec[k], e])
+        if k < n:
+            cost += ca.mtimes([us[:, k].T, r, us[:, k]])
+            g.append(xs[:, k + 1] - dyn.step(xs[:, k], us[:, k]))
+    solver = ca.nlpsol(
+        "s",
+        "ipopt",
+        {"x": ca.veccat(xs, us), "f": cost, "g": ca.vertcat(*g)},
+        {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-10},
+    )
+    lbx = np.concatenate([np.full(3 * (n + 1), -np.inf), np.tile(lb, n)])
+    ubx = np.concatenate([np.full(3 * (n + 1), np.inf), np.tile(ub, n)])
+    return float(solver(lbg=0, ubg=0, lbx=lbx, ubx=ubx)["f"])
+
+
+@pytest.mark.parametrize("bounds", [None, ([0.0, -0.2], [1.5, 0.2])])
+def test_unicycle_ilqr_matches_ipopt(bounds):
+    dyn = Unicycle(0.1)
+    n = 40
+    th = 0.3 * np.arange(n + 1) * 0.1
+    pos = np.cumsum(np.column_stack([np.cos(th), np.sin(th)]) * 0.2, axis=0)
+    means = np.column_stack([pos, np.cos(th), np.sin(th)])
+    prec = np.tile(np.diag([10.0, 10.0, 1.0, 1.0]), (n + 1, 1, 1))
+    x0 = np.array([pos[0, 0], pos[0, 1] + 0.3, 0.0])
+    res = track(dyn, x0, means, prec, u_bounds=bounds)
+    lb, ub = (np.full(2, -np.inf), np.full(2, np.inf)) if bounds is None else map(np.array, bounds)
+    assert res.converged
+    assert res.x.shape == (n + 1, 3) and res.u.shape == (n, 2)
+    assert (res.u >= lb - 1e-12).all() and (res.u <= ub + 1e-12).all()
+    assert res.cost <= _ipopt_cost(dyn, x0, means, prec, 1e-2 * np.eye(2), lb, ub) * 1.01 + 1e-6
+
+
+def _driving_demos(n_demos=4, n_steps=200, seed=0):
+    """Curved drives (speed ~3 m/s, S-shaped turn rate) from nearby starts, with pose noise."""
+    rng = np.random.default_rng(seed)
+    dyn = Unicycle(0.1)
+    t = np.arange(n_steps - 1) * 0.1
+    demos = []
+    for _ in range(n_demos):
+        v = 3.0 + 0.2 * rng.standard_normal() + 0.05 * rng.standard_normal(t.size)
+        omega = 0.25 * np.sin(
+            2 * np.pi * t / 20.0 + 0.1 * rng.standard_normal()
+        ) + 0.02 * rng.standard_normal(t.size)
+        x0 = [0.0, 0.5 * rng.standard_normal(), 0.05 * rng.standard_normal()]
+        poses = dyn.simulate(x0, np.column_stack([v, omega]))
+        demos.append(poses + rng.normal(scale=[0.05, 0.05, 0.01], size=poses.shape))
+    return demos
+
+
+def test_hsmm_ilqr_reproduction_stays_within_demos(tmp_path):
+    poses = _driving_demos()
+    feats = [pose_to_features(p) for p in poses]
+    # cos/sin lie on the unit circle: regularise so the precisions stay ~1e3 (see docs/hsmm.md)
+    model = HSMM(8, reg_covar=1e-3).fit(feats)
+    n = len(feats[0])
+    means, covs = model.reference(n, start=feats[0][0])
+    x0 = np.mean([p[0] for p in poses], axis=0)
+    res = track(Unicycle(0.1), x0, means, np.linalg.inv(covs), u_bounds=([0.0, -1.0], [6.0, 1.0]))
+    assert res.converged
+    xy = np.stack([p[:, :2] for p in poses])
+    centre = xy.mean(axis=0)
+    spread = np.linalg.norm(xy - centre, axis=2).max()
+    dist_to_centre_path = np.linalg.norm(res.x[:, None, :2] - centre[None], axis=2).min(axis=1)
+    assert dist_to_centre_path.max() <= spread + 0.5
+    assert np.linalg.norm(res.x[-1, :2] - centre[-1]) <= spread + 1.0
+    fig = plot_model(model, feats, pose_to_features(res.x), title="HSMM + iLQR")
+    out = tmp_path / "hsmm_ilqr.png"
+    fig.savefig(out)
+    assert out.stat().st_size > 10_000
+
+
+def test_bad_input():
+    dyn = Unicycle(0.1)
+    means = np.zeros((5, 4))
+    prec = np.tile(np.eye(4), (5, 1, 1))
+    with pytest.raises(ProblemError, match="x0"):
+        track(dyn, [0, 0], means, prec)
+    with pytest.raises(ProblemError, match="precisions"):
+        track(dyn, [0, 0, 0], means, prec[:, :3, :3])
+    with pytest.raises(ProblemError, match="dimension 4"):
+        track(dyn, [0, 0, 0], means[:, :3], prec[:, :3, :3])
+    with pytest.raises(ProblemError, match="u_bounds"):
+        track(dyn, [0, 0, 0], means, prec, u_bounds=([1, 1], [0, 0]))
+    with pytest.raises(ProblemError, match="unknown state 'z'"):
+        track(dyn, [0, 0, 0], means[:, :2], prec[:, :2, :2], features=["x", "z"])
+    with pytest.raises(ProblemError, match="R must be positive definite"):
+        track(dyn, [0, 0, 0], means, prec, R=0.0)
+    with pytest.raises(ProblemError, match="u_init"):
+        track(dyn, [0, 0, 0], means, prec, u_init=np.zeros((3, 2)))
