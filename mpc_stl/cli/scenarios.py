@@ -1,16 +1,94 @@
-"""``mpc-stl scenarios``: placeholder until its issue lands."""
+"""``mpc-stl scenarios``: list the built-in scenarios; ``show`` validates one and draws it."""
 
 from __future__ import annotations
 
 import argparse
-import sys
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from mpc_stl.errors import ScenarioError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("scenarios", help="(not available yet)")
+    p = sub.add_parser(
+        "scenarios",
+        help="list the built-in scenarios, or validate and draw one",
+        description="Without arguments: list the built-in scenarios. 'show NAME|FILE': validate "
+        "the scenario, print a summary and write scenario_NAME.png (map, regions, obstacles, "
+        "start, goal, demonstrations) to --out.",
+    )
+    p.add_argument("action", nargs="?", choices=["show"], help="show one scenario")
+    p.add_argument("scenario", nargs="?", metavar="NAME|FILE", help="built-in name or TOML file")
+    p.add_argument("--out", type=Path, default=Path("."), help="directory for the figure")
     p.set_defaults(func=execute)
 
 
+def _summary(scenario, demos) -> str:
+    from mpc_stl.world import ego_signals, true_signals
+
+    ego = scenario.ego
+    lines = [
+        f"{scenario.name}: {scenario.description}",
+        f"  file      {scenario.path}",
+        f"  timing    T = {scenario.duration:g} s, dt = {scenario.dt:g} s, "
+        f"{scenario.n_samples} samples, {scenario.cycles} cycles; sensor range {scenario.sensor_range:g} m",
+        f"  ego       {ego.length:g} x {ego.width:g} m (radius {ego.radius:.3f} m), "
+        f"v in {list(ego.limits.v)} m/s, omega in {list(ego.limits.omega)} rad/s, "
+        f"goal in {ego.goal_region!r}",
+        "  regions   " + ", ".join(f"{n} ({k})" for n, k in scenario.region_kinds.items()),
+        "  obstacles " + ", ".join(f"{o.id} ({o.motion.kind})" for o in scenario.obstacles),
+    ]
+    if scenario.lights:
+        lines.append(
+            "  lights    "
+            + ", ".join(f"{lt.id} on {lt.region}, red {list(lt.red)}" for lt in scenario.lights)
+        )
+    lines.append(f"  spec      {scenario.spec_text}")
+    signals = true_signals(scenario)
+    formula = scenario.formula()
+    rob = [formula.robustness({**signals, **ego_signals(d)}, scenario.dt) for d in demos]
+    lines.append(
+        f"  demos     {len(demos)}, spec robustness with true signals: "
+        + ", ".join(f"{r:+.3f}" for r in np.asarray(rob, dtype=float))
+    )
+    return "\n".join(lines)
+
+
 def execute(args: argparse.Namespace) -> int:
-    print("mpc-stl scenarios: not available yet", file=sys.stderr)
-    return 1
+    import scenarios
+
+    if args.action is None:
+        if args.scenario is not None:
+            raise ScenarioError(
+                f"unexpected argument {args.scenario!r}; did you mean 'show {args.scenario}'?"
+            )
+        for name in scenarios.names():
+            print(f"{name:<12} {scenarios.load(name).description}")
+        return 0
+    if args.scenario is None:
+        raise ScenarioError("'scenarios show' needs a built-in name or a scenario file")
+    scenario = scenarios.load(args.scenario)
+    demos = scenario.demonstrations()
+    print(_summary(scenario, demos))
+
+    from mpc_stl.plots import scenario_figure
+
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ScenarioError(f"--out {args.out}: cannot create the directory: {err}") from None
+    target = args.out / f"scenario_{scenario.name}.png"
+    fig = scenario_figure(scenario, demos)
+    fd, tmp = tempfile.mkstemp(suffix=".png", dir=args.out)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=130)
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    print(f"  figure    {target}")
+    return 0

@@ -1,0 +1,65 @@
+"""World step and perception cost, as a share of one 0.1 s control step (printed, not asserted).
+
+Baseline measured in the same run: one bare RK4 unicycle step (``Unicycle.next_state``), which
+every world step must contain.
+Run: ``python benchmarks/world_bench.py [SCENARIO]``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+import scenarios
+from mpc_stl.dynamics import Unicycle
+from mpc_stl.verify import check_trajectory
+from mpc_stl.world import World
+
+
+def per_call(fn, repeats: int) -> float:
+    best = np.inf
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        best = min(best, (time.perf_counter() - start) / repeats)
+    return best
+
+
+def main(name: str = "valet-a") -> None:
+    sc = scenarios.load(name)
+    model = Unicycle(sc.dt)
+    x, u = np.array(sc.ego.start), np.array([1.0, 0.1])
+    baseline = per_call(lambda: model.next_state(x, u), 2000)
+
+    world = World(sc, seed=0)
+    for _ in range(60):  # mid-task, with obstacles seen and a history to copy
+        world.step([2.0, 0.0])
+    stepper = World(sc, seed=0)
+    step = per_call(lambda: stepper.step([2.0, 0.0]), 150)
+    perceive = per_call(world.perceive, 2000)
+    perception = world.perceive()
+    signals = per_call(lambda: perception.signals(sc.n_samples), 2000)
+    demo = sc.demonstrations()[0]
+    verify = per_call(lambda: check_trajectory(sc, sc.times, demo), 20)
+
+    print(f"scenario {name}: {len(sc.obstacles)} obstacles, {sc.n_samples} samples, dt = {sc.dt} s")
+    print(f"  baseline RK4 step           {baseline * 1e6:8.1f} us")
+    rows = [
+        ("World.step", step),
+        ("World.perceive", perceive),
+        ("Perception.signals(n)", signals),
+        ("perceive + signals", perceive + signals),
+        ("check_trajectory (task)", verify),
+    ]
+    for label, cost in rows:
+        print(
+            f"  {label:<27} {cost * 1e6:8.1f} us  = {cost / baseline:6.1f} x baseline, "
+            f"{100 * cost / sc.dt:6.3f} % of a {sc.dt} s step"
+        )
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])

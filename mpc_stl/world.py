@@ -1,0 +1,251 @@
+"""The simulated world: ego (unicycle), obstacles on their true motion, traffic lights, and a
+range-limited sensor whose constant-velocity predictions become the STL signals.
+
+Signal conventions follow ``docs/architecture.md``: sample ``i`` is time ``i * dt`` from the task
+start; each obstacle exports its footprint's AABB inflated by the ego's circumscribed radius as
+``ID_xlb, ID_xub, ID_ylb, ID_yub``; obstacles never perceived sit ``FAR_AWAY`` (1e3 m) off in x
+and y; each light exports ``ID_red`` from its published schedule (dilated by one sample, see
+``scenarios.model.Light.signal``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpc_stl.dynamics import Unicycle
+from mpc_stl.errors import SignalError
+from scenarios.model import (
+    BOUND_SUFFIXES,
+    EGO_SIGNALS,
+    FAR_AWAY,
+    Light,
+    Scenario,
+    bounds_from_poses,
+)
+
+
+def _bounds_signals(
+    ids: tuple[str, ...],
+    bounds: np.ndarray,
+    lights: tuple[Light, ...],
+    times: np.ndarray,
+    dt: float,
+) -> dict[str, np.ndarray]:
+    """``bounds`` is ``(n_obstacles, n, 4)``; returns the name -> array mapping."""
+    out = {
+        f"{oid}_{s}": bounds[j, :, c]
+        for j, oid in enumerate(ids)
+        for c, s in enumerate(BOUND_SUFFIXES)
+    }
+    out.update({f"{light.id}_red": light.signal(times, dt) for light in lights})
+    return out
+
+
+def true_signals(scenario: Scenario, n_samples: int | None = None) -> dict[str, np.ndarray]:
+    """Ground-truth obstacle and light signals for samples ``0 .. n_samples - 1``."""
+    n = scenario.n_samples if n_samples is None else int(n_samples)
+    times = np.arange(n) * scenario.dt
+    radius = scenario.ego.radius
+    bounds = np.array([o.bounds(times, radius) for o in scenario.obstacles]).reshape(-1, n, 4)
+    ids = tuple(o.id for o in scenario.obstacles)
+    return _bounds_signals(ids, bounds, scenario.lights, times, scenario.dt)
+
+
+def ego_signals(trajectory: np.ndarray) -> dict[str, np.ndarray]:
+    """``(n, 5)`` rows ``x, y, theta, v, omega`` -> the ego's named signals."""
+    traj = np.asarray(trajectory, dtype=float)
+    if traj.ndim != 2 or traj.shape[1] != len(EGO_SIGNALS):
+        raise SignalError(
+            f"an ego trajectory must be (n, 5) x, y, theta, v, omega; got {traj.shape}"
+        )
+    return {name: traj[:, i] for i, name in enumerate(EGO_SIGNALS)}
+
+
+@dataclass(frozen=True, eq=False)
+class Perception:
+    """What the sensor has seen up to sample ``k``, and the constant-velocity prediction.
+
+    ``history`` is ``(n_obstacles, k + 1, 3)`` observed poses (NaN where not observed),
+    ``visible`` flags obstacles in range now, ``seen`` those observed at least once,
+    ``last_index``/``last_pose``/``last_velocity`` the latest observation of each.
+    """
+
+    k: int
+    dt: float
+    ids: tuple[str, ...]
+    sizes: np.ndarray  # (n_obstacles, 2): length, width
+    inflate: float
+    lights: tuple[Light, ...]
+    history: np.ndarray
+    visible: np.ndarray
+    seen: np.ndarray
+    last_index: np.ndarray
+    last_pose: np.ndarray
+    last_velocity: np.ndarray
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    def poses(self, n_samples: int) -> np.ndarray:
+        """Perceived poses ``(n_obstacles, n_samples, 3)``: observed past (last observation held),
+        predicted future, far away where nothing is known yet."""
+        n = int(n_samples)
+        idx = np.arange(n)
+        past = min(n, self.k + 1)
+        observed = ~np.isnan(self.history[:, :past, 0])
+        latest = np.maximum.accumulate(np.where(observed, idx[:past], -1), axis=1)
+        out = np.take_along_axis(self.history[:, :past], np.maximum(latest, 0)[..., None], axis=1)
+        out = np.concatenate([out, np.zeros((len(self.ids), n - past, 3))], axis=1)
+        known = np.concatenate([latest >= 0, np.zeros((len(self.ids), n - past), bool)], axis=1)
+        if n > past:
+            ahead = (idx[past:] - self.last_index[:, None]) * self.dt
+            out[:, past:, :2] = (
+                self.last_pose[:, None, :2] + ahead[..., None] * self.last_velocity[:, None]
+            )
+            out[:, past:, 2] = self.last_pose[:, None, 2]
+            known[:, past:] = self.seen[:, None]
+        out[~known] = (FAR_AWAY, FAR_AWAY, 0.0)
+        return out
+
+    def signals(self, n_samples: int) -> dict[str, np.ndarray]:
+        """Obstacle bound and light signals for absolute samples ``0 .. n_samples - 1``."""
+        n = int(n_samples)
+        bounds = bounds_from_poses(
+            self.poses(n), self.sizes[:, 0:1], self.sizes[:, 1:2], self.inflate
+        )
+        return _bounds_signals(self.ids, bounds, self.lights, np.arange(n) * self.dt, self.dt)
+
+
+class World:
+    """The simulation: call ``step(u)`` every ``dt``; ``perceive()`` for the planner's view."""
+
+    def __init__(self, scenario: Scenario, *, seed: int | None = None) -> None:
+        self.scenario = scenario
+        self._model = Unicycle(scenario.dt)
+        self._rng = np.random.default_rng(seed)
+        self._ids = tuple(o.id for o in scenario.obstacles)
+        self._sizes = np.array([[o.length, o.width] for o in scenario.obstacles]).reshape(-1, 2)
+        n_obs = len(self._ids)
+        self._capacity = 0
+        self._true = np.zeros((n_obs, 0, 3))
+        self._true_velocity = np.zeros((n_obs, 0, 2))
+        self._history = np.zeros((n_obs, 0, 3))
+        self._last_index = np.full(n_obs, -1)
+        self._last_pose = np.zeros((n_obs, 3))
+        self._last_velocity = np.zeros((n_obs, 2))
+        self._visible = np.zeros(n_obs, bool)
+        self._k = 0
+        self._state = np.array(scenario.ego.start, dtype=float)
+        self._u = np.zeros(2)
+        self._states = [self._state.copy()]
+        self._inputs: list[np.ndarray] = []
+        self._grow(scenario.n_samples)
+        self._sense()
+
+    def _grow(self, capacity: int) -> None:
+        """Precompute true obstacle poses and velocities for samples ``0 .. capacity - 1``."""
+        times = np.arange(capacity) * self.scenario.dt
+        obstacles = self.scenario.obstacles
+        n_obs = len(obstacles)
+        self._true = np.array([o.poses(times) for o in obstacles]).reshape(n_obs, capacity, 3)
+        self._true_velocity = np.array([o.motion.velocity(times) for o in obstacles]).reshape(
+            n_obs, capacity, 2
+        )
+        history = np.full((n_obs, capacity, 3), np.nan)
+        history[:, : self._history.shape[1]] = self._history
+        self._history = history
+        self._capacity = capacity
+
+    def _sense(self) -> None:
+        k = self._k
+        if k >= self._capacity:
+            self._grow(2 * self._capacity)
+        pose = self._true[:, k]
+        self._visible = np.hypot(*(pose[:, :2] - self._state[:2]).T) <= self.scenario.sensor_range
+        if not self._visible.any():
+            return
+        noisy = pose[self._visible].copy()
+        velocity = self._true_velocity[self._visible, k].copy()
+        if self.scenario.position_noise > 0:
+            noisy[:, :2] += self._rng.normal(0.0, self.scenario.position_noise, noisy[:, :2].shape)
+        if self.scenario.speed_noise > 0:
+            velocity += self._rng.normal(0.0, self.scenario.speed_noise, velocity.shape)
+        self._history[self._visible, k] = noisy
+        self._last_index[self._visible] = k
+        self._last_pose[self._visible] = noisy
+        self._last_velocity[self._visible] = velocity
+
+    @property
+    def k(self) -> int:
+        """Samples simulated so far (the current sample index)."""
+        return self._k
+
+    @property
+    def t(self) -> float:
+        return self._k * self.scenario.dt
+
+    @property
+    def ego_state(self) -> np.ndarray:
+        """Current ``(x, y, theta)``."""
+        return self._state.copy()
+
+    @property
+    def states(self) -> np.ndarray:
+        """Executed states ``(k + 1, 3)``."""
+        return np.array(self._states)
+
+    @property
+    def inputs(self) -> np.ndarray:
+        """Applied (limited) inputs ``(k, 2)``: ``v, omega``."""
+        return np.array(self._inputs).reshape(-1, 2)
+
+    def trajectory(self) -> np.ndarray:
+        """Executed ``(k + 1, 5)`` rows ``x, y, theta, v, omega`` (last input repeated)."""
+        inputs = self.inputs
+        last = inputs[-1:] if len(inputs) else np.zeros((1, 2))
+        return np.hstack([self.states, np.vstack([inputs, last])])
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """Apply ``u = (v, omega)`` for one ``dt`` (clipped to the limits and rate limits)."""
+        u = np.asarray(u, dtype=float).reshape(-1)
+        if u.shape != (2,) or not np.all(np.isfinite(u)):
+            raise SignalError(f"World.step needs a finite input (v, omega), got {u!r}")
+        self._u = self.scenario.ego.limits.apply(u, self._u, self.scenario.dt)
+        self._state = self._model.next_state(self._state, self._u)
+        self._inputs.append(self._u.copy())
+        self._states.append(self._state.copy())
+        self._k += 1
+        self._sense()
+        return self._state.copy()
+
+    def lights_red(self) -> dict[str, bool]:
+        """Each light's state now (True = red)."""
+        return {light.id: bool(light.is_red(self.t)[0]) for light in self.scenario.lights}
+
+    def obstacle_poses(self) -> dict[str, np.ndarray]:
+        """True obstacle poses ``(x, y, theta)`` now."""
+        return {oid: self._true[j, self._k].copy() for j, oid in enumerate(self._ids)}
+
+    def perceive(self) -> Perception:
+        """A snapshot of what the sensor has seen so far, with constant-velocity predictions."""
+        return Perception(
+            k=self._k,
+            dt=self.scenario.dt,
+            ids=self._ids,
+            sizes=self._sizes,
+            inflate=self.scenario.ego.radius,
+            lights=self.scenario.lights,
+            history=self._history[:, : self._k + 1].copy(),
+            visible=self._visible.copy(),
+            seen=self._last_index >= 0,
+            last_index=self._last_index.copy(),
+            last_pose=self._last_pose.copy(),
+            last_velocity=self._last_velocity.copy(),
+        )
+
+    def true_signals(self, n_samples: int | None = None) -> dict[str, np.ndarray]:
+        """Ground-truth obstacle and light signals (for verification and demonstrations)."""
+        return true_signals(self.scenario, n_samples)

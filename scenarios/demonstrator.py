@@ -1,0 +1,100 @@
+"""The scripted demonstrator: a pure-pursuit unicycle driver with human-like variation.
+
+Each demonstration drives from one declared start through the (jittered) via-points to the
+goal, with a speed profile that reaches the goal around ``arrival_time``: it slows down in
+curves (so the pure-pursuit turn rate stays within limits) and brakes into the goal, and its
+speed wobbles slowly around the plan. Moving obstacles are ignored, as the paper recorded its
+demonstrations without them. Inputs pass through the ego's limits (``Limits.apply``) and the
+state is integrated with ``mpc_stl.dynamics.Unicycle`` (RK4), exactly as the world does.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from mpc_stl.dynamics import Unicycle
+
+if TYPE_CHECKING:
+    from scenarios.model import Scenario
+
+_SPACING = 0.05  # m between resampled path points
+_STOP_DISTANCE = 0.05  # m from the goal at which the driver stops
+
+
+def _resample(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Dense polyline points and their arc lengths."""
+    seg = np.hypot(*np.diff(points, axis=0).T)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.linspace(0.0, arc[-1], max(int(arc[-1] / _SPACING), 2) + 1)
+    return np.column_stack([np.interp(s, arc, points[:, 0]), np.interp(s, arc, points[:, 1])]), s
+
+
+def _drive(
+    scenario: Scenario,
+    start: np.ndarray,
+    via: np.ndarray,
+    arrival: float,
+    wobble: tuple[float, float, float],
+) -> np.ndarray:
+    ego, demo, dt = scenario.ego, scenario.demonstrator, scenario.dt
+    heading = np.array([np.cos(ego.goal[2]), np.sin(ego.goal[2])])
+    beyond = ego.goal[:2] + 2.0 * demo.lookahead * heading
+    path, arc = _resample(np.vstack([start[:2], via, ego.goal[:2], beyond]))
+    s_goal = arc[np.argmin(np.hypot(*(path - ego.goal[:2]).T))]
+    lim = ego.limits
+    brake = 0.5 * abs(lim.accel[0])
+    amplitude, period, phase = wobble
+    model = Unicycle(dt)
+
+    n = scenario.n_samples
+    out = np.zeros((n, 5))
+    state, u = start.astype(float), np.zeros(2)
+    index = 0
+    for k in range(n):
+        out[k, :3] = state
+        t = k * dt
+        window = slice(index, min(index + 200, len(path)))
+        index += int(np.argmin(np.hypot(*(path[window] - state[:2]).T)))
+        remaining = s_goal - arc[index]
+        if remaining < _STOP_DISTANCE:
+            target_v, alpha = 0.0, 0.0
+        else:
+            ahead = min(np.searchsorted(arc, arc[index] + demo.lookahead), len(path) - 1)
+            dx, dy = path[ahead] - state[:2]
+            alpha = np.arctan2(
+                np.sin(np.arctan2(dy, dx) - state[2]), np.cos(np.arctan2(dy, dx) - state[2])
+            )
+            planned = 1.2 * remaining / max(arrival - t, 1.0)
+            planned *= 1.0 + amplitude * np.sin(2 * np.pi * t / period + phase)
+            curve = lim.omega[1] * demo.lookahead / max(2 * abs(np.sin(alpha)), 1e-6)
+            target_v = min(planned, curve, np.sqrt(2 * brake * remaining), lim.v[1])
+        v = np.clip(target_v, u[0] + lim.accel[0] * dt, u[0] + lim.accel[1] * dt)
+        u = lim.apply(np.array([target_v, 2 * v * np.sin(alpha) / demo.lookahead]), u, dt)
+        out[k, 3:] = u
+        if k + 1 < n:
+            state = model.next_state(state, u)
+    out[-1, 3:] = out[-2, 3:]
+    return out
+
+
+def demonstrate(scenario: Scenario, seed: int) -> list[np.ndarray]:
+    """One demonstration per declared start, ``(n_samples, 5)``: ``x, y, theta, v, omega``."""
+    demo = scenario.demonstrator
+    rng = np.random.default_rng(seed)
+    out = []
+    for start in demo.starts:
+        pose = start + np.concatenate(
+            [
+                rng.normal(0.0, demo.start_position_noise, 2),
+                rng.normal(0.0, demo.start_heading_noise, 1),
+            ]
+        )
+        via = demo.via + rng.normal(0.0, demo.via_noise, demo.via.shape)
+        arrival = min(
+            demo.arrival_time * (1.0 + rng.normal(0.0, demo.speed_noise)), scenario.duration
+        )
+        wobble = (demo.speed_noise, rng.uniform(4.0, 8.0), rng.uniform(0.0, 2 * np.pi))
+        out.append(_drive(scenario, pose, via, arrival, wobble))
+    return out

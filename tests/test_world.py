@@ -1,0 +1,115 @@
+"""World simulation: limited inputs, RK4 stepping, perception within range, CV predictions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import scenarios
+from mpc_stl.dynamics import Unicycle
+from mpc_stl.errors import SignalError
+from mpc_stl.world import World, ego_signals, true_signals
+from scenarios.model import FAR_AWAY
+
+
+@pytest.fixture(scope="module")
+def valet_a():
+    return scenarios.load("valet-a")
+
+
+def test_step_clips_rates_and_bounds_and_integrates_rk4(valet_a):
+    world = World(valet_a)
+    state = world.step([10.0, 5.0])
+    # from rest: v limited by accel 2 m/s^2 * 0.1 s, omega by 2 rad/s^2 * 0.1 s
+    np.testing.assert_allclose(world.inputs[-1], [0.2, 0.2])
+    expected = Unicycle(valet_a.dt).next_state(valet_a.ego.start, np.array([0.2, 0.2]))
+    np.testing.assert_allclose(state, expected)
+    for _ in range(60):
+        world.step([10.0, 5.0])
+    assert world.inputs[:, 0].max() == pytest.approx(4.0) and world.inputs[
+        :, 1
+    ].max() == pytest.approx(1.0)
+    assert np.abs(np.diff(world.inputs[:, 0])).max() <= 0.2 + 1e-12
+    assert world.k == 61 and world.t == pytest.approx(6.1)
+    assert world.trajectory().shape == (62, 5)
+    with pytest.raises(SignalError, match="finite input"):
+        world.step([np.nan, 0.0])
+
+
+def test_perception_range_history_and_prediction(valet_a):
+    world = World(valet_a, seed=0)
+    p0 = world.perceive()
+    ids = list(p0.ids)
+    crossing = ids.index("crossing")
+    # the crossing car (20, -4.5) is out of the 15 m range from the start (2, 5.4)
+    assert not p0.seen[crossing]
+    sig = p0.signals(valet_a.n_samples)
+    assert sig["crossing_xlb"].min() > FAR_AWAY - 10
+    # the van (10, 1.3) is within range from the start: exported at its true place
+    truth = true_signals(valet_a)
+    np.testing.assert_allclose(sig["van_xlb"], truth["van_xlb"])
+    for _ in range(45):  # drive towards the crossing car at 2 m/s
+        world.step([2.0, 0.0])
+    p = world.perceive()
+    assert p.visible[crossing] and p.seen[crossing]
+    sig = p.signals(valet_a.n_samples)
+    k = p.k
+    # past samples: far before the first sighting, true where observed
+    first = int(np.argmax(~np.isnan(p.history[crossing, :, 0])))
+    assert sig["crossing_ylb"][first - 1] > FAR_AWAY - 10
+    np.testing.assert_allclose(
+        sig["crossing_ylb"][first : k + 1], truth["crossing_ylb"][first : k + 1]
+    )
+    # future: constant velocity from the current pose (here moving +y at 2.5 m/s since t = 4)
+    pose = world.obstacle_poses()["crossing"]
+    ahead = np.arange(1, valet_a.n_samples - k) * valet_a.dt
+    np.testing.assert_allclose(
+        sig["crossing_ylb"][k + 1 :], pose[1] + 2.5 * ahead - (2.1 + valet_a.ego.radius), atol=1e-9
+    )
+    assert set(sig) == set(truth)
+
+
+def test_prediction_is_wrong_for_stop_and_go():
+    sc = scenarios.load("crosswalk")
+    world = World(sc)
+    for _ in range(40):  # ped2 is walking at 1.2 m/s and will stop at 4.5 s
+        world.step([2.5, 0.0])
+    p = world.perceive()
+    j = p.ids.index("ped2")
+    assert p.seen[j]
+    predicted = p.signals(sc.n_samples)["ped2_ylb"][60]
+    true = true_signals(sc)["ped2_ylb"][60]
+    assert predicted < true - 1.0  # predicted to keep walking (-y) through the stop
+
+
+def test_noise_is_seeded():
+    sc = scenarios.load("valet-a")
+    noisy = type(sc)(**{**sc.__dict__, "position_noise": 0.2})
+    a, b, c = World(noisy, seed=3), World(noisy, seed=3), World(noisy, seed=4)
+    sa, sb, sc_ = (w.perceive().signals(10)["van_xlb"] for w in (a, b, c))
+    np.testing.assert_array_equal(sa, sb)
+    assert not np.allclose(sa, sc_)
+
+
+def test_lights_and_true_signals(valet_a):
+    sc = scenarios.load("valet-b")
+    world = World(sc)
+    assert world.lights_red() == {"light": True}
+    for _ in range(41):
+        world.step([0.0, 0.0])
+    assert world.lights_red() == {"light": False}
+    sig = world.true_signals()
+    assert sig["light_red"][:41].min() == 1.0 and sig["light_red"][42:].max() == 0.0
+    assert len(sig["cross_car_xlb"]) == sc.n_samples
+
+
+def test_world_runs_past_the_task_duration(valet_a):
+    world = World(valet_a)
+    for _ in range(valet_a.n_samples + 20):
+        world.step([1.0, 0.0])
+    assert world.perceive().signals(world.k + 1)["van_xub"].shape == (world.k + 1,)
+
+
+def test_ego_signals_shape_check():
+    with pytest.raises(SignalError, match=r"must be \(n, 5\)"):
+        ego_signals(np.zeros((3, 4)))
