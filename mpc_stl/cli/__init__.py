@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from hsmm import HSMMError
 from mpc_stl.errors import MpcStlError
 
 from . import robustness, run, scenarios
@@ -30,7 +31,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except MpcStlError as err:
+    except (MpcStlError, HSMMError) as err:
         print(f"mpc-stl {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,0 +1,245 @@
+"""Planner ``nlp``: HSMM soft references + sound STL robustness in one warm-started NLP,
+with Bayesian optimisation over the HSMM's discrete timing around it.
+
+Each planning step solves the whole-task problem (executed history pinned through bounds,
+perceived / predicted obstacle signals as parameters), warm-started from the previous step's
+solution. Only when that misses the robustness margin does the outer search run: it proposes
+per-state duration shifts and state skips, re-derives the HSMM reference (milliseconds), and
+solves again from a path along the new reference. The most robust verified plan wins.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from bayes_opt import BayesianOptimization
+
+from hsmm import HSMM
+from mpc_stl.dynamics import Unicycle
+from mpc_stl.errors import ProblemError
+from mpc_stl.planners.base import Plan, PlanRequest
+from mpc_stl.problem import ENCODINGS, SOLVERS, Problem, Solution
+from mpc_stl.references import inputs_along, reproduce, smooth_path, soft_reference
+from mpc_stl.stl.semantics import robustness as exact_robustness
+
+
+@dataclass(frozen=True)
+class NLPSettings:
+    """Knobs of the ``nlp`` planner (defaults are the ones the docs' measurements use)."""
+
+    solver: str = "ipopt"
+    encoding: str = "smooth"
+    k: float = 10.0
+    margin: float = 0.1
+    robustness_weight: float = 100.0
+    reference_weight: float = 1.0
+    min_std: float = 0.1
+    input_weight: tuple[float, float] = (1e-3, 1e-3)
+    rate_weight: tuple[float, float] = (1e-1, 1e-1)
+    search_budget: int = 8
+    max_shift: int = 15
+    skips: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise ProblemError(f"unknown solver {self.solver!r}; choose one of {SOLVERS}")
+        if self.encoding not in ENCODINGS:
+            raise ProblemError(f"unknown encoding {self.encoding!r}; choose one of {ENCODINGS}")
+        if self.search_budget < 0 or self.max_shift < 0:
+            raise ProblemError("search_budget and max_shift must be >= 0")
+
+
+class NLPPlanner:
+    """The project's planner; see the module docstring."""
+
+    name = "nlp"
+
+    def __init__(self, scenario, model: HSMM, settings: NLPSettings | None = None) -> None:
+        self.scenario = scenario
+        self.model = model
+        self.settings = settings or NLPSettings()
+        s = self.settings
+        self.n = scenario.n_samples
+        self.dt = scenario.dt
+        lim = scenario.ego.limits
+        self.u_low = np.array([lim.v[0], lim.omega[0]])
+        self.u_high = np.array([lim.v[1], lim.omega[1]])
+        self.formula = scenario.formula()
+        self.nominal = soft_reference(model, self.n, scenario.ego.start, s.min_std)
+        zero_signals = {name: np.zeros(self.n) for name in scenario.signal_names()}
+        self.problem = Problem(
+            Unicycle(self.dt),
+            self.formula,
+            scenario.ego.start,
+            self.n - 1,
+            u_bounds=(self.u_low, self.u_high),
+            du_bounds=(
+                np.array([lim.accel[0], lim.omega_rate[0]]) * self.dt,
+                np.array([lim.accel[1], lim.omega_rate[1]]) * self.dt,
+            ),
+            R=np.array(s.input_weight),
+            S=np.array(s.rate_weight),
+            reference=self.nominal,
+            reference_weight=s.reference_weight,
+            signals={k: v for k, v in zero_signals.items() if k in self.formula.signals},
+            robustness_weight=s.robustness_weight,
+            margin=s.margin,
+            k=s.k,
+        )
+        self.problem.prepare(s.solver, s.encoding)
+        self._previous: Solution | None = None
+        self._unoptimised: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _signals(self, request: PlanRequest) -> dict[str, np.ndarray]:
+        return {name: np.asarray(request.signals[name]) for name in self.problem.signal_names}
+
+    def _reference(self, model: HSMM, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
+        """The model's reference for the remaining task, conditioned on the current pose."""
+        if request.step == 0 and model is self.model:
+            return self.nominal
+        means, prec = soft_reference(
+            model, self.n - request.step, request.x_now, self.settings.min_std
+        )
+        past_means, past_prec = self.nominal[0][: request.step], self.nominal[1][: request.step]
+        return np.vstack([past_means, means]), np.concatenate([past_prec, prec])
+
+    def _guess(self, reference, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
+        s = request.step
+        future = smooth_path(reference[0][s:], request.x_now)
+        poses = np.vstack([request.x_history[:-1], future])
+        inputs = inputs_along(poses, self.dt, self.u_low, self.u_high)
+        inputs[:s] = request.u_history
+        return poses, inputs
+
+    def _solve(self, request: PlanRequest, reference, guess=None, warm=None) -> Solution:
+        fixed = {}
+        if request.step:
+            fixed = {
+                "fixed_steps": request.step,
+                "fixed_x": request.x_history,
+                "fixed_u": request.u_history,
+            }
+        return self.problem.solve(
+            solver=self.settings.solver,
+            encoding=self.settings.encoding,
+            signals=self._signals(request),
+            reference=reference,
+            u_prev=request.u_prev if request.step else np.zeros(2),
+            initial_guess=guess,
+            warm_start=warm,
+            **fixed,
+        )
+
+    def _score(self, sol: Solution) -> tuple[float, float]:
+        return (min(sol.robustness, self.settings.margin), -sol.objective)
+
+    def _exact(self, x: np.ndarray, u: np.ndarray, signals) -> float:
+        values = dict(signals)
+        for i, name in enumerate(("x", "y", "theta")):
+            values[name] = x[:, i]
+        for i, name in enumerate(("v", "omega")):
+            values[name] = np.append(u[:, i], u[-1, i])
+        return float(exact_robustness(self.formula, values, dt=self.dt))
+
+    # ------------------------------------------------------------------ planning
+    def unoptimised_trajectory(self) -> np.ndarray:
+        """The plain HSMM reproduction from the start (iLQR-tracked), for before / after plots."""
+        if self._unoptimised is None:
+            x, _ = reproduce(
+                self.model,
+                self.problem.dynamics,
+                self.scenario.ego.start,
+                self.n,
+                (self.u_low, self.u_high),
+                min_std=self.settings.min_std,
+            )
+            self._unoptimised = x
+        return self._unoptimised
+
+    def initial_candidate(self, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
+        """The plan before this step's optimisation: the previous plan with the executed
+        history, else a path along the nominal HSMM reference."""
+        if self._previous is None:
+            return self._guess(self._reference(self.model, request), request)
+        x, u = self._previous.x.copy(), self._previous.u.copy()
+        x[: request.step + 1], u[: request.step] = request.x_history, request.u_history
+        return x, u
+
+    def plan(self, request: PlanRequest) -> Plan:
+        start = time.perf_counter()
+        signals = self._signals(request)
+        x_init, u_init = self.initial_candidate(request)
+        initial_robustness = self._exact(x_init, u_init, signals)
+        nominal = self._reference(self.model, request)
+        warm = self._previous
+        guess = (x_init, u_init) if warm is None else None
+        best = self._solve(request, nominal, guess=guess, warm=warm)
+        evaluations = 1
+        if warm is not None and best.robustness < self.settings.margin - 1e-6:
+            cold = self._solve(request, nominal, guess=self._guess(nominal, request))
+            best = max(best, cold, key=self._score)
+            evaluations += 1
+        searched = 0
+        if best.robustness < self.settings.margin - 1e-6 and self.settings.search_budget:
+            best, searched = self._timing_search(request, best, start)
+        self._previous = best
+        return Plan(
+            x=best.x,
+            u=best.u,
+            initial_robustness=initial_robustness,
+            robustness=best.robustness,
+            planning_time=time.perf_counter() - start,
+            status=best.status,
+            evaluations=evaluations + searched,
+            info={
+                "encoding": best.encoding,
+                "solver": best.solver,
+                "encoded_robustness": best.encoded_robustness,
+                "iterations": best.iterations,
+                "timing_search_evaluations": searched,
+            },
+        )
+
+    def _timing_search(self, request: PlanRequest, best: Solution, start: float):
+        """Bayesian optimisation over per-state duration shifts and skips (integers)."""
+        s = self.settings
+        k = self.model.n_states
+        bounds = {f"shift_{i}": (-s.max_shift, s.max_shift, int) for i in range(k)}
+        if s.skips:
+            bounds |= {f"skip_{i}": (0, 1, int) for i in range(1, k - 1)}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            optimizer = BayesianOptimization(
+                f=None,
+                pbounds=bounds,
+                random_state=s.seed + request.step,
+                verbose=0,
+                allow_duplicate_points=True,
+            )
+            optimizer.register(params={name: 0 for name in bounds}, target=self._target(best))
+            evaluations = 0
+            for _ in range(s.search_budget):
+                if request.budget_s is not None and time.perf_counter() - start > request.budget_s:
+                    break
+                params = optimizer.suggest()
+                shifts = [round(params[f"shift_{i}"]) for i in range(k)]
+                skip = [i for i in range(1, k - 1) if s.skips and round(params[f"skip_{i}"])]
+                model = self.model.with_timing(duration_shifts=shifts, skip=skip or None)
+                reference = self._reference(model, request)
+                sol = self._solve(request, reference, guess=self._guess(reference, request))
+                evaluations += 1
+                optimizer.register(params=params, target=self._target(sol))
+                if self._score(sol) > self._score(best):
+                    best = sol
+                if best.robustness >= s.margin - 1e-6:
+                    break
+        return best, evaluations
+
+    def _target(self, sol: Solution) -> float:
+        """BO target: exact robustness (capped at the margin), then a small tracking term."""
+        return min(sol.robustness, self.settings.margin) - 1e-3 * sol.tracking_cost

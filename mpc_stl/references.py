@@ -1,0 +1,98 @@
+"""From demonstrations to soft references: HSMM fitting on pose features, precisions, guesses.
+
+The HSMM is fitted on ``(x, y, cos theta, sin theta)`` so headings never jump at +-pi. Its
+per-step Gaussians become the NLP's soft reference: means and precisions (inverse
+covariances, with a floor on the standard deviation so that no direction is tracked with an
+unbounded weight).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from hsmm import HSMM, features_to_pose, pose_to_features
+from mpc_stl.tracking import track
+
+
+def fit_demonstrations(demos: Sequence[np.ndarray], n_states: int, *, seed: int | None = 0) -> HSMM:
+    """Fit a left-to-right HSMM on the pose features of demonstrations ``(T_i, >= 3)``.
+
+    ``reg_covar = 1e-3``: cos / sin lie on the unit circle, so without it the covariances are
+    nearly singular and the precisions explode (trackers then fail to converge).
+    """
+    feats = [pose_to_features(np.asarray(d, dtype=float)[:, :3]) for d in demos]
+    return HSMM(n_states, left_to_right=True, reg_covar=1e-3, random_state=seed).fit(feats)
+
+
+def soft_reference(
+    model: HSMM, n_steps: int, start_pose: np.ndarray | None = None, min_std: float = 0.05
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(means (n, 4), precisions (n, 4, 4))`` of the model's reproduction over ``n`` steps.
+
+    ``start_pose`` conditions the first step on the current pose (re-timing mid-task).
+    """
+    start = None if start_pose is None else pose_to_features(np.asarray(start_pose)[:3])
+    means, covs = model.reference(n_steps, start=start)
+    d = means.shape[1]
+    precisions = np.linalg.inv(covs + (min_std**2) * np.eye(d))
+    return means, precisions
+
+
+def smooth_path(means: np.ndarray, start_pose: np.ndarray | None = None) -> np.ndarray:
+    """Poses ``(n, 3)`` through the centres (in time) of the reference's piecewise-constant
+    segments, linearly interpolated: a path to start the NLP from, not a dynamic rollout."""
+    n = means.shape[0]
+    change = np.flatnonzero(np.any(np.diff(means, axis=0) != 0, axis=1)) + 1
+    edges = np.concatenate([[0], change, [n]])
+    knots_t = 0.5 * (edges[:-1] + edges[1:] - 1)
+    knots = means[edges[:-1]]
+    if start_pose is not None:
+        knots_t = np.concatenate([[0.0], knots_t[knots_t > 0]])
+        knots = np.vstack(
+            [pose_to_features(np.asarray(start_pose)[:3]), knots[-len(knots_t) + 1 :]]
+        )
+    grid = np.arange(n)
+    path = np.column_stack([np.interp(grid, knots_t, knots[:, j]) for j in range(knots.shape[1])])
+    poses = features_to_pose(path)
+    # heading along the path where it moves, so the guess is nearly dynamically consistent
+    delta = np.gradient(poses[:, :2], axis=0)
+    moving = np.hypot(delta[:, 0], delta[:, 1]) > 1e-6
+    poses[moving, 2] = np.arctan2(delta[moving, 1], delta[moving, 0])
+    poses[:, 2] = np.unwrap(poses[:, 2])
+    return poses
+
+
+def inputs_along(poses: np.ndarray, dt: float, u_low: np.ndarray, u_high: np.ndarray) -> np.ndarray:
+    """Unicycle inputs ``(n - 1, 2)`` that move along ``poses`` (clipped to the bounds)."""
+    delta = np.diff(poses[:, :2], axis=0)
+    heading = poses[:-1, 2]
+    v = delta[:, 0] * np.cos(heading) + delta[:, 1] * np.sin(heading)
+    omega = np.diff(poses[:, 2])
+    return np.clip(np.column_stack([v, omega]) / dt, u_low, u_high)
+
+
+def reproduce(
+    model: HSMM,
+    dynamics,
+    x_now: np.ndarray,
+    n_steps: int,
+    u_bounds: tuple[np.ndarray, np.ndarray],
+    *,
+    min_std: float = 0.1,
+    input_weight: float = 1e-2,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The HSMM reproduction (paper Sec. 2.1): the model's reference over ``n_steps`` samples,
+    conditioned on the current pose, tracked by iLQR from ``x_now``. Returns states
+    ``(n_steps, 3)`` and inputs ``(n_steps - 1, 2)``."""
+    means, precisions = soft_reference(model, n_steps, x_now, min_std)
+    result = track(
+        dynamics,
+        np.asarray(x_now, dtype=float),
+        means,
+        precisions,
+        R=input_weight,
+        u_bounds=u_bounds,
+    )
+    return result.x, result.u

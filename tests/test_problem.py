@@ -1,0 +1,175 @@
+"""The NLP planner on stlpy-style problems: positive exact robustness, sound certificates."""
+
+import casadi as ca
+import numpy as np
+import pytest
+import shapely
+
+from mpc_stl import DoubleIntegrator, ProblemError, Unicycle
+from mpc_stl.problem import Problem
+
+
+def box(name_x: str, name_y: str, xmin, xmax, ymin, ymax) -> str:
+    return f"({name_x} > {xmin} and {name_x} < {xmax} and {name_y} > {ymin} and {name_y} < {ymax})"
+
+
+REACH_AVOID = f"always[0,6](not {box('x', 'y', 2, 3, 1.5, 3.5)}) and eventually[4,6]({box('x', 'y', 4, 5, 4, 5)})"
+EITHER_OR = (
+    f"always[0,6](not {box('x', 'y', 2, 3, 1.5, 3.5)}) and eventually[4,6]({box('x', 'y', 4, 5, 4, 5)})"
+    f" and (eventually[0,4]({box('x', 'y', 0, 1, 3.5, 4.5)}) or eventually[0,4]({box('x', 'y', 3.5, 4.5, 0, 1)}))"
+)
+U_BOUNDS = ([-2.0, -2.0], [2.0, 2.0])
+
+
+def _outside_obstacle_and_in_goal(x: np.ndarray) -> None:
+    pts = shapely.points(x[:, :2])
+    obstacle = shapely.box(2, 1.5, 3, 3.5)
+    assert not shapely.within(pts, obstacle).any()
+    goal = shapely.box(4, 4, 5, 5)
+    assert shapely.within(pts[20:], goal).any()
+
+
+@pytest.mark.parametrize("encoding", ["smooth", "bilinear"])
+def test_reach_avoid_double_integrator(encoding):
+    prob = Problem(DoubleIntegrator(2, dt=0.2), REACH_AVOID, np.zeros(4), 30, u_bounds=U_BOUNDS)
+    single = prob.solve(encoding=encoding)
+    sol = prob.solve(encoding=encoding, restarts=4)
+    assert sol.robustness >= min(single.robustness, prob.margin)
+    assert sol.robustness > 0
+    assert sol.encoded_robustness <= sol.robustness + 1e-6  # the NLP's number is a certificate
+    _outside_obstacle_and_in_goal(sol.x)
+    np.testing.assert_allclose(prob.dynamics.simulate(sol.x[0], sol.u), sol.x, atol=1e-6)
+
+
+def test_either_or_double_integrator():
+    prob = Problem(DoubleIntegrator(2, dt=0.2), EITHER_OR, np.zeros(4), 30, u_bounds=U_BOUNDS)
+    sol = prob.solve(encoding="bilinear", restarts=4)
+    assert sol.robustness > 0
+    _outside_obstacle_and_in_goal(sol.x)
+    pts = shapely.points(sol.x[:21, :2])
+    visited_a = shapely.within(pts, shapely.box(0, 3.5, 1, 4.5)).any()
+    visited_b = shapely.within(pts, shapely.box(3.5, 0, 4.5, 1)).any()
+    assert visited_a or visited_b
+
+
+def test_warm_start_reuses_structure_and_is_faster_in_iterations():
+    prob = Problem(DoubleIntegrator(2, dt=0.2), REACH_AVOID, np.zeros(4), 30, u_bounds=U_BOUNDS)
+    cold = prob.solve()
+    warm = prob.solve(warm_start=cold)
+    assert warm.success and warm.robustness > 0
+    assert warm.iterations <= cold.iterations
+
+
+def test_known_signals_are_parameters():
+    # a moving wall: y must stay below a bound that changes over time
+    spec = "always[0,2](y < wall) and eventually[1.5,2](x > 1)"
+    n = 20
+    prob = Problem(
+        DoubleIntegrator(2, dt=0.1),
+        spec,
+        np.zeros(4),
+        n,
+        u_bounds=U_BOUNDS,
+        signals={"wall": np.full(n + 1, 1.0)},
+    )
+    closing = np.linspace(1.0, -0.5, n + 1)  # the same structure, a new wall: y must duck
+    a = prob.solve()
+    b = prob.solve(signals={"wall": closing})
+    assert a.robustness > 0 and b.robustness > 0
+    assert np.all(b.x[:, 1] < closing)
+    assert b.x[-1, 1] < -0.5 < a.x[-1, 1]
+
+
+def test_fixed_prefix_is_kept():
+    prob = Problem(DoubleIntegrator(2, dt=0.2), REACH_AVOID, np.zeros(4), 30, u_bounds=U_BOUNDS)
+    first = prob.solve()
+    m = 5
+    second = prob.solve(
+        fixed_steps=m, fixed_x=first.x[: m + 1], fixed_u=first.u[:m], warm_start=first
+    )
+    np.testing.assert_allclose(second.x[: m + 1], first.x[: m + 1])
+    np.testing.assert_allclose(second.u[:m], first.u[:m])
+    assert second.robustness > 0
+
+
+def test_unicycle_reach_with_rate_limits():
+    spec = "eventually[3,4](abs(x - 3) < 0.3 and abs(y - 1) < 0.3)"
+    prob = Problem(
+        Unicycle(0.1),
+        spec,
+        [0, 0, 0],
+        40,
+        u_bounds=([0, -1], [2, 1]),
+        du_bounds=([-0.3, -0.2], [0.3, 0.2]),
+    )
+    sol = prob.solve()
+    assert sol.robustness > 0
+    assert np.all(np.abs(np.diff(sol.u, axis=0)) <= np.array([0.3, 0.2]) + 1e-6)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"x0": np.zeros(3)}, "x0 must have 4"),
+        ({"horizon": 10}, "spec needs 6 s"),
+        ({"horizon": 0}, "horizon"),
+        ({"spec": "always[0,1](x > obstacle)"}, "unknown signal"),
+        ({"u_bounds": ([0, 0, 0], [1, 1, 1])}, "u_bounds"),
+        ({"x_bounds": ([1, 1, -1, -1], [2, 2, 1, 1])}, "outside x_bounds"),
+        ({"reference": (np.zeros((31, 2)), np.zeros((30, 2, 2)))}, "precisions"),
+    ],
+)
+def test_bad_problems_raise_clear_errors(kwargs, message):
+    args = {"dynamics": DoubleIntegrator(2, dt=0.2), "spec": REACH_AVOID, "x0": np.zeros(4)}
+    args["horizon"] = 30
+    args |= kwargs
+    with pytest.raises(ProblemError, match=message):
+        Problem(**args)
+
+
+def test_unknown_solver_and_encoding():
+    prob = Problem(DoubleIntegrator(2, dt=0.2), REACH_AVOID, np.zeros(4), 30)
+    with pytest.raises(ProblemError, match="unknown solver"):
+        prob.solve(solver="cplex")
+    with pytest.raises(ProblemError, match="unknown encoding"):
+        prob.solve(encoding="milp")
+
+
+def test_solver_failure_returns_best_verified_point():
+    prob = Problem(
+        DoubleIntegrator(2, dt=0.2),
+        REACH_AVOID,
+        np.zeros(4),
+        30,
+        u_bounds=U_BOUNDS,
+        solver_options={"ipopt.max_iter": 1},
+    )
+    sol = prob.solve()
+    assert not sol.success
+    assert "best verified" in sol.status
+    np.testing.assert_allclose(prob.dynamics.simulate(sol.x[0], sol.u), sol.x, atol=1e-9)
+
+
+def test_outputs_become_signals():
+    # the unicycle's front point (1 m ahead of the centre) must reach the box, not the centre
+    def front_x(x, u):
+        return x[0] + ca.cos(x[2])
+
+    def front_y(x, u):
+        return x[1] + ca.sin(x[2])
+
+    spec = "eventually[3,4](abs(fx - 3) < 0.2 and abs(fy - 1) < 0.2)"
+    prob = Problem(
+        Unicycle(0.1),
+        spec,
+        [0, 0, 0],
+        40,
+        u_bounds=([0, -1], [2, 1]),
+        outputs={"fx": front_x, "fy": front_y},
+    )
+    sol = prob.solve()
+    assert sol.robustness > 0
+    sig = prob.trajectory_signals(sol.x, sol.u)
+    np.testing.assert_allclose(sig["fx"], sol.x[:, 0] + np.cos(sol.x[:, 2]))
+    with pytest.raises(ProblemError, match="clash"):
+        Problem(Unicycle(0.1), spec, [0, 0, 0], 40, outputs={"x": front_x, "fy": front_y})
