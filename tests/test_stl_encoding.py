@@ -328,6 +328,7 @@ def test_numeric_and_mixed_signals():
         ({"x": np.zeros(50)}, {"dt": 0.3}, SignalError, "not a multiple of dt"),
         ({"x": np.zeros(50)}, {"t": 0.5}, SignalError, "evaluation time"),
         ({"x": [0, 1, np.nan, 0, 0]}, {}, SignalError, "non-finite value at sample 2"),
+        ({"x": ca.DM([0, 1, 0, np.inf, 0])}, {}, SignalError, "non-finite value at sample 3"),
         ({"x": np.zeros((5, 2))}, {}, SignalError, "must be 1-D"),
         ({"x": ["a"] * 5}, {}, SignalError, "not numeric"),
         ({"x": ca.MX.sym("x", 5)}, {}, SignalError, "MX"),

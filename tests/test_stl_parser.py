@@ -209,3 +209,17 @@ def test_malformed_text(text: str, line: int, column: int, match: str) -> None:
 def test_not_text() -> None:
     with pytest.raises(SpecError, match="must be text"):
         parse(42)  # type: ignore[arg-type]
+
+
+def test_unbounded_interval_with_a_lower_bound_round_trips():
+    import numpy as np
+
+    from mpc_stl.stl import Always, Var
+
+    formula = Always(Var("x") > 0, 1.0, None)
+    assert parse(str(formula)) == formula
+    x = np.array([-1.0, 2.0, 3.0, 1.0])
+    assert formula.robustness({"x": x}, dt=1.0) == 1.0
+    assert parse("eventually[2,inf](x > 0)").robustness({"x": -x}, dt=1.0) == -1.0
+    with pytest.raises(SpecError, match="lower bound"):
+        parse("always[inf,inf](x > 0)")

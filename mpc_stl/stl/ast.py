@@ -192,7 +192,7 @@ def _fmt_interval(a: float, b: float | None) -> str:
     if b is None and a == 0:
         return ""
     if b is None:
-        raise ValueError("an interval with a lower bound needs an upper bound in text form")
+        return f"[{_fmt_time(a)},inf]"
     return f"[{_fmt_time(a)},{_fmt_time(b)}]"
 
 

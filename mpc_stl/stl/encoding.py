@@ -132,23 +132,38 @@ def encode(
 
 
 def soft_min(values: ca.SX, k: float) -> ca.SX:
-    """``-1/k log sum exp(-k r_i)``, shifted by the exact min for stability (<= min)."""
-    low = ca.mmin(values)
-    return low - ca.log(ca.sum1(ca.exp(-k * (values - low)))) / k
+    """Row-wise ``-1/k log sum exp(-k r_i)``, shifted by the exact min for stability (<= min)."""
+    low = _row_extreme(values, ca.fmin, ca.mmin)
+    return low - ca.log(ca.sum2(ca.exp(-k * (values - _spread(low, values))))) / k
 
 
 def boltzmann_max(values: ca.SX, k: float) -> ca.SX:
-    """``sum r_i e^{k r_i} / sum e^{k r_i}``, shifted by the exact max (a mean, so <= max)."""
-    high = ca.mmax(values)
-    weights = ca.exp(k * (values - high))
-    return high + ca.dot(values - high, weights) / ca.sum1(weights)
+    """Row-wise ``sum r_i e^{k r_i} / sum e^{k r_i}``, shifted by the exact max (<= max)."""
+    high = _row_extreme(values, ca.fmax, ca.mmax)
+    gap = values - _spread(high, values)
+    weights = ca.exp(k * gap)
+    return high + ca.sum2(gap * weights) / ca.sum2(weights)
 
 
 def lse_max(values: ca.SX, k: float) -> ca.SX:
-    """``1/k log sum exp(k r_i) - ln(m)/k``, shifted by the exact max (<= max)."""
-    high = ca.mmax(values)
-    count = values.numel()
-    return high + (ca.log(ca.sum1(ca.exp(k * (values - high)))) - math.log(count)) / k
+    """Row-wise ``1/k log sum exp(k r_i) - ln(m)/k``, shifted by the exact max (<= max)."""
+    high = _row_extreme(values, ca.fmax, ca.mmax)
+    spread = ca.sum2(ca.exp(k * (values - _spread(high, values))))
+    return high + (ca.log(spread) - math.log(values.size2())) / k
+
+
+def _row_extreme(values: ca.SX, pairwise, whole) -> ca.SX:
+    """Min / max of each row (one row: the whole-matrix reduction, a single node)."""
+    if values.size1() == 1:
+        return whole(values)
+    out = values[:, 0]
+    for col in range(1, values.size2()):
+        out = pairwise(out, values[:, col])
+    return out
+
+
+def _spread(column: ca.SX, like: ca.SX) -> ca.SX:
+    return column if like.size2() == 1 else ca.repmat(column, 1, like.size2())
 
 
 _SMOOTH_MAX: dict[str, Callable[[ca.SX, float], ca.SX]] = {
@@ -195,8 +210,9 @@ def _column(name: str, value: object) -> ca.SX:
         if not (value.is_column() or value.is_row()):
             raise SignalError(f"signal {name!r} must be a vector, got shape {value.shape}")
         column = ca.SX(value).reshape((value.numel(), 1))
-        numbers = [float(e) for e in ca.vertsplit(column) if e.is_constant()]
-        _check_finite(name, np.asarray(numbers))
+        if not column.is_symbolic():  # some entries are numbers: check those
+            entries = ca.vertsplit(column)
+            _check_finite(name, np.array([float(e) if e.is_constant() else 0.0 for e in entries]))
         return column
     if isinstance(value, Sequence) and any(isinstance(v, ca.SX) for v in value):
         if not all(_is_scalar(v) for v in value):
@@ -322,12 +338,52 @@ class _Builder:
         if isinstance(node, Or):
             return self.maximum([self.value(c, i) for c in node.operands])
         if isinstance(node, Always):
-            return self.minimum([self.value(node.child, j) for j in self._window(node, i)])
+            return self.minimum(self._values(node.child, self._window(node, i)))
         if isinstance(node, Eventually):
-            return self.maximum([self.value(node.child, j) for j in self._window(node, i)])
+            return self.maximum(self._values(node.child, self._window(node, i)))
         if isinstance(node, Until | Release):
             return self._until(node, i)
         raise TypeError(f"unexpected node in negation normal form: {node!r}")
+
+    def _values(self, node: Formula, indices: range) -> list[_Term]:
+        self._prefetch(node, indices)
+        return [self.value(node, j) for j in indices]
+
+    def _prefetch(self, node: Formula, indices: range) -> None:
+        """Build an and / or of predicates at many samples at once, one matrix row each.
+
+        The common ``always(not in_box)``: thousands of small disjunctions, built with a few
+        vectorised SX operations instead of a few per sample. Rows with a constant margin are
+        left to ``value`` (which merges or folds constants).
+        """
+        if not isinstance(node, And | Or) or len(node.operands) < 2:
+            return
+        if not all(isinstance(c, Predicate) for c in node.operands):
+            return
+        key = self._key[id(node)]
+        rows = [j for j in indices if (key, j) not in self._memo]
+        terms = {j: [self.value(c, j).expr for c in node.operands] for j in rows}
+        rows = [j for j in rows if not any(e.is_constant() for e in terms[j])]
+        if len(rows) < 2:
+            return
+        margins = ca.horzcat(
+            *[ca.vertcat(*[terms[j][c] for j in rows]) for c in range(len(terms[rows[0]]))]
+        )
+        guesses = None  # None: the value is an expression of the signals, its own guess
+        if isinstance(node, And):
+            if self.min_encoding == "smooth":
+                exprs = soft_min(margins, self.k)
+            else:
+                guesses = _row_extreme(margins, ca.fmin, ca.mmin)
+                exprs = self._epigraph(margins, guesses, math.inf)
+        elif self.max_encoding == "smooth":
+            exprs = _SMOOTH_MAX[self.smooth_max](margins, self.k)
+        else:
+            exprs, guesses = self._simplex(margins, margins)
+        exprs = ca.vertsplit(exprs)
+        guesses = exprs if guesses is None else ca.vertsplit(guesses)
+        for j, expr, guess in zip(rows, exprs, guesses, strict=True):
+            self._memo[(key, j)] = _Term(expr, guess)
 
     def _margin(self, node: Predicate) -> list[ca.SX]:
         key = self._key[id(node)]
@@ -352,6 +408,8 @@ class _Builder:
         else:
             outer, prefix = self.minimum, _Chain(self.maximum)
         window = self._window(node, i)
+        self._prefetch(node.right, window)
+        self._prefetch(node.left, range(i, window.stop - 1))
         terms = []
         for j in range(i, window.stop):
             if j >= window.start:
@@ -369,15 +427,13 @@ class _Builder:
         consts, syms = _split(terms)
         if self.min_encoding == "smooth":  # log-sum-exp is associative: merge the constants
             soft = partial(soft_min, k=self.k)
-            return _smooth([*syms, *([_const(soft(ca.vertcat(*consts)))] if consts else [])], soft)
+            return _smooth([*syms, *([_const(soft(ca.horzcat(*consts)))] if consts else [])], soft)
         bound = ca.mmin(ca.vertcat(*consts)) if consts else None
         if not syms:
             return _const(bound)
-        r = ca.SX.sym(f"rho_{self._n_w}")
         guess = ca.mmin(ca.vertcat(*[t.guess for t in syms], *consts))
-        self._add_w(r, guess, -math.inf, math.inf if bound is None else float(bound))
-        self._add_g(r - ca.vertcat(*[t.expr for t in syms]), -math.inf, 0.0)
-        return _Term(r, guess)
+        upper = math.inf if bound is None else float(bound)
+        return _Term(self._epigraph(ca.horzcat(*[t.expr for t in syms]), guess, upper), guess)
 
     def maximum(self, terms: list[_Term]) -> _Term:
         """A max-node over ``terms`` (smooth max expression or simplex convex combination)."""
@@ -389,11 +445,23 @@ class _Builder:
         parts = [*syms, *([_const(ca.mmax(ca.vertcat(*consts)))] if consts else [])]
         if len(parts) == 1:
             return parts[0]
-        guesses = ca.vertcat(*[p.guess for p in parts])
-        lam = ca.SX.sym(f"lambda_{self._n_w}", len(parts))
-        self._add_w(lam, _one_hot_argmax(guesses), 0.0, 1.0)
-        self._add_g(ca.sum1(lam) - 1.0, 0.0, 0.0)
-        return _Term(ca.dot(lam, ca.vertcat(*[p.expr for p in parts])), ca.mmax(guesses))
+        exprs = ca.horzcat(*[p.expr for p in parts])
+        return _Term(*self._simplex(exprs, ca.horzcat(*[p.guess for p in parts])))
+
+    def _epigraph(self, children: ca.SX, guess: ca.SX, upper: float) -> ca.SX:
+        """Variables ``r`` (one per row of ``children``) with ``r <= child``, ``r <= upper``."""
+        r = ca.SX.sym(f"rho_{self._n_w}", children.size1())
+        self._add_w(r, guess, -math.inf, upper)
+        self._add_g(ca.vec(_spread(r, children) - children), -math.inf, 0.0)
+        return r
+
+    def _simplex(self, children: ca.SX, guesses: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """Per row, ``sum lambda_i child_i`` with ``lambda`` in the simplex; and its guess."""
+        lam = ca.SX.sym(f"lambda_{self._n_w}", *children.shape)
+        high = _row_extreme(guesses, ca.fmax, ca.mmax)
+        self._add_w(ca.vec(lam), ca.vec(_one_hot_argmax(guesses, high)), 0.0, 1.0)
+        self._add_g(ca.sum2(lam) - 1.0, 0.0, 0.0)
+        return ca.sum2(lam * children), high
 
     # --- collected problem pieces, as blocks (an SX column and one bound pair for all of it)
 
@@ -508,10 +576,10 @@ def _smooth(parts: list[_Term], combine: Callable[[ca.SX], ca.SX]) -> _Term:
     """An expression node (all-constant parts fold to a constant through SX arithmetic)."""
     if len(parts) == 1:
         return parts[0]
-    expr = combine(ca.vertcat(*[p.expr for p in parts]))
+    expr = combine(ca.horzcat(*[p.expr for p in parts]))
     if all(p.guess is p.expr for p in parts):  # no auxiliary variable below: guess = value
         return _Term(expr, expr)
-    return _Term(expr, combine(ca.vertcat(*[p.guess for p in parts])))
+    return _Term(expr, combine(ca.horzcat(*[p.guess for p in parts])))
 
 
 def _split(terms: list[_Term]) -> tuple[list[ca.SX], list[_Term]]:
@@ -524,10 +592,10 @@ def _const(value: ca.SX) -> _Term:
     return _Term(value, value)
 
 
-def _one_hot_argmax(values: ca.SX) -> ca.SX:
-    """Simplex weights ``e_j`` for the first ``j`` attaining the max (ties: the first one)."""
-    is_max = ca.ge(values, ca.mmax(values))
-    taken = ca.cumsum(is_max) - is_max  # how many maxima come before each entry
+def _one_hot_argmax(values: ca.SX, high: ca.SX) -> ca.SX:
+    """Per row, simplex weights ``e_j`` for the first ``j`` attaining the row max ``high``."""
+    is_max = ca.ge(values, _spread(high, values))
+    taken = ca.cumsum(is_max, 1) - is_max  # how many maxima come before each entry
     return is_max * ca.eq(taken, 0)
 
 

@@ -79,6 +79,7 @@ definition: NAME ":=" formula
 interval: "[" bound ((","|":") bound)? "]"
 bound: NUMBER
     | "-" NUMBER                                -> negative_bound
+    | "inf"                                     -> infinite_bound
 
 _implies: "implies" | "->"
 _or: "or" | "||" | "|"
@@ -296,7 +297,7 @@ class _Builder:
             return Until(self.formula(kids[0], text), self.formula(kids[-1], text), a, b)
         raise AssertionError(f"grammar rule {kind!r} has no builder")  # pragma: no cover
 
-    def _interval(self, node: Tree, text: str) -> tuple[float, float]:
+    def _interval(self, node: Tree, text: str) -> tuple[float, float | None]:
         bounds = node.children
         if len(bounds) == 1:
             raise self._error(
@@ -309,8 +310,15 @@ class _Builder:
         for bound in bounds:
             if bound.data == "negative_bound":
                 raise self._error("interval bounds must be >= 0", bound, text)
+            if bound.data == "infinite_bound":
+                values.append(None)
+                continue
             values.append(self._number(bound.children[0], text))
         a, b = values
+        if a is None:
+            raise self._error("the lower bound of an interval must be finite", node, text)
+        if b is None:
+            return a, None
         if b < a:
             raise self._error(
                 f"empty interval [{a:g},{b:g}]: the upper bound is below the lower", node, text
