@@ -125,9 +125,9 @@ def _brake(u_prev: np.ndarray, n: int, limits, dt: float) -> np.ndarray:
     return out
 
 
-def whole_task_robustness(formula, trajectory: np.ndarray, signals: dict, dt: float) -> float:
+def whole_task_robustness(formula, trajectory: np.ndarray, signals: dict, dt: float, ego) -> float:
     """Exact space robustness of the spec on an ``(n, >=5)`` ego trajectory and signals."""
-    values = dict(signals) | ego_signals(trajectory[:, :5])
+    values = dict(signals) | ego_signals(trajectory[:, :5], ego)
     return float(exact_robustness(formula, values, dt=dt))
 
 
@@ -211,7 +211,7 @@ def run(
         times=times,
         trajectory=trajectory,
         obstacles={o.id: o.poses(times) for o in scenario.obstacles},
-        spec_robustness=whole_task_robustness(formula, trajectory, truth, dt),
+        spec_robustness=whole_task_robustness(formula, trajectory, truth, dt, scenario.ego),
         geometry=check_trajectory(scenario, times, trajectory),
         reference_trajectory=reference,
     )
@@ -244,7 +244,7 @@ def _still_valid(formula, world: World, plan_x, plan_u, signals, dt: float) -> b
     u = plan_u.copy()
     u[: world.k] = world.inputs
     traj = np.hstack([x[:, :3], np.vstack([u, u[-1:]])])
-    return whole_task_robustness(formula, traj, signals, dt) > 0
+    return whole_task_robustness(formula, traj, signals, dt, world.scenario.ego) > 0
 
 
 def _reference_of(planner: Planner, plan: Plan) -> np.ndarray:

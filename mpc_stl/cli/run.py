@@ -1,21 +1,87 @@
-"""``mpc-stl run``: a receding-horizon simulation of a scenario (not available yet)."""
+"""``mpc-stl run``: simulate a scenario in receding horizon, print the paper's Table 1 and the
+verdict, and write summary.json, trajectory.csv, obstacles.csv and figures to --out.
+
+Exit status 0 when the run completed (also when the spec was violated: the numbers say so),
+2 on bad input (unknown scenario, options out of range, output folder not usable).
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+
+from mpc_stl.pipeline import run_scenario
+from mpc_stl.planners import PLANNERS
+from mpc_stl.problem import SOLVERS
+from mpc_stl.receding import MODES, RunSettings
+from mpc_stl.results import check_output, write_run
+from mpc_stl.table import cycle_table, result_block
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("run", help="simulate a scenario with the receding-horizon planner")
+    p = sub.add_parser(
+        "run",
+        help="simulate a scenario with the receding-horizon planner",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("scenario", help="built-in scenario name or path to a scenario TOML file")
+    p.add_argument("--planner", choices=PLANNERS, default="nlp")
+    p.add_argument("--solver", choices=SOLVERS, default="ipopt", help="NLP solver (nlp planner)")
+    p.add_argument("--mode", choices=MODES, default="cycles")
+    p.add_argument("--cycles", type=int, metavar="M", help="cycles (default: the scenario's)")
+    p.add_argument(
+        "--period", type=float, default=0.5, metavar="S", help="replanning period, periodic mode"
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="output folder (default runs/SCENARIO-PLANNER-seedN)",
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    p.add_argument("--animate", action="store_true", help="also write run.gif")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=execute)
 
 
+def _progress(quiet: bool):
+    if quiet:
+        return None
+    from tqdm import tqdm
+
+    return lambda steps: tqdm(steps, desc="planning", unit="step", file=sys.stderr)
+
+
 def execute(args: argparse.Namespace) -> int:
-    print(
-        "mpc-stl run: the receding-horizon planner is not available yet in this version; "
-        "see README.md for what works today (mpc-stl robustness, mpc-stl scenarios).",
-        file=sys.stderr,
+    import scenarios
+
+    settings = RunSettings(mode=args.mode, cycles=args.cycles, period=args.period, seed=args.seed)
+    scenario = scenarios.load(args.scenario)
+    out = args.out or Path("runs") / f"{scenario.name}-{args.planner}-seed{args.seed}"
+    check_output(out, overwrite=args.overwrite)
+    if not args.quiet:
+        print(f"{scenario.name}: learning from demonstrations ...", file=sys.stderr)
+    result = run_scenario(
+        scenario,
+        planner=args.planner,
+        solver=args.solver,
+        settings=settings,
+        progress=_progress(args.quiet),
     )
-    return 1
+    files = write_run(
+        result, out, solver=args.solver, overwrite=args.overwrite, animate=args.animate
+    )
+    print(
+        f"{scenario.name}, planner {args.planner}, solver {args.solver}, mode {args.mode}, "
+        f"seed {args.seed}: {len(result.cycles)} planning steps"
+    )
+    print(cycle_table(result.cycles))
+    print()
+    print("result")
+    print(result_block(result))
+    print()
+    print(f"files in {out}: " + ", ".join(path.name for path in files))
+    return 0

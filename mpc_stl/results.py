@@ -1,0 +1,249 @@
+"""Write a ``RunResult`` to a folder: ``summary.json``, two CSV files and the PNG figures.
+
+Files:
+
+- ``summary.json``: ``scenario``, ``scenario_file``, ``planner``, ``solver``, ``seed``, ``mode``,
+  ``period_s`` (periodic mode, else null), ``dt``, ``duration_s``, ``n_samples``, ``spec``,
+  ``ego`` (``length``, ``width`` of the footprint in m; ``start``, ``goal`` poses x, y, theta
+  [rad]; ``goal_region``), ``regions`` (WKT of every map region by name, plus ``goal`` = the
+  target slot and ``junction`` = the junction-kind region when there is one), ``region_kinds``,
+  ``lights`` (``id``, ``region``, ``red`` = [[start, end], ...] in s), ``obstacles`` (``id``,
+  ``length``, ``width``, ``motion``), ``cycles`` (``CycleLog.row()`` per planning step),
+  ``result`` (``reached_goal``, ``collision``, ``min_clearance_m``, ``spec_robustness``,
+  ``spec_satisfied``, ``worst_cycle_share``), ``verification`` (``GeometryReport.to_dict()``:
+  collision time / obstacle, clearance per obstacle, forbidden and red-light entries) and
+  ``files``. Non-finite numbers (a failed solve's -inf robustness, the clearance without
+  obstacles) are written as ``null`` so that the file is strict JSON.
+- ``trajectory.csv``: ``t,x,y,theta,v,omega``, one row per sample (executed).
+- ``obstacles.csv``: ``t,id,x,y,theta,length,width``, the true simulated poses, one row per
+  sample and obstacle (sample-major, obstacles in scenario order).
+- ``map.png``, ``distances.png``, ``robustness.png``, ``light.png`` (scenarios with lights) and,
+  on request, ``run.gif``.
+
+Writing is atomic: everything goes into a hidden folder next to the target, which is renamed
+into place at the end, so an interrupted or failed write leaves no partial folder behind and an
+existing folder is replaced only once the new one is complete.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import secrets
+import shutil
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from mpc_stl.errors import DataError
+from mpc_stl.plots.run import (
+    distances_figure,
+    light_figure,
+    map_figure,
+    robustness_figure,
+    write_animation,
+)
+from mpc_stl.receding import RunResult
+
+TRAJECTORY_COLUMNS = ("t", "x", "y", "theta", "v", "omega")
+OBSTACLE_COLUMNS = ("t", "id", "x", "y", "theta", "length", "width")
+FIGURES: dict[str, Callable[[RunResult], Figure | None]] = {
+    "map.png": map_figure,
+    "distances.png": distances_figure,
+    "light.png": light_figure,
+    "robustness.png": robustness_figure,
+}
+_NUMBER = "%.12g"
+_DPI = 110
+
+
+def _finite_or_none(value):
+    """JSON-ready copy of ``value`` with non-finite floats replaced by ``None``."""
+    if isinstance(value, dict):
+        return {key: _finite_or_none(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_none(item) for item in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def summary(result: RunResult, *, solver: str, files: list[str] | None = None) -> dict:
+    """The content of ``summary.json`` (see the module docstring for the fields)."""
+    scenario, settings, geometry = result.scenario, result.settings, result.geometry
+    ego = scenario.ego
+    regions = {name: polygon.wkt for name, polygon in scenario.regions.items()}
+    junctions = [name for name, kind in scenario.region_kinds.items() if kind == "junction"]
+    if junctions:
+        regions["junction"] = scenario.regions[junctions[0]].wkt
+    regions["goal"] = scenario.regions[ego.goal_region].wkt
+    content = {
+        "scenario": scenario.name,
+        "scenario_file": None if scenario.path is None else str(scenario.path),
+        "planner": result.planner,
+        "solver": solver,
+        "seed": settings.seed,
+        "mode": settings.mode,
+        "period_s": settings.period if settings.mode == "periodic" else None,
+        "dt": scenario.dt,
+        "duration_s": scenario.duration,
+        "n_samples": int(result.times.size),
+        "spec": scenario.spec_text,
+        "ego": {
+            "length": ego.length,
+            "width": ego.width,
+            "start": np.asarray(ego.start, dtype=float).tolist(),
+            "goal": np.asarray(ego.goal, dtype=float).tolist(),
+            "goal_region": ego.goal_region,
+        },
+        "regions": regions,
+        "region_kinds": dict(scenario.region_kinds),
+        "lights": [
+            {"id": light.id, "region": light.region, "red": [list(span) for span in light.red]}
+            for light in scenario.lights
+        ],
+        "obstacles": [
+            {"id": o.id, "length": o.length, "width": o.width, "motion": o.motion.kind}
+            for o in scenario.obstacles
+        ],
+        "cycles": [cycle.row() for cycle in result.cycles],
+        "result": {
+            "reached_goal": geometry.reached_goal,
+            "collision": geometry.collision,
+            "min_clearance_m": geometry.min_clearance_m,
+            "spec_robustness": result.spec_robustness,
+            "spec_satisfied": result.spec_satisfied,
+            "worst_cycle_share": result.worst_cycle_share,
+        },
+        "verification": geometry.to_dict(),
+        "files": files or [],
+    }
+    return _finite_or_none(content)
+
+
+def _write_csv(path: Path, header: tuple[str, ...], columns: list[np.ndarray]) -> None:
+    """Numbers as ``%.12g``; string columns as they are."""
+    cells = np.column_stack(
+        [c if c.dtype.kind == "U" else np.char.mod(_NUMBER, c) for c in columns]
+    )
+    with path.open("w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle, lineterminator="\n")
+        writer.writerow(header)
+        writer.writerows(cells)
+
+
+def write_trajectory(result: RunResult, path: Path) -> None:
+    """``trajectory.csv``: the executed samples."""
+    _write_csv(path, TRAJECTORY_COLUMNS, [result.times, *result.trajectory[:, :5].T])
+
+
+def write_obstacles(result: RunResult, path: Path) -> None:
+    """``obstacles.csv``: true poses of every obstacle at every sample."""
+    obstacles = result.scenario.obstacles
+    n, m = result.times.size, len(obstacles)
+    poses = np.stack([result.obstacles[o.id] for o in obstacles], axis=1).reshape(n * m, 3)
+    sizes = np.tile([[o.length, o.width] for o in obstacles], (n, 1)).reshape(n * m, 2)
+    ids = np.tile(np.array([o.id for o in obstacles], dtype=str), n)
+    _write_csv(path, OBSTACLE_COLUMNS, [np.repeat(result.times, m), ids, *poses.T, *sizes.T])
+
+
+def _write_files(result: RunResult, folder: Path, *, solver: str, animate: bool) -> list[str]:
+    """Everything into ``folder``; returns the file names, ``summary.json`` last."""
+    write_trajectory(result, folder / "trajectory.csv")
+    write_obstacles(result, folder / "obstacles.csv")
+    files = ["trajectory.csv", "obstacles.csv"]
+    for name, make in FIGURES.items():
+        fig = make(result)
+        if fig is not None:
+            fig.savefig(folder / name, dpi=_DPI)
+            files.append(name)
+    if animate:
+        write_animation(result, folder / "run.gif")
+        files.append("run.gif")
+    files.append("summary.json")
+    text = json.dumps(summary(result, solver=solver, files=files), indent=2, allow_nan=False)
+    (folder / "summary.json").write_text(text + "\n", encoding="utf-8")
+    return files
+
+
+def check_output(directory: Path | str, *, overwrite: bool = False) -> Path:
+    """Fail early (``DataError``) unless ``directory`` can receive a run: it must not exist, be
+    an empty folder, or (with ``overwrite``) be a folder; its parent is created and must be
+    writable. Returns the path."""
+    target = Path(directory)
+    if target.exists() and not target.is_dir():
+        raise DataError(f"output folder {target}: exists and is not a folder")
+    if target.is_dir() and not overwrite and any(target.iterdir()):
+        raise DataError(
+            f"output folder {target}: exists and is not empty (use --overwrite to replace it)"
+        )
+    os.rmdir(_staging(target))
+    return target
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _staging(target: Path) -> Path:
+    """A new hidden folder next to ``target`` (same file system, so renames are atomic)."""
+    parent = target.absolute().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
+        staging.chmod(0o777 & ~_umask())  # mkdtemp makes it private; a run folder is not
+        return staging
+    except OSError as err:
+        raise DataError(f"output folder {target}: cannot write in {parent}: {err}") from None
+
+
+def _install(staging: Path, target: Path) -> None:
+    """Rename ``staging`` to ``target``; an existing ``target`` is moved aside first and
+    removed only after the rename succeeded."""
+    if not target.exists():
+        os.rename(staging, target)
+        return
+    aside = target.absolute().parent / f".{target.name}.old-{secrets.token_hex(4)}"
+    os.rename(target, aside)
+    try:
+        os.rename(staging, target)
+    except OSError:
+        os.rename(aside, target)
+        raise
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+def write_run(
+    result: RunResult,
+    directory: Path | str,
+    *,
+    solver: str,
+    overwrite: bool = False,
+    animate: bool = False,
+) -> list[Path]:
+    """Write ``result`` (run with ``solver``) to ``directory`` atomically; returns the paths.
+
+    Raises ``DataError`` when the folder exists and is not empty (unless ``overwrite``), is a
+    file, or cannot be written; nothing is left behind on any failure.
+    """
+    target = check_output(directory, overwrite=overwrite)
+    staging = _staging(target)
+    try:
+        files = _write_files(result, staging, solver=solver, animate=animate)
+        _install(staging, target)
+    except OSError as err:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise DataError(f"output folder {target}: writing failed: {err}") from None
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return [target / name for name in files]

@@ -1,0 +1,93 @@
+"""The paper's Table 1 ("Runtime measurements for continuous multi-cycle path planning") and
+the verdict of a run, as plain text for the terminal.
+
+Every planning step is a row: its time span, the exact robustness before and after this step's
+optimisation, the planning wall time, the step's duration (the paper's "simulation time", the
+budget the planning must fit in), the share of that budget used, and what the solver said /
+what the loop did with the plan. Nothing is rounded away silently: non-finite robustness
+prints as ``-inf`` and over-budget steps are flagged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from mpc_stl.receding import CycleLog, RunResult
+
+HEADER = (
+    "Cycle",
+    "t [s]",
+    "Initial robustness",
+    "Optimized robustness",
+    "Optimization time [s]",
+    "Cycle duration [s]",
+    "Share of budget",
+    "Status / fallback",
+)
+_RIGHT = 7  # the first seven columns are right-aligned numbers
+
+
+def _cells(cycle: CycleLog) -> tuple[str, ...]:
+    share = cycle.optimization_time_s / cycle.cycle_duration_s
+    status = cycle.solver_status + (f"; fallback: {cycle.fallback}" if cycle.fallback else "")
+    return (
+        str(cycle.cycle),
+        f"{cycle.t_start:g}-{cycle.t_end:g}",
+        f"{cycle.initial_robustness:+.3f}",
+        f"{cycle.optimized_robustness:+.3f}",
+        f"{cycle.optimization_time_s:.3f}",
+        f"{cycle.cycle_duration_s:.3f}",
+        f"{100 * share:.0f}%" + (" OVER" if share > 1 else ""),
+        status,
+    )
+
+
+def cycle_table(cycles: Sequence[CycleLog]) -> str:
+    """Table 1 as aligned text: a header, a rule and one line per planning step."""
+    rows = [HEADER, *(_cells(c) for c in cycles)]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(HEADER))]
+
+    def line(row: tuple[str, ...]) -> str:
+        cells = [
+            cell.rjust(width) if i < _RIGHT else cell.ljust(width)
+            for i, (cell, width) in enumerate(zip(row, widths, strict=True))
+        ]
+        return "  ".join(cells).rstrip()
+
+    rule = "  ".join("-" * width for width in widths)
+    return "\n".join([line(HEADER), rule, *(line(row) for row in rows[1:])])
+
+
+def _spans(entries: dict[str, list[tuple[float, float]]]) -> str:
+    parts = [
+        f"{name} at " + ", ".join(f"{a:g}-{b:g} s" for a, b in spans)
+        for name, spans in entries.items()
+        if spans
+    ]
+    return "; ".join(parts) if parts else "none"
+
+
+def result_block(result: RunResult) -> str:
+    """The verdict: goal, collision, clearance, whole-task spec, entries, worst budget share."""
+    geometry = result.geometry
+    collision = (
+        f"yes, with {geometry.collision_obstacle} at {geometry.collision_time:g} s"
+        if geometry.collision
+        else "no"
+    )
+    worst = max(result.cycles, key=lambda c: c.optimization_time_s / c.cycle_duration_s)
+    verdict = "satisfied" if result.spec_satisfied else "VIOLATED"
+    lines = [
+        ("goal reached", "yes" if geometry.reached_goal else "no"),
+        ("collision", collision),
+        ("min clearance", f"{geometry.min_clearance_m:.3f} m"),
+        ("spec robustness", f"{result.spec_robustness:+.3f} ({verdict}, whole task, executed)"),
+        ("forbidden entries", _spans(geometry.forbidden_entries)),
+        ("red-light entries", _spans(geometry.red_entries)),
+        (
+            "worst planning share",
+            f"{100 * result.worst_cycle_share:.0f}% of the budget (cycle {worst.cycle})",
+        ),
+    ]
+    width = max(len(key) for key, _ in lines)
+    return "\n".join(f"  {key.ljust(width)}  {value}" for key, value in lines)
