@@ -9,15 +9,20 @@ from mpc_stl.errors import (
     SignalError,
     SpecError,
 )
+from mpc_stl.milp import MILPProblem
+from mpc_stl.problem import Problem, Solution
 
 __all__ = [
     "DataError",
     "DoubleIntegrator",
     "Dynamics",
+    "MILPProblem",
     "MpcStlError",
+    "Problem",
     "ProblemError",
     "ScenarioError",
     "SignalError",
+    "Solution",
     "SpecError",
     "Unicycle",
 ]

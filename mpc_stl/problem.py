@@ -170,10 +170,10 @@ class Problem:
         self.N = int(horizon)
         self.dt = dynamics.dt
         nx, nu = dynamics.nx, dynamics.nu
-        self.x0 = _vector(x0, nx, "x0")
-        self.u_bounds = _bounds(u_bounds, nu, "u_bounds")
-        self.x_bounds = _bounds(x_bounds, nx, "x_bounds")
-        self.du_bounds = None if du_bounds is None else _bounds(du_bounds, nu, "du_bounds")
+        self.x0 = as_vector(x0, nx, "x0")
+        self.u_bounds = as_bounds(u_bounds, nu, "u_bounds")
+        self.x_bounds = as_bounds(x_bounds, nx, "x_bounds")
+        self.du_bounds = None if du_bounds is None else as_bounds(du_bounds, nu, "du_bounds")
         self._check_inside(self.x0, self.x_bounds, "x0", "x_bounds")
         self.Q = _weight(Q, nx, "Q")
         self.R = _weight(R, nu, "R", default=1e-3)
@@ -500,13 +500,13 @@ class Problem:
             raise ProblemError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
         built = self._build(encoding)
         dyn, n = self.dynamics, self.N
-        x0 = self.x0 if x0 is None else _vector(x0, dyn.nx, "x0")
+        x0 = self.x0 if x0 is None else as_vector(x0, dyn.nx, "x0")
         self._check_inside(x0, self.x_bounds, "x0", "x_bounds")
         sig = self.signals if signals is None else self._check_signals(signals)
         ref = self.reference if reference is None else self._check_reference(reference)
         if (ref is None) != (self.reference is None):
             raise ProblemError("a reference can only be given when the problem was built with one")
-        u_prev = np.zeros(dyn.nu) if u_prev is None else _vector(u_prev, dyn.nu, "u_prev")
+        u_prev = np.zeros(dyn.nu) if u_prev is None else as_vector(u_prev, dyn.nu, "u_prev")
         p = self._param_vector(built, sig, ref, u_prev)
 
         lbz, ubz = built.lbz.copy(), built.ubz.copy()
@@ -672,7 +672,7 @@ class Problem:
 
 
 # ---------------------------------------------------------------------- argument helpers
-def _vector(value, n: int, name: str) -> np.ndarray:
+def as_vector(value, n: int, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float).ravel()
     if arr.shape != (n,):
         raise ProblemError(f"{name} must have {n} entries, got shape {np.shape(value)}")
@@ -681,7 +681,7 @@ def _vector(value, n: int, name: str) -> np.ndarray:
     return arr
 
 
-def _bounds(bounds, n: int, name: str) -> tuple[np.ndarray, np.ndarray]:
+def as_bounds(bounds, n: int, name: str) -> tuple[np.ndarray, np.ndarray]:
     if bounds is None:
         return np.full(n, -np.inf), np.full(n, np.inf)
     try:
