@@ -15,7 +15,7 @@ import numpy as np
 import scenarios
 from mpc_stl.dynamics import Unicycle
 from mpc_stl.verify import check_trajectory
-from mpc_stl.world import World
+from mpc_stl.world import World, ego_signals
 
 
 def per_call(fn, repeats: int) -> float:
@@ -43,6 +43,7 @@ def main(name: str = "valet-a") -> None:
     perception = world.perceive()
     signals = per_call(lambda: perception.signals(sc.n_samples), 2000)
     demo = sc.demonstrations()[0]
+    ego = per_call(lambda: ego_signals(demo, sc.ego), 2000)
     verify = per_call(lambda: check_trajectory(sc, sc.times, demo), 20)
 
     print(f"scenario {name}: {len(sc.obstacles)} obstacles, {sc.n_samples} samples, dt = {sc.dt} s")
@@ -52,6 +53,7 @@ def main(name: str = "valet-a") -> None:
         ("World.perceive", perceive),
         ("Perception.signals(n)", signals),
         ("perceive + signals", perceive + signals),
+        (f"ego_signals (task, {sc.ego.discs} discs)", ego),
         ("check_trajectory (task)", verify),
     ]
     for label, cost in rows:

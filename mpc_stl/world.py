@@ -2,9 +2,11 @@
 range-limited sensor whose constant-velocity predictions become the STL signals.
 
 Signal conventions follow ``docs/architecture.md``: sample ``i`` is time ``i * dt`` from the task
-start; each obstacle exports its footprint's AABB inflated by the ego's circumscribed radius as
-``ID_xlb, ID_xub, ID_ylb, ID_yub``; obstacles never perceived sit ``FAR_AWAY`` (1e3 m) off in x
-and y; each light exports ``ID_red`` from its published schedule (dilated by one sample, see
+start; the ego exports ``x, y, theta, v, omega`` and its cover-disc centres ``x_discj, y_discj``;
+each obstacle exports its footprint's AABB inflated by the ego's disc radius as
+``ID_xlb, ID_xub, ID_ylb, ID_yub``: map-known obstacles at their true pose from the start,
+the others once perceived (before that they sit ``FAR_AWAY``, 1e3 m off in x and y); each light
+exports ``ID_red`` from its published schedule (dilated by one sample, see
 ``scenarios.model.Light.signal``).
 """
 
@@ -20,7 +22,9 @@ from scenarios.model import (
     BOUND_SUFFIXES,
     EGO_SIGNALS,
     FAR_AWAY,
+    Ego,
     Light,
+    Obstacle,
     Scenario,
     bounds_from_poses,
 )
@@ -47,20 +51,25 @@ def true_signals(scenario: Scenario, n_samples: int | None = None) -> dict[str, 
     """Ground-truth obstacle and light signals for samples ``0 .. n_samples - 1``."""
     n = scenario.n_samples if n_samples is None else int(n_samples)
     times = np.arange(n) * scenario.dt
-    radius = scenario.ego.radius
+    radius = scenario.ego.disc_radius
     bounds = np.array([o.bounds(times, radius) for o in scenario.obstacles]).reshape(-1, n, 4)
     ids = tuple(o.id for o in scenario.obstacles)
     return _bounds_signals(ids, bounds, scenario.lights, times, scenario.dt)
 
 
-def ego_signals(trajectory: np.ndarray) -> dict[str, np.ndarray]:
-    """``(n, 5)`` rows ``x, y, theta, v, omega`` -> the ego's named signals."""
+def ego_signals(trajectory: np.ndarray, ego: Ego) -> dict[str, np.ndarray]:
+    """``(n, 5)`` rows ``x, y, theta, v, omega`` -> the ego's named signals, with the centres
+    ``x_discj, y_discj`` of the discs that cover its footprint."""
     traj = np.asarray(trajectory, dtype=float)
     if traj.ndim != 2 or traj.shape[1] != len(EGO_SIGNALS):
         raise SignalError(
             f"an ego trajectory must be (n, 5) x, y, theta, v, omega; got {traj.shape}"
         )
-    return {name: traj[:, i] for i, name in enumerate(EGO_SIGNALS)}
+    out = {name: traj[:, i] for i, name in enumerate(EGO_SIGNALS)}
+    centres = ego.disc_centres(traj)
+    for j, (x_name, y_name) in enumerate(ego.disc_names()):
+        out[x_name], out[y_name] = centres[:, j, 0], centres[:, j, 1]
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,13 +78,13 @@ class Perception:
 
     ``history`` is ``(n_obstacles, k + 1, 3)`` observed poses (NaN where not observed),
     ``visible`` flags obstacles in range now, ``seen`` those observed at least once,
-    ``last_index``/``last_pose``/``last_velocity`` the latest observation of each.
+    ``last_index``/``last_pose``/``last_velocity`` the latest observation of each. Obstacles
+    with ``known`` set are map knowledge: exported at their true pose whatever the sensor saw.
     """
 
     k: int
     dt: float
-    ids: tuple[str, ...]
-    sizes: np.ndarray  # (n_obstacles, 2): length, width
+    obstacles: tuple[Obstacle, ...]
     inflate: float
     lights: tuple[Light, ...]
     history: np.ndarray
@@ -89,25 +98,45 @@ class Perception:
     def t(self) -> float:
         return self.k * self.dt
 
+    @property
+    def ids(self) -> tuple[str, ...]:
+        return tuple(o.id for o in self.obstacles)
+
+    @property
+    def sizes(self) -> np.ndarray:
+        """``(n_obstacles, 2)``: length, width."""
+        return np.array([[o.length, o.width] for o in self.obstacles]).reshape(-1, 2)
+
+    @property
+    def known(self) -> np.ndarray:
+        """``(n_obstacles,)``: which obstacles are map knowledge."""
+        return np.array([o.known for o in self.obstacles], dtype=bool)
+
     def poses(self, n_samples: int) -> np.ndarray:
-        """Perceived poses ``(n_obstacles, n_samples, 3)``: observed past (last observation held),
-        predicted future, far away where nothing is known yet."""
+        """Perceived poses ``(n_obstacles, n_samples, 3)``: true poses of map-known obstacles;
+        for the others the observed past (last observation held), the predicted future, and
+        far away where nothing is known yet."""
         n = int(n_samples)
         idx = np.arange(n)
         past = min(n, self.k + 1)
+        n_obs = len(self.obstacles)
         observed = ~np.isnan(self.history[:, :past, 0])
         latest = np.maximum.accumulate(np.where(observed, idx[:past], -1), axis=1)
         out = np.take_along_axis(self.history[:, :past], np.maximum(latest, 0)[..., None], axis=1)
-        out = np.concatenate([out, np.zeros((len(self.ids), n - past, 3))], axis=1)
-        known = np.concatenate([latest >= 0, np.zeros((len(self.ids), n - past), bool)], axis=1)
+        out = np.concatenate([out, np.zeros((n_obs, n - past, 3))], axis=1)
+        have = np.concatenate([latest >= 0, np.zeros((n_obs, n - past), bool)], axis=1)
         if n > past:
             ahead = (idx[past:] - self.last_index[:, None]) * self.dt
             out[:, past:, :2] = (
                 self.last_pose[:, None, :2] + ahead[..., None] * self.last_velocity[:, None]
             )
             out[:, past:, 2] = self.last_pose[:, None, 2]
-            known[:, past:] = self.seen[:, None]
-        out[~known] = (FAR_AWAY, FAR_AWAY, 0.0)
+            have[:, past:] = self.seen[:, None]
+        out[~have] = (FAR_AWAY, FAR_AWAY, 0.0)
+        times = idx * self.dt
+        for j, obs in enumerate(self.obstacles):
+            if obs.known:
+                out[j] = obs.poses(times)
         return out
 
     def signals(self, n_samples: int) -> dict[str, np.ndarray]:
@@ -127,7 +156,6 @@ class World:
         self._model = Unicycle(scenario.dt)
         self._rng = np.random.default_rng(seed)
         self._ids = tuple(o.id for o in scenario.obstacles)
-        self._sizes = np.array([[o.length, o.width] for o in scenario.obstacles]).reshape(-1, 2)
         n_obs = len(self._ids)
         self._capacity = 0
         self._true = np.zeros((n_obs, 0, 3))
@@ -234,9 +262,8 @@ class World:
         return Perception(
             k=self._k,
             dt=self.scenario.dt,
-            ids=self._ids,
-            sizes=self._sizes,
-            inflate=self.scenario.ego.radius,
+            obstacles=self.scenario.obstacles,
+            inflate=self.scenario.ego.disc_radius,
             lights=self.scenario.lights,
             history=self._history[:, : self._k + 1].copy(),
             visible=self._visible.copy(),

@@ -256,8 +256,9 @@ def _ego(tab: _Table) -> Ego:
     goal_region = tab.identifier("goal_region")
     tolerance = math.radians(tab.number("heading_tolerance_deg", "deg", 15.0, positive=True))
     limits = _limits(tab)
+    discs = tab.integer("discs", 3)
     tab.finish()
-    return Ego(length, width, start, goal, goal_region, tolerance, limits)
+    return Ego(length, width, start, goal, goal_region, tolerance, limits, discs)
 
 
 def _motion(tab: _Table) -> mo.Motion:
@@ -306,7 +307,15 @@ def _obstacle(tab: _Table) -> Obstacle:
     oid = tab.identifier("id")
     length = tab.number("length", "m", positive=True)
     width = tab.number("width", "m", positive=True)
-    obstacle = Obstacle(oid, length, width, _motion(tab))
+    motion = _motion(tab)
+    known = tab.raw("known", motion.kind == "static")
+    if not isinstance(known, bool):
+        tab.fail(
+            f"expected true or false (is the obstacle on the map?), got {type(known).__name__} "
+            f"{known!r}",
+            "known",
+        )
+    obstacle = Obstacle(oid, length, width, motion, known)
     tab.finish()
     return obstacle
 
@@ -488,7 +497,9 @@ def _build(data: dict, file: Path) -> Scenario:
     spec = top.table("spec")
     spec_text = spec.string("formula")
     user_defs = spec.table("definitions", {})
-    definitions = automatic_definitions([o.id for o in obstacles], regions, ego.radius)
+    definitions = automatic_definitions(
+        [o.id for o in obstacles], regions, ego.disc_names(), ego.disc_radius
+    )
     for key in list(user_defs.data):
         if key in definitions:
             user_defs.fail("this name is defined automatically; pick another", key)

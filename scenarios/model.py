@@ -19,7 +19,8 @@ from scenarios.motion import Motion
 if TYPE_CHECKING:
     from mpc_stl.stl.ast import Formula
 
-EGO_SIGNALS = ("x", "y", "theta", "v", "omega")
+EGO_SIGNALS = ("x", "y", "theta", "v", "omega")  # states, then inputs
+DISC_SIGNALS = ("x_disc{}", "y_disc{}")  # centre of cover disc j (see ``Ego``)
 BOUND_SUFFIXES = ("xlb", "xub", "ylb", "yub")
 REGION_KINDS = ("lane", "forbidden", "junction", "waiting", "slot", "crosswalk")
 FAR_AWAY = 1e3  # metres: where obstacles that were never perceived are exported
@@ -80,7 +81,14 @@ class Limits:
 
 @dataclass(frozen=True)
 class Ego:
-    """The controlled vehicle: footprint, start and goal poses ``(x, y, theta)``, limits."""
+    """The controlled vehicle: footprint, start and goal poses ``(x, y, theta)``, limits.
+
+    The footprint ``length`` x ``width`` is covered by ``discs`` equal discs centred on its
+    long axis (the standard disc cover): disc ``j`` sits ``disc_offsets[j]`` ahead of the
+    centre along the heading, all have radius ``disc_radius``, and every point of the
+    rectangle lies in at least one of them. Keeping each disc centre out of an obstacle box
+    grown by ``disc_radius`` therefore keeps the whole rectangle out of the obstacle.
+    """
 
     length: float
     width: float
@@ -89,21 +97,59 @@ class Ego:
     goal_region: str
     heading_tolerance: float
     limits: Limits
+    discs: int = 3
 
     @property
     def radius(self) -> float:
         """Circumscribed radius: every point of the footprint lies within it of the centre."""
         return float(np.hypot(self.length, self.width) / 2)
 
+    @property
+    def disc_offsets(self) -> np.ndarray:
+        """``(discs,)``: ``d_j = -L/2 + L/(2n) + j L/n``, the disc centres along the heading."""
+        n = self.discs
+        return self.length * (2 * np.arange(n) + 1 - n) / (2 * n)  # the same, exact 0 mid-car
+
+    @property
+    def disc_radius(self) -> float:
+        """``sqrt((L/(2n))^2 + (W/2)^2)``: each disc covers its ``L/n`` slice of the footprint."""
+        return float(np.hypot(self.length / (2 * self.discs), self.width / 2))
+
+    def disc_names(self) -> tuple[tuple[str, str], ...]:
+        """Signal names ``(x_discj, y_discj)`` of each disc centre."""
+        return tuple(
+            (DISC_SIGNALS[0].format(j), DISC_SIGNALS[1].format(j)) for j in range(self.discs)
+        )
+
+    def signal_names(self) -> tuple[str, ...]:
+        """The ego's signals: ``x, y, theta, v, omega``, then ``x_disc0, y_disc0, ...``."""
+        return EGO_SIGNALS + tuple(name for pair in self.disc_names() for name in pair)
+
+    def disc_centres(self, states: np.ndarray) -> np.ndarray:
+        """Disc centres ``(n, discs, 2)`` of poses ``states (n, >=3)`` (``x, y, theta`` first)."""
+        states = np.asarray(states, dtype=float)
+        heading = np.stack([np.cos(states[:, 2]), np.sin(states[:, 2])], axis=-1)
+        return states[:, None, :2] + self.disc_offsets[None, :, None] * heading[:, None, :]
+
 
 @dataclass(frozen=True)
 class Obstacle:
-    """A rectangle of ``length`` x ``width`` whose centre and heading follow ``motion``."""
+    """A rectangle of ``length`` x ``width`` whose centre and heading follow ``motion``.
+
+    ``known`` obstacles are map knowledge (parked cars on a valet-parking map): the planner
+    gets their true pose from the start, whatever the sensor range. The others are only known
+    once perceived. Default (``None``): known if static.
+    """
 
     id: str
     length: float
     width: float
     motion: Motion
+    known: bool | None = None
+
+    def __post_init__(self) -> None:
+        if self.known is None:
+            object.__setattr__(self, "known", self.is_static)
 
     @property
     def is_static(self) -> bool:
@@ -209,8 +255,8 @@ class Scenario:
         raise KeyError(obstacle_id)
 
     def signal_names(self) -> list[str]:
-        """Every signal a spec may read: ego, obstacle bounds, light states."""
-        names = list(EGO_SIGNALS)
+        """Every signal a spec may read: ego (with disc centres), obstacle bounds, lights."""
+        names = list(self.ego.signal_names())
         for obs in self.obstacles:
             names.extend(obs.signal_names())
         names.extend(f"{light.id}_red" for light in self.lights)

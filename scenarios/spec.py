@@ -1,13 +1,15 @@
 """Automatic named sub-formulas (STL text) for obstacles and map regions.
 
-For a point-model ego centre ``(x, y)`` and the ego's circumscribed radius ``r``:
+The ego footprint is covered by discs of radius ``r`` whose centres are the signals
+``(x_discj, y_discj)`` (see ``scenarios.model.Ego``):
 
-- ``in_ID``: the centre is inside obstacle ``ID``'s inflated box (signals ``ID_xlb`` ...).
-  ``not in_ID`` guarantees that the ego rectangle does not touch the obstacle.
-- ``in_REGION``: the centre is inside the region grown by ``r`` (each half-plane shifted out by
-  ``r``), so ``not in_REGION`` guarantees that the ego footprint stays out of the region.
-- ``inside_REGION``: the centre is inside the region shrunk by ``r``, so the whole footprint is
-  inside the region ("stay in").
+- ``in_ID``: some disc centre is inside obstacle ``ID``'s box grown by ``r`` (signals
+  ``ID_xlb`` ...). ``not in_ID`` (every centre outside) guarantees that no disc, hence no part
+  of the ego rectangle, touches the obstacle.
+- ``in_REGION``: some disc centre is inside the region grown by ``r`` (each half-plane shifted
+  out by ``r``), so ``not in_REGION`` guarantees that the ego footprint stays out of the region.
+- ``inside_REGION``: every disc centre is inside the region shrunk by ``r``, so every disc and
+  the whole footprint are inside the region ("stay in").
 
 Region predicates use numeric constants (static geometry); half-plane normals have unit length,
 so robustness is in metres.
@@ -15,7 +17,7 @@ so robustness is in metres.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 import shapely
@@ -36,34 +38,49 @@ def halfplanes(polygon: shapely.Polygon) -> np.ndarray:
     return np.column_stack([normals, offsets])
 
 
-def _halfplane_text(a: float, b: float, c: float) -> str:
+def _halfplane_text(a: float, b: float, c: float, x: str, y: str) -> str:
     if abs(b) < 1e-12:
-        return f"x < {_num(c / a)}" if a > 0 else f"x > {_num(c / a)}"
+        return f"{x} < {_num(c / a)}" if a > 0 else f"{x} > {_num(c / a)}"
     if abs(a) < 1e-12:
-        return f"y < {_num(c / b)}" if b > 0 else f"y > {_num(c / b)}"
+        return f"{y} < {_num(c / b)}" if b > 0 else f"{y} > {_num(c / b)}"
     sign = "-" if b < 0 else "+"
-    return f"{_num(a)} * x {sign} {_num(abs(b))} * y < {_num(c)}"
+    return f"{_num(a)} * {x} {sign} {_num(abs(b))} * {y} < {_num(c)}"
 
 
-def region_formula(polygon: shapely.Polygon, grow: float) -> str:
-    """Centre inside the convex polygon with every half-plane shifted outwards by ``grow``."""
+def region_formula(polygon: shapely.Polygon, grow: float, point: tuple[str, str]) -> str:
+    """The point (signal names ``(x, y)``) is inside the convex polygon with every half-plane
+    shifted outwards by ``grow``."""
     rows = halfplanes(polygon)
-    return " and ".join(f"({_halfplane_text(a, b, c + grow)})" for a, b, c in rows)
+    return " and ".join(f"({_halfplane_text(a, b, c + grow, *point)})" for a, b, c in rows)
 
 
-def obstacle_formula(obstacle_id: str) -> str:
+def obstacle_formula(obstacle_id: str, point: tuple[str, str]) -> str:
+    """The point (signal names ``(x, y)``) is inside the obstacle's grown box."""
+    x, y = point
     return (
-        f"(x > {obstacle_id}_xlb) and (x < {obstacle_id}_xub) and "
-        f"(y > {obstacle_id}_ylb) and (y < {obstacle_id}_yub)"
+        f"({x} > {obstacle_id}_xlb) and ({x} < {obstacle_id}_xub) and "
+        f"({y} > {obstacle_id}_ylb) and ({y} < {obstacle_id}_yub)"
     )
 
 
+def _any(terms: list[str]) -> str:
+    return " or ".join(f"({t})" for t in terms) if len(terms) > 1 else terms[0]
+
+
+def _all(terms: list[str]) -> str:
+    return " and ".join(f"({t})" for t in terms) if len(terms) > 1 else terms[0]
+
+
 def automatic_definitions(
-    obstacle_ids: Iterable[str], regions: Mapping[str, shapely.Polygon], radius: float
+    obstacle_ids: Iterable[str],
+    regions: Mapping[str, shapely.Polygon],
+    discs: Sequence[tuple[str, str]],
+    radius: float,
 ) -> dict[str, str]:
-    """``in_ID`` per obstacle, ``in_REGION`` and ``inside_REGION`` per region."""
-    out = {f"in_{oid}": obstacle_formula(oid) for oid in obstacle_ids}
+    """``in_ID`` per obstacle, ``in_REGION`` and ``inside_REGION`` per region, for the ego's
+    cover discs of ``radius`` centred at the signal pairs ``discs``."""
+    out = {f"in_{oid}": _any([obstacle_formula(oid, d) for d in discs]) for oid in obstacle_ids}
     for name, polygon in regions.items():
-        out[f"in_{name}"] = region_formula(polygon, radius)
-        out[f"inside_{name}"] = region_formula(polygon, -radius)
+        out[f"in_{name}"] = _any([region_formula(polygon, radius, d) for d in discs])
+        out[f"inside_{name}"] = _all([region_formula(polygon, -radius, d) for d in discs])
     return out

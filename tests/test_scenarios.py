@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import shapely
@@ -32,7 +34,11 @@ def test_builtin_loads_with_contract_fields(name):
         assert f"{obs.id}_xlb" in names and f"in_{obs.id}" in sc.definitions
     formula = sc.formula()
     assert formula.signals <= set(names) and formula.horizon == pytest.approx(20.0)
-    assert set(true_signals(sc)) == set(names) - {"x", "y", "theta", "v", "omega"}
+    ego = sc.ego.signal_names()
+    assert names[: len(ego)] == list(ego) and ego[5:] == tuple(
+        f"{c}_disc{j}" for j in range(sc.ego.discs) for c in "xy"
+    )
+    assert set(true_signals(sc)) == set(names) - set(ego)
 
 
 def test_load_by_path_equals_by_name():
@@ -41,19 +47,87 @@ def test_load_by_path_equals_by_name():
     assert by_path.spec_text == by_name.spec_text and by_path.definitions == by_name.definitions
 
 
-def test_region_definitions_are_inflated_and_deflated():
+def test_disc_cover_contains_the_footprint_and_is_tight():
+    """Every point of the rectangle lies in some disc; the corners lie on the disc boundary."""
+    ego = scenarios.load("valet-a").ego
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 5):
+        e = replace(ego, discs=n)
+        d, r = e.disc_offsets, e.disc_radius
+        np.testing.assert_allclose(d, -2.1 + 4.2 / (2 * n) + np.arange(n) * 4.2 / n, atol=1e-12)
+        assert r == pytest.approx(np.hypot(4.2 / (2 * n), 0.9))
+        poses = rng.uniform([-50, -50, -np.pi], [50, 50, np.pi], (500, 3))
+        local = rng.uniform(-0.5, 0.5, (500, 2)) * [4.2, 1.8]
+        corners = np.array([[2.1, 0.9], [-2.1, -0.9]])[rng.integers(0, 2, 500)]
+        for body, tight in ((local, False), (corners, True)):
+            c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+            world = poses[:, :2] + np.column_stack(
+                [c * body[:, 0] - s * body[:, 1], s * body[:, 0] + c * body[:, 1]]
+            )
+            gaps = np.linalg.norm(e.disc_centres(poses) - world[:, None], axis=-1).min(axis=1)
+            assert gaps.max() <= r + 1e-9
+            if tight:
+                np.testing.assert_allclose(gaps, r)
+    one = replace(ego, discs=1)
+    assert one.disc_radius == pytest.approx(ego.radius)
+    np.testing.assert_allclose(one.disc_centres(np.array([[1.0, 2.0, 0.7]])), [[[1.0, 2.0]]])
+
+
+def test_ego_signals_include_the_disc_centres():
+    ego = scenarios.load("valet-a").ego
+    traj = np.array([[1.0, 2.0, 0.0, 1.0, 0.0], [1.0, 2.0, np.pi / 2, 0.0, 0.5]])
+    sig = ego_signals(traj, ego)
+    assert tuple(sig) == ego.signal_names()
+    np.testing.assert_allclose(sig["x_disc0"], [1.0 - 1.4, 1.0], atol=1e-12)
+    np.testing.assert_allclose(sig["y_disc2"], [2.0, 2.0 + 1.4], atol=1e-12)
+    np.testing.assert_allclose(sig["x_disc1"], sig["x"])
+    np.testing.assert_allclose(sig["omega"], [0.0, 0.5])
+
+
+def test_region_definitions_read_every_disc():
     sc = scenarios.load("valet-b")
-    r = sc.ego.radius
-    assert r == pytest.approx(np.hypot(4.2, 1.8) / 2)
+    ego, r = sc.ego, sc.ego.disc_radius
+    assert r == pytest.approx(np.hypot(0.7, 0.9)) and sc.ego.discs == 3
     f_in, f_inside = sc.formula("in_junction"), sc.formula("inside_waiting")
-    # junction box x in [18, 26]: centre 0.1 m outside the grown box is out, 0.1 m inside is in
-    for x, expect in [(18 - r - 0.1, False), (18 - r + 0.1, True), (22.0, True)]:
-        sig = {"x": np.array([x]), "y": np.array([5.0])}
-        assert (f_in.robustness(sig, 0.1) > 0) == expect
-    # waiting box x in [10, 18], y in [2.6, 8.5]: the disc must fit inside
-    for x, expect in [(10 + r + 0.05, True), (10 + r - 0.05, False)]:
-        sig = {"x": np.array([x]), "y": np.array([5.5])}
-        assert (f_inside.robustness(sig, 0.1) > 0) == expect
+
+    def rob(formula, x, y, heading):
+        return formula.robustness(ego_signals(np.array([[x, y, heading, 0.0, 0.0]]), ego), 0.1)
+
+    # junction box x in [18, 26]: heading +x, the front disc (x + 1.4) 0.1 m outside the grown
+    # box is out, 0.1 m inside is in; heading +y, the middle disc (x) decides
+    jy = sc.regions["junction"].bounds[1] + 5.0
+    for x, heading, expect in [
+        (18 - r - 1.4 - 0.1, 0.0, -0.1),
+        (18 - r - 1.4 + 0.1, 0.0, 0.1),
+        (18 - r - 0.1, np.pi / 2, -0.1),
+        (18 - r + 0.1, np.pi / 2, 0.1),
+    ]:
+        assert rob(f_in, x, jy, heading) == pytest.approx(expect, abs=1e-5)
+    # waiting box: every disc must fit inside (rear disc x - 1.4 >= xmin + r, front disc
+    # x + 1.4 <= xmax - r)
+    xmin, ymin, xmax, ymax = sc.regions["waiting"].bounds
+    yc = (ymin + ymax) / 2
+    for x, expect in [
+        (xmin + r + 1.4 + 0.05, True),
+        (xmin + r + 1.4 - 0.05, False),
+        (xmax - r - 1.4 - 0.05, True),
+        (xmax - r - 1.4 + 0.05, False),
+    ]:
+        assert (rob(f_inside, x, yc, 0.0) > 0) == expect
+
+
+def test_obstacle_definition_is_an_or_over_discs():
+    """``in_ID`` is positive as soon as any one disc centre is in the grown box."""
+    sc = scenarios.load("valet-a")
+    van = sc.obstacle("van")
+    f = sc.formula("in_van")
+    sig = {k: v[:1] for k, v in true_signals(sc).items()}
+    xlb = sig["van_xlb"][0]
+    assert xlb == pytest.approx(van.motion.pose(0.0)[0, 0] - van.length / 2 - sc.ego.disc_radius)
+    y = van.motion.pose(0.0)[0, 1]
+    for x, expect in [(xlb - 1.4 - 0.2, False), (xlb - 1.4 + 0.2, True)]:  # front disc decides
+        ego = ego_signals(np.array([[x, y, 0.0, 0.0, 0.0]]), sc.ego)
+        assert (f.robustness({**sig, **ego}, sc.dt) > 0) == expect
 
 
 def test_named_formulas_and_unknown_name():
@@ -129,7 +203,7 @@ def test_demonstrations_respect_static_rules(name):
 
     avoid_static = parse(" and ".join(f"always(not in_{i})" for i in static), sc.definitions)
     for d in sc.demonstrations():
-        sig = {**signals, **ego_signals(d)}
+        sig = {**signals, **ego_signals(d, sc.ego)}
         assert parse("always(rules)", sc.definitions).robustness(sig, sc.dt) > 0
         assert avoid_static.robustness(sig, sc.dt) > 0
         assert rule.signals <= set(sig)
@@ -143,7 +217,7 @@ def test_valet_a_demonstrations_violate_the_spec_by_the_moving_obstacle():
     signals = true_signals(sc)
     crossing = parse("always(not in_crossing)", sc.definitions)
     for d in sc.demonstrations():
-        sig = {**signals, **ego_signals(d)}
+        sig = {**signals, **ego_signals(d, sc.ego)}
         assert sc.formula().robustness(sig, sc.dt) < 0
         assert crossing.robustness(sig, sc.dt) < 0
         report = check_trajectory(sc, sc.times, d)

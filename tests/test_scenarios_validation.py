@@ -68,16 +68,16 @@ CASES = [
     (
         "start-in-obstacle",
         BASE_A,
-        "start = { x = 2.0, y = 5.4,",
+        "start = { x = 2.0, y = 4.25,",
         "start = { x = 10.0, y = 2.0,",
         "ego.start: the ego footprint at the start overlaps obstacle 'van' at t = 0",
     ),
     (
         "goal-outside-map",
         BASE_A,
-        "goal = { x = 37.6,",
+        "goal = { x = 36.1,",
         "goal = { x = 70.0,",
-        "ego.goal: (70, 1.3) lies outside map.bounds",
+        "ego.goal: (70, 1.25) lies outside map.bounds",
     ),
     (
         "duplicate-id",
@@ -91,7 +91,8 @@ CASES = [
         BASE_A,
         'formula = "always[0,20](avoid_obstacles)',
         'formula = "always(x < ghost_xlb) and always[0,20](avoid_obstacles)',
-        "spec.formula: reads unknown signal(s) ghost_xlb; known signals: x, y, theta, v, omega, van_xlb",
+        "spec.formula: reads unknown signal(s) ghost_xlb; known signals: x, y, theta, v, omega, "
+        "x_disc0, y_disc0, x_disc1, y_disc1, x_disc2, y_disc2, van_xlb",
     ),
     (
         "spec-syntax",
@@ -142,6 +143,34 @@ CASES = [
         "v = [0.0, 4.0]",
         "v = [1.0, 4.0]",
         "ego.v: the range must contain 0 (the ego starts at rest)",
+    ),
+    (
+        "known-type",
+        BASE_A,
+        'motion = "static"',
+        'motion = "static"\nknown = "yes"',
+        "obstacles[0].known: expected true or false (is the obstacle on the map?), got str 'yes'",
+    ),
+    (
+        "discs-type",
+        BASE_A,
+        "heading_tolerance_deg = 15.0",
+        "heading_tolerance_deg = 15.0\ndiscs = 2.5",
+        "ego.discs: expected an integer, got float 2.5",
+    ),
+    (
+        "discs-zero",
+        BASE_A,
+        "heading_tolerance_deg = 15.0",
+        "heading_tolerance_deg = 15.0\ndiscs = 0",
+        "ego.discs: must be >= 1, got 0",
+    ),
+    (
+        "spec-reads-missing-disc",
+        BASE_A,
+        "heading_tolerance_deg = 15.0",
+        "heading_tolerance_deg = 15.0\ndiscs = 2",
+        "reads unknown signal(s) x_disc2",
     ),
     (
         "randomize-unknown",

@@ -28,23 +28,23 @@ def test_standing_at_the_goal_is_clean():
 def test_collision_time_obstacle_and_clearance():
     sc = scenarios.load("valet-a")
     # stand in the crossing car's path at x = 20: it arrives from y = -4.5 at 2.5 m/s after 4 s
-    traj = np.tile([20.0, 5.4, 0.0, 0.0, 0.0], (sc.n_samples, 1))
+    traj = np.tile([20.0, 4.25, 0.0, 0.0, 0.0], (sc.n_samples, 1))
     rep = check_trajectory(sc, sc.times, traj)
     assert rep.collision and rep.collision_obstacle == "crossing"
-    # first contact: car front (y + 2.1) reaches the ego side (5.4 - 0.9) -> y = 2.4
-    assert rep.collision_time == pytest.approx(4.0 + (2.4 + 4.5) / 2.5, abs=0.03)
+    # first contact: car front (y + 2.1) reaches the ego side (4.25 - 0.9) -> y = 1.25
+    assert rep.collision_time == pytest.approx(4.0 + (1.25 + 4.5) / 2.5, abs=0.03)
     assert rep.min_clearance_m == 0.0 and rep.collides_with("crossing")
     assert not rep.collides_with("van") and not rep.reached_goal and not rep.ok
     # clearance before contact is the gap between the footprints
     i = np.searchsorted(rep.times, 1.0)
-    assert rep.clearance["crossing"][i] == pytest.approx(4.5 - (-4.5 + 2.1), abs=1e-9)
+    assert rep.clearance["crossing"][i] == pytest.approx((4.25 - 0.9) - (-4.5 + 2.1), abs=1e-9)
 
 
 def test_region_entries_and_red_light_intervals():
     sc = scenarios.load("valet-b")
     n = sc.n_samples
-    traj = np.tile([22.0, 5.4, 0.0, 0.0, 0.0], (n, 1))  # inside the junction the whole time
-    traj[:, 1] = np.where(sc.times >= 10.0, 10.0, 5.4)  # jumps into the opposite lane at 10 s
+    traj = np.tile([22.0, 4.25, 0.0, 0.0, 0.0], (n, 1))  # inside the junction the whole time
+    traj[:, 1] = np.where(sc.times >= 10.0, 7.75, 4.25)  # jumps into the opposite lane at 10 s
     rep = check_trajectory(sc, sc.times, traj, substeps=1)
     assert rep.red_entries["light"] == [(0.0, pytest.approx(3.9))]
     assert rep.forbidden_entries["opposite_lane"][0][0] == pytest.approx(10.0)
@@ -113,7 +113,7 @@ def test_positive_robustness_implies_geometric_safety(name):
         sc = base if trial % 2 == 0 else base.variant(trial)
         signals = true_signals(sc)
         traj = _warped(demos[trial % len(demos)], rng, sc.dt)
-        sig = {**signals, **ego_signals(traj)}
+        sig = {**signals, **ego_signals(traj, sc.ego)}
         report = check_trajectory(sc, sc.times, traj)
         for label, formula, violated in checks:
             rob = formula.robustness(sig, sc.dt)

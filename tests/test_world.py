@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 import scenarios
 from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import SignalError
+from mpc_stl.stl import parse
 from mpc_stl.world import World, ego_signals, true_signals
 from scenarios.model import FAR_AWAY
 
@@ -64,7 +67,9 @@ def test_perception_range_history_and_prediction(valet_a):
     pose = world.obstacle_poses()["crossing"]
     ahead = np.arange(1, valet_a.n_samples - k) * valet_a.dt
     np.testing.assert_allclose(
-        sig["crossing_ylb"][k + 1 :], pose[1] + 2.5 * ahead - (2.1 + valet_a.ego.radius), atol=1e-9
+        sig["crossing_ylb"][k + 1 :],
+        pose[1] + 2.5 * ahead - (2.1 + valet_a.ego.disc_radius),
+        atol=1e-9,
     )
     assert set(sig) == set(truth)
 
@@ -82,13 +87,48 @@ def test_prediction_is_wrong_for_stop_and_go():
     assert predicted < true - 1.0  # predicted to keep walking (-y) through the stop
 
 
+def _known(sc, obstacle_id, known):
+    """A copy of ``sc`` with obstacle ``obstacle_id``'s ``known`` flag set."""
+    obstacles = tuple(replace(o, known=known) if o.id == obstacle_id else o for o in sc.obstacles)
+    return replace(sc, obstacles=obstacles)
+
+
 def test_noise_is_seeded():
-    sc = scenarios.load("valet-a")
-    noisy = type(sc)(**{**sc.__dict__, "position_noise": 0.2})
-    a, b, c = World(noisy, seed=3), World(noisy, seed=3), World(noisy, seed=4)
+    sc = replace(_known(scenarios.load("valet-a"), "van", False), position_noise=0.2)
+    a, b, c = World(sc, seed=3), World(sc, seed=3), World(sc, seed=4)
     sa, sb, sc_ = (w.perceive().signals(10)["van_xlb"] for w in (a, b, c))
     np.testing.assert_array_equal(sa, sb)
     assert not np.allclose(sa, sc_)
+    # the van on the map is exported at its true place, noise or not
+    known = World(replace(scenarios.load("valet-a"), position_noise=0.2), seed=3)
+    truth = true_signals(sc, 10)["van_xlb"]
+    np.testing.assert_array_equal(known.perceive().signals(10)["van_xlb"], truth)
+
+
+def test_known_static_obstacles_are_map_knowledge(valet_a):
+    """Static obstacles default to ``known``: exported at their true pose from k = 0, even far
+    beyond the sensor range, so a spec reading their bounds gets the true value."""
+    known = {o.id: o.known for o in valet_a.obstacles}
+    assert known == {o.id: o.is_static for o in valet_a.obstacles} and known["car_front"]
+    p0 = World(valet_a, seed=0).perceive()
+    j = p0.ids.index("car_front")
+    start = valet_a.ego.start
+    far = np.hypot(*(valet_a.obstacle("car_front").poses(0.0)[0, :2] - start[:2]))
+    assert far > 2 * valet_a.sensor_range and not p0.seen[j] and p0.known[j]
+    sig, truth = p0.signals(valet_a.n_samples), true_signals(valet_a)
+    for name in valet_a.obstacle("car_front").signal_names():
+        np.testing.assert_array_equal(sig[name], truth[name])
+    gap = parse("car_front_xlb - x_disc2 > 0")
+    ego = ego_signals(np.tile([*start, 0.0, 0.0], (valet_a.n_samples, 1)), valet_a.ego)
+    expected = truth["car_front_xlb"][0] - (start[0] + valet_a.ego.disc_offsets[2])
+    assert gap.robustness({**sig, **ego}, valet_a.dt) == pytest.approx(expected)
+    assert expected < 100  # not the 1e3 m placeholder of an unseen obstacle
+    # the same obstacle off the map is far away until perceived
+    hidden = World(_known(valet_a, "car_front", False)).perceive().signals(valet_a.n_samples)
+    assert hidden["car_front_xlb"].min() > FAR_AWAY - 10
+    # a moving obstacle declared known (a broadcast schedule) follows its true motion
+    told = World(_known(valet_a, "crossing", True)).perceive().signals(valet_a.n_samples)
+    np.testing.assert_allclose(told["crossing_ylb"], truth["crossing_ylb"])
 
 
 def test_lights_and_true_signals(valet_a):
@@ -112,4 +152,4 @@ def test_world_runs_past_the_task_duration(valet_a):
 
 def test_ego_signals_shape_check():
     with pytest.raises(SignalError, match=r"must be \(n, 5\)"):
-        ego_signals(np.zeros((3, 4)))
+        ego_signals(np.zeros((3, 4)), scenarios.load("valet-a").ego)

@@ -35,7 +35,7 @@ def _summary(scenario, demos) -> str:
         f"  file      {scenario.path}",
         f"  timing    T = {scenario.duration:g} s, dt = {scenario.dt:g} s, "
         f"{scenario.n_samples} samples, {scenario.cycles} cycles; sensor range {scenario.sensor_range:g} m",
-        f"  ego       {ego.length:g} x {ego.width:g} m (radius {ego.radius:.3f} m), "
+        f"  ego       {ego.length:g} x {ego.width:g} m (covered by {ego.discs} discs of radius {ego.disc_radius:.3f} m), "
         f"v in {list(ego.limits.v)} m/s, omega in {list(ego.limits.omega)} rad/s, "
         f"goal in {ego.goal_region!r}",
         "  regions   " + ", ".join(f"{n} ({k})" for n, k in scenario.region_kinds.items()),
@@ -49,7 +49,7 @@ def _summary(scenario, demos) -> str:
     lines.append(f"  spec      {scenario.spec_text}")
     signals = true_signals(scenario)
     formula = scenario.formula()
-    rob = [formula.robustness({**signals, **ego_signals(d)}, scenario.dt) for d in demos]
+    rob = [formula.robustness({**signals, **ego_signals(d, ego)}, scenario.dt) for d in demos]
     lines.append(
         f"  demos     {len(demos)}, spec robustness with true signals: "
         + ", ".join(f"{r:+.3f}" for r in np.asarray(rob, dtype=float))
