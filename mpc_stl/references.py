@@ -78,21 +78,29 @@ def reproduce(
     dynamics,
     x_now: np.ndarray,
     n_steps: int,
-    u_bounds: tuple[np.ndarray, np.ndarray],
+    limits,
     *,
+    u_prev: np.ndarray | None = None,
     min_std: float = 0.1,
-    input_weight: float = 1e-2,
+    input_weight: float = 10.0,
+    n_iter: int = 30,
+    tol: float = 1e-4,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The HSMM reproduction (paper Sec. 2.1): the model's reference over ``n_steps`` samples,
-    conditioned on the current pose, tracked by iLQR from ``x_now``. Returns states
-    ``(n_steps, 3)`` and inputs ``(n_steps - 1, 2)``."""
+    """The HSMM reproduction (paper Sec. 2.1) as the vehicle would execute it.
+
+    The model's reference over ``n_steps`` samples, conditioned on the current pose, is tracked
+    by iLQR from ``x_now`` within the input bounds; iLQR knows no rate limits, so its inputs are
+    passed through ``limits`` (from ``u_prev``) and rolled out. Returns states ``(n_steps, nx)``
+    and inputs ``(n_steps - 1, nu)`` that the world reproduces exactly.
+    """
     means, precisions = soft_reference(model, n_steps, x_now, min_std)
-    result = track(
-        dynamics,
-        np.asarray(x_now, dtype=float),
-        means,
-        precisions,
-        R=input_weight,
-        u_bounds=u_bounds,
-    )
-    return result.x, result.u
+    bounds = (np.array([limits.v[0], limits.omega[0]]), np.array([limits.v[1], limits.omega[1]]))
+    x_now = np.asarray(x_now, dtype=float)
+    tracked = track(
+        dynamics, x_now, means, precisions, R=input_weight, u_bounds=bounds, n_iter=n_iter, tol=tol
+    ).u
+    u = np.empty_like(tracked)
+    previous = np.zeros(tracked.shape[1]) if u_prev is None else np.asarray(u_prev, dtype=float)
+    for k, u_k in enumerate(tracked):
+        previous = u[k] = limits.apply(u_k, previous, dynamics.dt)
+    return dynamics.simulate(x_now, u), u

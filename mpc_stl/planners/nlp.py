@@ -14,8 +14,8 @@ import time
 import warnings
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
-from bayes_opt import BayesianOptimization
 
 from hsmm import HSMM
 from mpc_stl.dynamics import Unicycle
@@ -23,6 +23,7 @@ from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, PlanRequest
 from mpc_stl.problem import ENCODINGS, SOLVERS, Problem, Solution
 from mpc_stl.references import inputs_along, reproduce, smooth_path, soft_reference
+from mpc_stl.search import make_optimizer
 from mpc_stl.stl.semantics import robustness as exact_robustness
 
 
@@ -51,6 +52,16 @@ class NLPSettings:
             raise ProblemError(f"unknown encoding {self.encoding!r}; choose one of {ENCODINGS}")
         if self.search_budget < 0 or self.max_shift < 0:
             raise ProblemError("search_budget and max_shift must be >= 0")
+
+
+def disc_outputs(offsets: np.ndarray) -> dict:
+    """The centres of the discs covering the ego footprint as NLP outputs ``x_disc{j}``,
+    ``y_disc{j}`` (see docs/scenarios.md)."""
+    out = {}
+    for j, d in enumerate(np.asarray(offsets, dtype=float)):
+        out[f"x_disc{j}"] = lambda x, u, d=d: x[0] + d * ca.cos(x[2])
+        out[f"y_disc{j}"] = lambda x, u, d=d: x[1] + d * ca.sin(x[2])
+    return out
 
 
 class NLPPlanner:
@@ -89,6 +100,7 @@ class NLPPlanner:
             robustness_weight=s.robustness_weight,
             margin=s.margin,
             k=s.k,
+            outputs=disc_outputs(scenario.ego.disc_offsets),
         )
         self.problem.prepare(s.solver, s.encoding)
         self._previous: Solution | None = None
@@ -139,11 +151,7 @@ class NLPPlanner:
         return (min(sol.robustness, self.settings.margin), -sol.objective)
 
     def _exact(self, x: np.ndarray, u: np.ndarray, signals) -> float:
-        values = dict(signals)
-        for i, name in enumerate(("x", "y", "theta")):
-            values[name] = x[:, i]
-        for i, name in enumerate(("v", "omega")):
-            values[name] = np.append(u[:, i], u[-1, i])
+        values = dict(signals) | self.problem.trajectory_signals(x, u)
         return float(exact_robustness(self.formula, values, dt=self.dt))
 
     # ------------------------------------------------------------------ planning
@@ -155,7 +163,7 @@ class NLPPlanner:
                 self.problem.dynamics,
                 self.scenario.ego.start,
                 self.n,
-                (self.u_low, self.u_high),
+                self.scenario.ego.limits,
                 min_std=self.settings.min_std,
             )
             self._unoptimised = x
@@ -201,6 +209,7 @@ class NLPPlanner:
                 "solver": best.solver,
                 "encoded_robustness": best.encoded_robustness,
                 "iterations": best.iterations,
+                "tracking_cost": best.tracking_cost,
                 "timing_search_evaluations": searched,
             },
         )
@@ -214,13 +223,7 @@ class NLPPlanner:
             bounds |= {f"skip_{i}": (0, 1, int) for i in range(1, k - 1)}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            optimizer = BayesianOptimization(
-                f=None,
-                pbounds=bounds,
-                random_state=s.seed + request.step,
-                verbose=0,
-                allow_duplicate_points=True,
-            )
+            optimizer = make_optimizer(bounds, s.seed + request.step)
             optimizer.register(params={name: 0 for name in bounds}, target=self._target(best))
             evaluations = 0
             for _ in range(s.search_budget):

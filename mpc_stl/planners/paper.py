@@ -1,0 +1,311 @@
+"""Planner ``paper``: the method of the paper (Sec. 2.1 and 3), kept as the baseline.
+
+Bayesian optimisation over delta = {state means mu_i (an (x, y) translation per HSMM state),
+duration means mu_i^S (an integer shift in steps), transitions a_im (state skips)}. Each
+evaluation modifies the HSMM, reproduces the remaining task from the current pose with iLQR
+(as ``mpc_stl.references.reproduce`` does, with a capped iteration count) and scores it by the nu-robustness (Varnai & Dimarogonas
+2020, ``nu = 5``) of the whole-task spec on executed history + reproduction. The search starts
+from the unmodified model (so the result is never worse than the plain reproduction) and a few
+random modifications of delta ("we initially modify the parameters delta_1 randomly"), then
+follows the GP's upper confidence bound until the budget of reproductions is spent, the reward
+reaches the target, or the request's time budget runs out.
+
+Every reproduction is made executable before it is scored: iLQR bounds the inputs but not their
+rates, so its inputs are passed through the ego's rate limits from the last executed input (as
+``World.step`` does) and the states are the unicycle rollout of those inputs. The plan is
+therefore exactly what the vehicle drives, and its ``robustness`` is the exact space robustness
+of that rollout (the reward is only the search's objective, reported in ``info``).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from hsmm import HSMM, pose_to_features
+from mpc_stl.dynamics import Unicycle
+from mpc_stl.errors import ProblemError
+from mpc_stl.planners.base import Plan, PlanRequest
+from mpc_stl.references import reproduce
+from mpc_stl.search import make_optimizer
+from mpc_stl.stl.semantics import robustness as stl_robustness
+from mpc_stl.world import ego_signals
+
+
+@dataclass(frozen=True)
+class PaperSettings:
+    """Knobs of the ``paper`` planner.
+
+    ``budget``: reproductions per plan, the unmodified one and the ``initial_points`` random
+    ones included (about 0.3 s each on the built-in scenarios, see docs/planners.md).
+    ``skips``: also search state skips (the paper's transitions a_im); measured to make the
+    search worse at this budget on valet-a / valet-b, hence off by default.
+    ``target``: stop once the reward reaches it (``None``: spend the whole budget).
+    ``input_weight``: iLQR's input cost; small weights give jerky inputs that the rate limits
+    then distort. ``track_iterations`` / ``track_tol``: iLQR's cap and relative tolerance
+    (modified models can take 100 iterations to meet 1e-6 for a cost change in the 5th digit).
+    ``acquisition_samples``: random points on which the acquisition is maximised.
+    """
+
+    budget: int = 40
+    initial_points: int = 5
+    max_translation: float = 1.0  # m, per state and axis
+    max_shift: int = 10  # steps, per state
+    skips: bool = False  # the paper's a_im; off by default, see docs/planners.md
+    target: float | None = 0.1
+    nu: float = 5.0
+    input_weight: float = 10.0
+    min_std: float = 0.1
+    track_iterations: int = 30
+    track_tol: float = 1e-4
+    acquisition_samples: int = 2000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not _is_int(self.budget) or self.budget < 1:
+            problems.append(f"budget must be an integer >= 1, got {self.budget!r}")
+        if not _is_int(self.initial_points) or self.initial_points < 0:
+            problems.append(f"initial_points must be an integer >= 0, got {self.initial_points!r}")
+        if not _is_int(self.max_shift) or self.max_shift < 0:
+            problems.append(f"max_shift must be an integer >= 0 (steps), got {self.max_shift!r}")
+        if not _finite(self.max_translation) or self.max_translation < 0:
+            problems.append(f"max_translation must be >= 0 m, got {self.max_translation!r}")
+        if not _is_int(self.track_iterations) or self.track_iterations < 1:
+            problems.append(
+                f"track_iterations must be an integer >= 1, got {self.track_iterations!r}"
+            )
+        for name in ("nu", "input_weight", "min_std", "track_tol"):
+            if not _finite(getattr(self, name)) or getattr(self, name) <= 0:
+                problems.append(f"{name} must be a positive number, got {getattr(self, name)!r}")
+        if self.target is not None and not _finite(self.target):
+            problems.append(f"target must be a number or None, got {self.target!r}")
+        if not _is_int(self.acquisition_samples) or self.acquisition_samples < 1:
+            problems.append(
+                f"acquisition_samples must be an integer >= 1, got {self.acquisition_samples!r}"
+            )
+        if not problems and self.max_translation == 0 and self.max_shift == 0 and not self.skips:
+            problems.append("nothing to optimise: max_translation = 0, max_shift = 0, skips off")
+        if problems:
+            raise ProblemError("PaperSettings: " + "; ".join(problems))
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
+def _finite(value) -> bool:
+    return isinstance(value, int | float | np.number) and bool(np.isfinite(value))
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    """One evaluated reproduction over the whole task (history included)."""
+
+    x: np.ndarray  # (n_samples, 3)
+    u: np.ndarray  # (n_samples - 1, 2)
+    reward: float  # varnai robustness
+    robustness: float  # exact space robustness
+    delta: dict
+
+    @property
+    def score(self) -> tuple[float, float]:
+        return (self.reward, self.robustness)
+
+
+class PaperPlanner:
+    """The paper's method; see the module docstring."""
+
+    name = "paper"
+
+    def __init__(self, scenario, model: HSMM, settings: PaperSettings | None = None) -> None:
+        means = getattr(model, "means_", None)
+        if means is None or means.shape[1] != 4:
+            raise ProblemError(
+                "the paper planner needs an HSMM fitted on pose features (x, y, cos, sin), "
+                "e.g. mpc_stl.references.fit_demonstrations"
+            )
+        self.scenario = scenario
+        self.model = model
+        self.settings = settings or PaperSettings()
+        self.n = scenario.n_samples
+        self.dt = scenario.dt
+        self.dynamics = Unicycle(self.dt)
+        self.formula = scenario.formula()
+        lim = scenario.ego.limits
+        self.u_bounds = (np.array([lim.v[0], lim.omega[0]]), np.array([lim.v[1], lim.omega[1]]))
+        self._unoptimised: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ public
+    def unoptimised_trajectory(self) -> np.ndarray:
+        """``(n_samples, 3)``: the plain reproduction from the start (the "before" figure)."""
+        if self._unoptimised is None:
+            start = PlanRequest(0, self.scenario.ego.start[None, :3], np.zeros((0, 2)), {})
+            self._unoptimised = self._rollout(self.model, start)[0]
+        return self._unoptimised.copy()
+
+    def plan(self, request: PlanRequest) -> Plan:
+        started = time.perf_counter()
+        self._check(request)
+        nominal = self._evaluate(self.model, request, {})
+        bounds = self._bounds(request)
+        if bounds:
+            best, evaluations, status = self._search(request, nominal, bounds, started)
+        else:
+            best, evaluations, status = nominal, 1, "nothing to optimise"
+        return Plan(
+            x=best.x,
+            u=best.u,
+            initial_robustness=nominal.robustness,
+            robustness=best.robustness,
+            planning_time=time.perf_counter() - started,
+            status=status,
+            evaluations=evaluations,
+            info={
+                "reward": best.reward,
+                "reward_semantics": "varnai",
+                "nu": self.settings.nu,
+                "initial_reward": nominal.reward,
+                "delta": self._readable(best.delta),
+            },
+        )
+
+    def _search(
+        self, request: PlanRequest, nominal: _Candidate, bounds: dict, started: float
+    ) -> tuple[_Candidate, int, str]:
+        """Bayesian optimisation of delta from the unmodified model and random modifications."""
+        s = self.settings
+        best, evaluations = nominal, 1
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            optimizer = make_optimizer(bounds, s.seed + request.step, s.acquisition_samples)
+            optimizer.register(params=dict.fromkeys(bounds, 0.0), target=nominal.reward)
+            queue = optimizer.random_sample(s.initial_points)
+            while (status := self._stop(best, evaluations, request, started)) is None:
+                params = queue.pop(0) if queue else optimizer.suggest()
+                candidate = self._evaluate(self._modified(params), request, params)
+                evaluations += 1
+                optimizer.register(params=params, target=candidate.reward)
+                if candidate.score > best.score:
+                    best = candidate
+        return best, evaluations, status
+
+    def _stop(
+        self, best: _Candidate, evaluations: int, request: PlanRequest, started: float
+    ) -> str | None:
+        """Why the search ends now, or ``None``. The time check expects the next evaluation
+        to take the mean time per evaluation so far."""
+        s = self.settings
+        if s.target is not None and best.reward >= s.target:
+            return "target reached"
+        if evaluations >= s.budget:
+            return "evaluation budget spent"
+        elapsed = time.perf_counter() - started
+        if request.budget_s is not None and elapsed * (1 + 1 / evaluations) > request.budget_s:
+            return "time budget spent"
+        return None
+
+    # ------------------------------------------------------------------ helpers
+    def _check(self, request: PlanRequest) -> None:
+        step = request.step
+        if not _is_int(step) or not 0 <= step <= self.n - 2:
+            raise ProblemError(f"PlanRequest.step must be in 0..{self.n - 2}, got {step!r}")
+        xh, uh = np.asarray(request.x_history), np.asarray(request.u_history)
+        if xh.shape != (step + 1, 3) or uh.shape != (step, 2):
+            raise ProblemError(
+                f"PlanRequest at step {step}: x_history must be ({step + 1}, 3) and u_history "
+                f"({step}, 2), got {xh.shape} and {uh.shape}"
+            )
+        if not (np.isfinite(xh).all() and np.isfinite(uh).all()):
+            raise ProblemError(f"PlanRequest at step {step}: the history is not finite")
+
+    def _active_states(self, request: PlanRequest) -> np.ndarray:
+        """The states the remaining task can visit: from the current one on (left-to-right)."""
+        k = self.model.n_states
+        if not self.model.left_to_right:
+            return np.arange(k)
+        current = self.model.state_sequence(1, start=pose_to_features(request.x_now))[0]
+        return np.arange(current, k)
+
+    def _bounds(self, request: PlanRequest) -> dict[str, tuple]:
+        s = self.settings
+        active = self._active_states(request)
+        bounds: dict[str, tuple] = {}
+        for i in active:
+            if s.max_translation > 0:
+                bounds[f"dx_{i}"] = (-s.max_translation, s.max_translation)
+                bounds[f"dy_{i}"] = (-s.max_translation, s.max_translation)
+            if s.max_shift > 0:
+                bounds[f"shift_{i}"] = (-s.max_shift, s.max_shift, int)
+            if s.skips and i not in (active[0], self.model.n_states - 1):
+                bounds[f"skip_{i}"] = (0, 1, int)
+        return bounds
+
+    def _modified(self, params: dict) -> HSMM:
+        """The HSMM with delta applied: translated means, shifted durations, skipped states."""
+        k = self.model.n_states
+        means = np.array(self.model.means_)
+        shifts = np.zeros(k)
+        skip = []
+        for i in range(k):
+            means[i, 0] += params.get(f"dx_{i}", 0.0)
+            means[i, 1] += params.get(f"dy_{i}", 0.0)
+            shifts[i] = round(params.get(f"shift_{i}", 0))
+            if round(params.get(f"skip_{i}", 0)):
+                skip.append(i)
+        return self.model.with_means(means).with_timing(duration_shifts=shifts, skip=skip or None)
+
+    def _rollout(self, model: HSMM, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
+        """Whole-task ``(x, u)``: the history, then the model's reproduction from the current
+        pose (``references.reproduce`` with a capped iLQR) with its inputs passed through the
+        rate limits and rolled out."""
+        s = self.settings
+        x_future, u = reproduce(
+            model,
+            self.dynamics,
+            request.x_now,
+            self.n - request.step,
+            self.scenario.ego.limits,
+            u_prev=request.u_prev,
+            min_std=s.min_std,
+            input_weight=s.input_weight,
+            n_iter=s.track_iterations,
+            tol=s.track_tol,
+        )
+        return np.vstack([request.x_history[:-1], x_future]), np.vstack([request.u_history, u])
+
+    def _evaluate(self, model: HSMM, request: PlanRequest, delta: dict) -> _Candidate:
+        x, u = self._rollout(model, request)
+        trajectory = np.hstack([x, np.vstack([u, u[-1:]])])
+        values = dict(request.signals) | ego_signals(trajectory, self.scenario.ego)
+        return _Candidate(
+            x=x,
+            u=u,
+            reward=float(
+                stl_robustness(
+                    self.formula, values, self.dt, semantics="varnai", nu=self.settings.nu
+                )
+            ),
+            robustness=float(stl_robustness(self.formula, values, self.dt)),
+            delta=dict(delta),
+        )
+
+    def _readable(self, delta: dict) -> dict:
+        """delta as ``translations {state: (dx, dy)}``, ``duration_shifts {state: steps}``,
+        ``skipped [states]`` (only the modified entries)."""
+        k = self.model.n_states
+        translations = {
+            i: (float(delta.get(f"dx_{i}", 0.0)), float(delta.get(f"dy_{i}", 0.0)))
+            for i in range(k)
+            if f"dx_{i}" in delta
+        }
+        shifts = {i: round(delta[f"shift_{i}"]) for i in range(k) if f"shift_{i}" in delta}
+        skipped = [i for i in range(k) if round(delta.get(f"skip_{i}", 0))]
+        return {
+            "translations": translations,
+            "duration_shifts": {i: d for i, d in shifts.items() if d},
+            "skipped": skipped,
+        }

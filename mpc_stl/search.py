@@ -1,0 +1,39 @@
+"""Bayesian optimisation set-up shared by the planners' outer searches (bayes_opt).
+
+The library maximises its acquisition on mixed integer spaces with a differential evolution
+that takes seconds to minutes per suggestion in 15-30 dimensions; maximising on random samples
+respects the integer dimensions and takes ~0.05 s, which is what a planning cycle can afford.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+from bayes_opt import BayesianOptimization, acquisition
+
+
+class SampledUCB(acquisition.UpperConfidenceBound):
+    """Upper confidence bound maximised on ``n_random`` random samples only."""
+
+    def __init__(self, n_random: int = 2000, kappa: float = 2.576) -> None:
+        super().__init__(kappa=kappa)
+        self.n_random = n_random
+
+    def suggest(self, gp, target_space, n_random=None, n_smart=0, fit_gp=True, random_state=None):
+        return super().suggest(
+            gp, target_space, self.n_random, 0, fit_gp=fit_gp, random_state=random_state
+        )
+
+
+def make_optimizer(bounds: dict, seed: int, samples: int = 2000) -> BayesianOptimization:
+    """A quiet, seeded optimiser over ``bounds`` (``(low, high)`` or ``(low, high, int)``)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return BayesianOptimization(
+            f=None,
+            pbounds=bounds,
+            acquisition_function=SampledUCB(samples),
+            random_state=seed,
+            verbose=0,
+            allow_duplicate_points=True,
+        )
