@@ -9,9 +9,9 @@ from collections.abc import Sequence
 from hsmm import HSMMError
 from mpc_stl.errors import MpcStlError
 
-from . import robustness, run, scenarios
+from . import compare, robustness, run, scenarios
 
-SUBCOMMANDS = (run, robustness, scenarios)
+SUBCOMMANDS = (run, robustness, scenarios, compare)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,441 @@
+"""Solver comparison studies: a grid of runs (scenarios x planners x solvers x seeds), executed
+in parallel (joblib processes or a Dask cluster), resumable, aggregated per configuration.
+
+Conventions
+- Seed ``s`` runs ``scenario.variant(s)`` (ego start and obstacles drawn from the scenario
+  file's ``[randomize]`` ranges) with ``RunSettings(seed=s)``; seed 0 runs the scenario *as
+  written*, so study seed 0 is the nominal scenario. A study of randomized variants therefore
+  starts at ``seed_offset=1``.
+- A planner in ``SOLVER_FREE`` (the ``paper`` baseline, (i)LQR reproduction) ignores the
+  solver: it runs once per seed with solver ``"-"``.
+- Every finished cell is written atomically to ``OUT/cells/<key>.json`` by the process that
+  drives the study (workers only compute), so a study on a cluster needs no shared disk and an
+  interrupted study loses only the cells in flight. A rerun with the same ``OUT`` skips the
+  finished cells and rebuilds ``results.csv`` from the cell files of the grid.
+- A cell that raises is recorded (status ``error`` with the message) instead of stopping the
+  study; ``retry_errors=True`` runs such cells again.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import tempfile
+import time
+import traceback
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from joblib import Parallel, delayed
+from threadpoolctl import threadpool_limits
+from tqdm import tqdm
+
+import scenarios
+from mpc_stl.errors import DataError, ProblemError
+from mpc_stl.pipeline import run_scenario
+from mpc_stl.planners import PLANNERS
+from mpc_stl.problem import SOLVERS
+from mpc_stl.receding import MODES, RunResult, RunSettings
+
+SOLVER_FREE = frozenset({"paper"})
+NO_SOLVER = "-"
+
+KEY_COLUMNS = ("scenario", "planner", "solver", "mode", "seed")
+OUTCOME_COLUMNS = (
+    "status",
+    "success",
+    "reached_goal",
+    "collision",
+    "spec_robustness",
+    "min_clearance_m",
+    "fallbacks",
+    "cycles",
+    "error",
+)
+TIMING_COLUMNS = (
+    "planning_time_s",
+    "median_cycle_time_s",
+    "p95_cycle_time_s",
+    "worst_cycle_share",
+    "evaluations",
+    "wall_time_s",
+)
+"""Columns that depend on wall time. ``evaluations`` is one of them: the ``nlp`` planner's
+timing search stops when a cycle's budget is spent, so the number of inner solves (and in
+budget-bound cycles the plan itself) depends on the machine's speed and load."""
+COLUMNS = KEY_COLUMNS + OUTCOME_COLUMNS + TIMING_COLUMNS
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of the grid. ``digest`` fingerprints the scenario file, so a resumed study
+    never mixes results of an edited scenario with new ones."""
+
+    scenario: str
+    digest: str
+    planner: str
+    solver: str
+    seed: int
+    mode: str
+    cycles: int | None = None
+
+    @property
+    def key(self) -> str:
+        """File-name stem of the cell's record in ``OUT/cells``."""
+        cycles = "" if self.cycles is None else f"_c{self.cycles}"
+        stem = f"{self.scenario}_{self.planner}_{self.solver}_{self.mode}{cycles}_s{self.seed}"
+        return "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in stem)
+
+    def label(self) -> str:
+        """``planner:solver``, how a configuration is named in tables and figures."""
+        return f"{self.planner}:{self.solver}"
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The cells of a study, validated, with the loaded scenarios keyed by name."""
+
+    cells: tuple[Cell, ...]
+    scenarios: dict[str, object]
+
+    def configs(self) -> list[str]:
+        """``planner:solver`` labels in grid order (the first one is the default baseline)."""
+        return list(dict.fromkeys(cell.label() for cell in self.cells))
+
+
+@dataclass(frozen=True)
+class StudyOutcome:
+    """What ``run_study`` did: the records of every cell of the grid (grid order) and counts."""
+
+    records: list[dict]
+    ran: int
+    skipped: int
+    results_csv: Path
+
+
+def make_grid(
+    scenario_names: Sequence[str],
+    planners: Sequence[str],
+    solvers: Sequence[str],
+    seeds: int,
+    *,
+    seed_offset: int = 0,
+    mode: str = "cycles",
+    cycles: int | None = None,
+) -> Grid:
+    """The grid scenarios x planners x solvers x seeds ``seed_offset .. seed_offset+seeds-1``;
+    bad names or counts raise one ``MpcStlError`` naming the option."""
+    _check_names("planner", planners, PLANNERS)
+    _check_names("solver", solvers, SOLVERS)
+    if not scenario_names:
+        raise ProblemError("--scenarios: give at least one scenario")
+    if mode not in MODES:
+        raise ProblemError(f"--mode: unknown mode {mode!r}; choose one of {MODES}")
+    if seeds < 1:
+        raise ProblemError(f"--seeds must be >= 1, got {seeds}")
+    if seed_offset < 0:
+        raise ProblemError(f"--seed-offset must be >= 0, got {seed_offset}")
+    if cycles is not None and cycles < 1:
+        raise ProblemError(f"--cycles must be >= 1, got {cycles}")
+    loaded = {}
+    digests = {}
+    for name in dict.fromkeys(scenario_names):
+        scenario = scenarios.load(name)
+        if scenario.name in loaded:
+            raise ProblemError(f"--scenarios: two scenarios are named {scenario.name!r}")
+        loaded[scenario.name] = scenario
+        digests[scenario.name] = _digest(scenario.path)
+    configs = list(
+        dict.fromkeys(
+            (planner, NO_SOLVER if planner in SOLVER_FREE else solver)
+            for planner in dict.fromkeys(planners)
+            for solver in dict.fromkeys(solvers)
+        )
+    )
+    cells = tuple(
+        Cell(name, digests[name], planner, solver, seed, mode, cycles)
+        for name in loaded
+        for planner, solver in configs
+        for seed in range(seed_offset, seed_offset + seeds)
+    )
+    return Grid(cells=cells, scenarios=loaded)
+
+
+def _check_names(option: str, given: Sequence[str], known: Sequence[str]) -> None:
+    if not given:
+        raise ProblemError(f"--{option}s: give at least one {option}")
+    unknown = [name for name in given if name not in known]
+    if unknown:
+        raise ProblemError(
+            f"--{option}s: unknown {option} {unknown[0]!r}; choose from {', '.join(known)}"
+        )
+
+
+def _digest(path: Path | None) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path else "inline"
+
+
+def run_cell(cell: Cell, scenario) -> dict:
+    """Run one cell and return its record; an exception becomes an ``error`` record.
+
+    The same function runs in joblib workers and on Dask workers. BLAS is limited to one
+    thread so one cell uses one core whatever the executor, and numbers do not depend on it.
+    """
+    started = time.perf_counter()
+    try:
+        with threadpool_limits(limits=1):
+            variant = scenario if cell.seed == 0 else scenario.variant(cell.seed)
+            settings = RunSettings(seed=cell.seed, mode=cell.mode, cycles=cell.cycles)
+            result = run_scenario(
+                variant, planner=cell.planner, solver=cell.solver, settings=settings
+            )
+        return _record(cell, _outcome(result), time.perf_counter() - started, result)
+    except Exception as err:
+        message = f"{type(err).__name__}: {err}".splitlines()[0]
+        record = _record(cell, {"status": "error", "error": message}, time.perf_counter() - started)
+        record["traceback"] = traceback.format_exc()
+        return record
+
+
+def _outcome(result: RunResult) -> dict:
+    """The outcome and timing columns of a finished run."""
+    times = np.array([c.optimization_time_s for c in result.cycles])
+    geometry = result.geometry
+    return {
+        "status": "ok",
+        "success": bool(
+            geometry.reached_goal and not geometry.collision and result.spec_robustness > 0
+        ),
+        "reached_goal": bool(geometry.reached_goal),
+        "collision": bool(geometry.collision),
+        "spec_robustness": float(result.spec_robustness),
+        "min_clearance_m": float(geometry.min_clearance_m),
+        "fallbacks": sum(c.fallback is not None for c in result.cycles),
+        "cycles": len(result.cycles),
+        "error": "",
+        "planning_time_s": float(times.sum()),
+        "median_cycle_time_s": float(np.median(times)),
+        "p95_cycle_time_s": float(np.percentile(times, 95)),
+        "worst_cycle_share": float(result.worst_cycle_share),
+        "evaluations": sum(c.evaluations for c in result.cycles),
+    }
+
+
+def _record(cell: Cell, outcome: dict, wall: float, result: RunResult | None = None) -> dict:
+    """A cell's JSON record: the results.csv row, the per-cycle times and budgets, the cell."""
+    row = {column: None for column in COLUMNS}
+    row |= {
+        "scenario": cell.scenario,
+        "planner": cell.planner,
+        "solver": cell.solver,
+        "mode": cell.mode,
+        "seed": cell.seed,
+        "error": "",
+    }
+    row |= outcome
+    row["wall_time_s"] = wall
+    cycles = result.cycles if result is not None else []
+    return {
+        "cell": asdict(cell),
+        "row": row,
+        "cycle_times_s": [c.optimization_time_s for c in cycles],
+        "cycle_budgets_s": [c.cycle_duration_s for c in cycles],
+        "traceback": None,
+    }
+
+
+def run_study(
+    grid: Grid,
+    out: Path,
+    *,
+    jobs: int = 1,
+    dask_address: str | None = None,
+    progress: bool = True,
+    retry_errors: bool = False,
+) -> StudyOutcome:
+    """Run the grid's unfinished cells (joblib with ``jobs`` processes, or on the Dask
+    scheduler at ``dask_address``), write each record as it finishes, then ``results.csv``."""
+    if jobs < 1:
+        raise ProblemError(f"--jobs must be >= 1, got {jobs}")
+    cells_dir = _prepare(Path(out))
+    done = {cell.key: rec for cell in grid.cells if (rec := _load(cells_dir, cell)) is not None}
+    if retry_errors:
+        done = {key: rec for key, rec in done.items() if rec["row"]["status"] != "error"}
+    todo = [cell for cell in grid.cells if cell.key not in done]
+    results = _dask(todo, grid, dask_address) if dask_address else _joblib(todo, grid, jobs)
+    with tqdm(total=len(todo), unit="cell", disable=not progress or not todo) as bar:
+        for record in results:
+            _write_json(cells_dir / f"{Cell(**record['cell']).key}.json", record)
+            done[Cell(**record["cell"]).key] = record
+            bar.update()
+    records = [done[cell.key] for cell in grid.cells]
+    results_csv = Path(out) / "results.csv"
+    write_results(records, results_csv)
+    return StudyOutcome(
+        records, ran=len(todo), skipped=len(grid.cells) - len(todo), results_csv=results_csv
+    )
+
+
+def _prepare(out: Path) -> Path:
+    """Create ``OUT/cells`` and prove it is writable before any cell runs."""
+    cells_dir = out / "cells"
+    try:
+        cells_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=cells_dir):
+            pass
+    except OSError as err:
+        raise DataError(f"--out {out}: cannot write there: {err.strerror or err}") from None
+    return cells_dir
+
+
+def _load(cells_dir: Path, cell: Cell) -> dict | None:
+    """The finished record of ``cell``, or None; a record of another scenario version or a
+    corrupt file is an error (the study directory belongs to one version of the inputs)."""
+    path = cells_dir / f"{cell.key}.json"
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+        stored = Cell(**record["cell"])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise DataError(f"{path}: not a cell record ({err}); delete it to rerun the cell") from None
+    if stored != cell:
+        raise DataError(
+            f"{path}: recorded for scenario file version {stored.digest}, the current one is "
+            f"{cell.digest}; use a new --out directory (or delete the old cells)"
+        )
+    return record
+
+
+def _joblib(todo: list[Cell], grid: Grid, jobs: int) -> Iterable[dict]:
+    if not todo:
+        return []
+    parallel = Parallel(n_jobs=min(jobs, len(todo)), return_as="generator_unordered")
+    return parallel(delayed(run_cell)(cell, grid.scenarios[cell.scenario]) for cell in todo)
+
+
+def _dask(todo: list[Cell], grid: Grid, address: str) -> Iterator[dict]:
+    """Records as the Dask cluster at ``address`` finishes them (same ``run_cell``)."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise ProblemError(
+            "--dask needs dask.distributed: pip install 'mpc-stl[cluster]'"
+        ) from None
+    try:
+        client = Client(address, timeout="20s")
+    except (OSError, TimeoutError) as err:
+        raise ProblemError(f"--dask {address}: cannot connect to the scheduler: {err}") from None
+    try:
+        scenarios_on_cluster = {
+            name: client.scatter(s, broadcast=True) for name, s in grid.scenarios.items()
+        }
+        futures = [
+            client.submit(run_cell, cell, scenarios_on_cluster[cell.scenario], pure=False)
+            for cell in todo
+        ]
+        for future in as_completed(futures):
+            yield future.result()
+    finally:
+        client.close()
+
+
+def _write_json(path: Path, record: dict) -> None:
+    write_text_atomic(path, json.dumps(record, indent=1, sort_keys=True))
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write via a temporary file in the same directory, fsync, rename: never a torn file."""
+    with tempfile.NamedTemporaryFile(
+        "w", dir=path.parent, prefix=f".{path.name}.", delete=False, encoding="utf-8", newline=""
+    ) as tmp:
+        tmp.write(text)
+        tmp.flush()
+        os.fsync(tmp.fileno())
+    os.replace(tmp.name, path)
+
+
+def write_results(records: Sequence[dict], path: Path) -> None:
+    """``results.csv``: one row per cell in grid order, columns ``COLUMNS`` (empty = n/a)."""
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for record in records:
+        writer.writerow({k: "" if v is None else v for k, v in record["row"].items()})
+    write_text_atomic(path, text.getvalue())
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Aggregate of one (scenario, planner, solver): rates, pooled per-cycle planning times,
+    and ratios to the baseline configuration of the same scenario (NaN when undefined)."""
+
+    scenario: str
+    config: str
+    runs: int
+    errors: int
+    success_rate: float  # over all runs: an errored run did not succeed
+    collision_rate: float  # over completed runs
+    median_cycle_time_s: float  # pooled over every cycle of every completed run
+    p95_cycle_time_s: float
+    worst_cycle_share: float  # largest planning time / budget over all cycles
+    median_spec_robustness: float
+    fallbacks: int
+    time_ratio: float = float("nan")  # median cycle time / the baseline's
+    success_ratio: float = float("nan")  # success rate / the baseline's
+
+
+def aggregate(records: Sequence[dict], baseline: str) -> list[Summary]:
+    """One ``Summary`` per (scenario, ``planner:solver``) in record order, with ratios to the
+    ``baseline`` configuration (a ``planner:solver`` label) of the same scenario."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for record in records:
+        row = record["row"]
+        groups.setdefault((row["scenario"], f"{row['planner']}:{row['solver']}"), []).append(record)
+    plain = {key: _summary(*key, group) for key, group in groups.items()}
+    out = []
+    for (scenario, _), summary in plain.items():
+        base = plain.get((scenario, baseline))
+        out.append(
+            summary
+            if base is None
+            else replace(
+                summary,
+                time_ratio=_ratio(summary.median_cycle_time_s, base.median_cycle_time_s),
+                success_ratio=_ratio(summary.success_rate, base.success_rate),
+            )
+        )
+    return out
+
+
+def _summary(scenario: str, config: str, group: list[dict]) -> Summary:
+    completed = [r for r in group if r["row"]["status"] == "ok"]
+    times = np.concatenate([r["cycle_times_s"] for r in completed] or [[]])
+    shares = [r["row"]["worst_cycle_share"] for r in completed]
+    robustness = [r["row"]["spec_robustness"] for r in completed]
+    return Summary(
+        scenario=scenario,
+        config=config,
+        runs=len(group),
+        errors=len(group) - len(completed),
+        success_rate=sum(bool(r["row"]["success"]) for r in completed) / len(group),
+        collision_rate=_mean([r["row"]["collision"] for r in completed]),
+        median_cycle_time_s=float(np.median(times)) if times.size else float("nan"),
+        p95_cycle_time_s=float(np.percentile(times, 95)) if times.size else float("nan"),
+        worst_cycle_share=max(shares, default=float("nan")),
+        median_spec_robustness=float(np.median(robustness)) if robustness else float("nan"),
+        fallbacks=sum(r["row"]["fallbacks"] for r in completed),
+    )
+
+
+def _mean(values: Sequence) -> float:
+    return float(np.mean(values)) if len(values) else float("nan")
+
+
+def _ratio(value: float, base: float) -> float:
+    return value / base if base > 0 and np.isfinite(value) else float("nan")

@@ -1,0 +1,193 @@
+"""Comparison studies: the grid, results.csv / report.md / figures, resuming, error cells,
+CLI bad input, and the same results on a Dask cluster as with joblib.
+
+The real runs are few (two ``nlp`` cells of valet-a with one planning cycle, shared by a
+module fixture); the plumbing tests replace the pipeline by a function that raises.
+"""
+
+import csv
+import json
+from dataclasses import replace
+
+import pytest
+
+from mpc_stl import study
+from mpc_stl.cli import main
+from mpc_stl.study import COLUMNS, NO_SOLVER, TIMING_COLUMNS, make_grid, run_study
+from scenarios.loader import builtin_dir
+
+GRID_ARGS = ["--scenarios", "valet-a", "--planners", "nlp", "--solvers", "ipopt"]
+GRID_ARGS += ["--seeds", "2", "--mode", "cycles", "--cycles", "1"]
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _without_timing(rows):
+    return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in rows]
+
+
+@pytest.fixture(scope="module")
+def study_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    assert main(["compare", *GRID_ARGS, "--jobs", "2", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def test_results_csv_has_one_row_per_cell_with_the_columns(study_dir):
+    with open(study_dir / "results.csv", newline="") as f:
+        assert tuple(next(csv.reader(f))) == COLUMNS
+    rows = _rows(study_dir / "results.csv")
+    assert [(r["scenario"], r["planner"], r["solver"], r["seed"]) for r in rows] == [
+        ("valet-a", "nlp", "ipopt", "0"),
+        ("valet-a", "nlp", "ipopt", "1"),
+    ]
+    for row in rows:
+        assert row["status"] == "ok", row["error"]
+        assert row["cycles"] == "1"
+        assert float(row["planning_time_s"]) > 0 and float(row["wall_time_s"]) > 0
+        assert float(row["median_cycle_time_s"]) <= float(row["p95_cycle_time_s"]) + 1e-12
+        success = row["reached_goal"] == "True" and row["collision"] == "False"
+        success = success and float(row["spec_robustness"]) > 0
+        assert row["success"] == str(success)
+    assert rows[0]["spec_robustness"] != rows[1]["spec_robustness"]  # seed 1 is a variant
+
+
+def test_report_and_figures_are_written_and_linked(study_dir):
+    report = (study_dir / "report.md").read_text()
+    assert "--seeds 2 --seed-offset 0 --mode cycles --cycles 1 --jobs 2" in report
+    assert "logical cores" in report
+    assert "| nlp:ipopt | 2 | 0 |" in report
+    for name in ("success_rate", "planning_time", "robustness"):
+        figure = study_dir / "figures" / f"{name}.png"
+        assert figure.stat().st_size > 1000
+        assert f"](figures/{name}.png)" in report
+
+
+def test_rerun_runs_no_cell_and_rebuilds_the_same_results(study_dir, monkeypatch):
+    before = (study_dir / "results.csv").read_text()
+    stamps = {p.name: p.stat().st_mtime_ns for p in (study_dir / "cells").glob("*.json")}
+    assert len(stamps) == 2
+    (study_dir / "results.csv").unlink()
+
+    def not_called(*args, **kwargs):
+        raise AssertionError("a finished cell was run again")
+
+    monkeypatch.setattr(study, "run_cell", not_called)
+    grid = make_grid(["valet-a"], ["nlp"], ["ipopt"], 2, cycles=1)
+    outcome = run_study(grid, study_dir, jobs=1, progress=False)
+    assert (outcome.ran, outcome.skipped) == (0, 2)
+    assert (study_dir / "results.csv").read_text() == before
+    assert stamps == {p.name: p.stat().st_mtime_ns for p in (study_dir / "cells").glob("*.json")}
+
+
+def test_more_seeds_in_the_same_directory_run_only_the_new_cells(tmp_path, monkeypatch):
+    calls = []
+
+    def fails(scenario, **kwargs):
+        calls.append(kwargs["settings"].seed)
+        raise RuntimeError("solver exploded\nsecond line")
+
+    monkeypatch.setattr(study, "run_scenario", fails)
+    run_study(make_grid(["valet-a"], ["nlp"], ["ipopt"], 2), tmp_path, progress=False)
+    outcome = run_study(make_grid(["valet-a"], ["nlp"], ["ipopt"], 3), tmp_path, progress=False)
+    assert calls == [0, 1, 2] and (outcome.ran, outcome.skipped) == (1, 2)
+
+
+def test_a_cell_that_raises_is_recorded_and_can_be_retried(tmp_path, monkeypatch):
+    def fails(scenario, **kwargs):
+        raise RuntimeError("solver exploded\nsecond line")
+
+    monkeypatch.setattr(study, "run_scenario", fails)
+    grid = make_grid(["valet-a"], ["nlp", "paper"], ["ipopt", "fatrop"], 1, seed_offset=3)
+    assert [c.label() for c in grid.cells] == ["nlp:ipopt", "nlp:fatrop", f"paper:{NO_SOLVER}"]
+    outcome = run_study(grid, tmp_path, progress=False)
+    rows = _rows(tmp_path / "results.csv")
+    assert [r["status"] for r in rows] == ["error"] * 3
+    assert {r["error"] for r in rows} == {"RuntimeError: solver exploded"}
+    assert all(r["seed"] == "3" and r["success"] == "" for r in rows)
+    record = json.loads(next((tmp_path / "cells").glob("*.json")).read_text())
+    assert "Traceback" in record["traceback"]
+    assert run_study(grid, tmp_path, progress=False).ran == 0
+    assert run_study(grid, tmp_path, progress=False, retry_errors=True).ran == 3
+    assert len(outcome.records) == 3
+
+
+def test_a_changed_scenario_file_is_not_mixed_with_old_cells(tmp_path, monkeypatch):
+    monkeypatch.setattr(study, "run_scenario", lambda *a, **k: 1 / 0)
+    source = builtin_dir() / "valet-a.toml"
+    copy = tmp_path / "valet-a.toml"
+    copy.write_text(source.read_text())
+    run_study(make_grid([str(copy)], ["nlp"], ["ipopt"], 1), tmp_path / "out", progress=False)
+    copy.write_text(source.read_text() + "\n# edited\n")
+    with pytest.raises(study.DataError, match="new --out"):
+        run_study(make_grid([str(copy)], ["nlp"], ["ipopt"], 1), tmp_path / "out")
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (["--planners", "nlp,magic"], "unknown planner 'magic'"),
+        (["--solvers", "knitro"], "unknown solver 'knitro'"),
+        (["--scenarios", "no-such-place"], "no-such-place"),
+        (["--seeds", "0"], "--seeds must be >= 1"),
+        (["--mode", "sometimes"], "unknown mode"),
+        (["--jobs", "0"], "--jobs must be >= 1"),
+        (["--baseline", "nlp:fatrop"], "--baseline nlp:fatrop: not in the grid"),
+    ],
+)
+def test_cli_bad_input_exits_2_with_one_line(change, message, tmp_path, capsys):
+    args = dict(zip(GRID_ARGS[::2], GRID_ARGS[1::2], strict=True))
+    args |= dict(zip(change[::2], change[1::2], strict=True))
+    argv = ["compare", *[x for kv in args.items() for x in kv], "--out", str(tmp_path)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "results.csv").exists()
+
+
+def test_cli_unwritable_out_exits_2_with_one_line(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    assert main(["compare", *GRID_ARGS, "--out", str(blocker / "study")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write there" in err and str(blocker) in err and err.count("\n") == 1
+
+
+def _local_cluster():
+    distributed = pytest.importorskip("distributed")
+    return distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    )
+
+
+def test_dask_runs_the_same_cells_as_joblib(tmp_path):
+    """Fast version: cells that fail in ``RunSettings`` (a bad mode) go through the whole Dask
+    path (scatter, submit, records, results.csv) and match the joblib processes' output."""
+    grid = make_grid(["valet-a"], ["nlp", "paper"], ["ipopt"], 2)
+    grid = study.Grid(tuple(replace(c, mode="sometimes") for c in grid.cells), grid.scenarios)
+    run_study(grid, tmp_path / "joblib", jobs=2, progress=False)
+    with _local_cluster() as cluster:
+        outcome = run_study(grid, tmp_path / "dask", dask_address=cluster.scheduler_address)
+    assert outcome.ran == 4
+    local = _rows(tmp_path / "joblib" / "results.csv")
+    assert {r["error"] for r in local} == {
+        "ProblemError: unknown mode 'sometimes'; choose one of ('cycles', 'periodic')"
+    }
+    assert _without_timing(_rows(tmp_path / "dask" / "results.csv")) == _without_timing(local)
+
+
+@pytest.mark.slow
+def test_dask_cluster_gives_the_same_results_as_joblib(study_dir, tmp_path):
+    """Real runs. Exact equality needs runs whose timing search is not cut by the cycle
+    budget (one 20 s cycle here); a loaded machine can break that."""
+    with _local_cluster() as cluster:
+        argv = ["compare", *GRID_ARGS, "--dask", cluster.scheduler_address]
+        assert main([*argv, "--out", str(tmp_path), "--quiet"]) == 0
+        address = cluster.scheduler_address
+    local = _rows(study_dir / "results.csv")
+    remote = _rows(tmp_path / "results.csv")
+    assert _without_timing(remote) == _without_timing(local)
+    assert f"dask scheduler {address}" in (tmp_path / "report.md").read_text()
