@@ -46,12 +46,15 @@ _IPOPT_OPTIONS = {
     # epigraph variable would then let the bilinear max exceed the true max. Keep bounds exact.
     "ipopt.bound_relax_factor": 0.0,
 }
+# One IPOPT instance serves cold and warm starts (building one takes seconds on long
+# horizons): it always reads the given multipliers, which are zero for a cold start. With
+# IPOPT's default mu_init a warm re-solve takes a few iterations; a small mu_init would save
+# one or two but makes cold starts from poor guesses several times slower (measured).
 _IPOPT_WARM = {
     "ipopt.warm_start_init_point": "yes",
     "ipopt.warm_start_bound_push": 1e-6,
     "ipopt.warm_start_slack_bound_push": 1e-6,
     "ipopt.warm_start_mult_bound_push": 1e-6,
-    "ipopt.mu_init": 1e-4,
 }
 
 
@@ -204,7 +207,7 @@ class Problem:
         if self.reference is not None and self.features is None:
             self.features = self._default_features(self.n_features)
         self._built: dict[str, _Built] = {}
-        self._solvers: dict[tuple[str, str, bool], ca.Function] = {}
+        self._solvers: dict[tuple[str, str], ca.Function] = {}
 
     # ------------------------------------------------------------------ trajectory signals
     def _check_outputs(self, outputs: Mapping) -> ca.Function | None:
@@ -417,12 +420,12 @@ class Problem:
         self._built[encoding] = built
         return built
 
-    def _solver(self, built: _Built, encoding: str, solver: str, warm: bool) -> ca.Function:
-        key = (solver, encoding, warm)
+    def _solver(self, built: _Built, encoding: str, solver: str) -> ca.Function:
+        key = (solver, encoding)
         if key not in self._solvers:
             opts: dict = {"print_time": False}
             if solver == "ipopt":
-                opts |= _IPOPT_OPTIONS | (_IPOPT_WARM if warm else {})
+                opts |= _IPOPT_OPTIONS | _IPOPT_WARM
             elif solver == "fatrop":
                 opts |= {"fatrop.print_level": 0, "fatrop.max_iter": 300}
             elif solver == "sqpmethod":
@@ -450,9 +453,7 @@ class Problem:
         if solver not in SOLVERS:
             raise ProblemError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
         built = self._build(encoding)
-        self._solver(built, encoding, solver, warm=False)
-        if solver == "ipopt":
-            self._solver(built, encoding, solver, warm=True)
+        self._solver(built, encoding, solver)
 
     # ------------------------------------------------------------------ solving
     def _param_vector(
@@ -510,6 +511,7 @@ class Problem:
         p = self._param_vector(built, sig, ref, u_prev)
 
         lbz, ubz = built.lbz.copy(), built.ubz.copy()
+        lbg, ubg = built.lbg.copy(), built.ubg.copy()
         nxs = dyn.nx * (n + 1)
         lbz[: dyn.nx] = ubz[: dyn.nx] = x0
         if fixed_steps:
@@ -517,10 +519,17 @@ class Problem:
             lbz[: dyn.nx * (fixed_steps + 1)] = ubz[: dyn.nx * (fixed_steps + 1)] = fx.ravel()
             sl = slice(nxs, nxs + dyn.nu * fixed_steps)
             lbz[sl] = ubz[sl] = fu.ravel()
+            # the history is data: its dynamics and rate rows have no free variable left, and
+            # a 1e-15 mismatch of an executed step would make IPOPT declare them infeasible
+            past = [slice(0, dyn.nx * fixed_steps)]
+            if self.du_bounds is not None:
+                past.append(slice(dyn.nx * n, dyn.nx * n + dyn.nu * fixed_steps))
+            for rows in past:
+                lbg[rows], ubg[rows] = -np.inf, np.inf
 
         if restarts < 0:
             raise ProblemError(f"restarts must be >= 0, got {restarts}")
-        bounds = (lbz, ubz)
+        bounds = (lbz, ubz, lbg, ubg)
         best = self._attempt(built, p, sig, x0, bounds, solver, encoding, initial_guess, warm_start)
         rng = np.random.default_rng(seed)
         for _ in range(restarts):
@@ -552,13 +561,12 @@ class Problem:
         return dyn.simulate(x0, u), u
 
     def _attempt(self, built, p, sig, x0, bounds, solver, encoding, initial_guess, warm_start):
-        lbz, ubz = bounds
+        lbz, ubz, lbg, ubg = bounds
         z0, lam_x0, lam_g0 = self._initial_point(built, p, x0, initial_guess, warm_start)
         z0 = np.clip(z0, lbz, ubz)
-        warm = warm_start is not None and solver == "ipopt"
-        fn = self._solver(built, encoding, solver, warm)
-        args = {"x0": z0, "p": p, "lbx": lbz, "ubx": ubz, "lbg": built.lbg, "ubg": built.ubg}
-        if warm:
+        fn = self._solver(built, encoding, solver)
+        args = {"x0": z0, "p": p, "lbx": lbz, "ubx": ubz, "lbg": lbg, "ubg": ubg}
+        if solver == "ipopt":
             args |= {"lam_x0": lam_x0, "lam_g0": lam_g0}
         start = time.perf_counter()
         try:
@@ -628,7 +636,10 @@ class Problem:
         if warm_start is not None:
             if warm_start.z.shape != (lay.n_z,) or warm_start.lam_g.shape != (n_g,):
                 raise ProblemError("warm_start comes from a problem of a different structure")
-            return warm_start.z.copy(), warm_start.lam_x.copy(), warm_start.lam_g.copy()
+            # the previous primal and dual, with the auxiliaries re-derived for the new
+            # parameters (a newly seen obstacle moves its epigraph values by hundreds of metres)
+            z = self._point(built, p, warm_start.x, warm_start.u)
+            return z, warm_start.lam_x.copy(), warm_start.lam_g.copy()
         if initial_guess is None:
             u = np.zeros((n, dyn.nu))
             xs = np.tile(x0, (n + 1, 1))

@@ -118,7 +118,7 @@ class Waypoints:
         t = _times(times)
         tau = self._moving_time(t)
         seg = self._segment(tau)
-        moving = (t > self.start_time) & (tau < self._clock[-1])
+        moving = (t >= self.start_time) & (tau < self._clock[-1])
         if len(self.pauses):
             in_pause = (t[:, None] >= self.pauses[:, 0]) & (t[:, None] < self.pauses[:, 1])
             moving &= ~in_pause.any(axis=1)

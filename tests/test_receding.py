@@ -34,7 +34,7 @@ def test_bad_settings():
 
 def test_failure_without_previous_plan_brakes_and_never_crashes(valet_a):
     scenario, model = valet_a
-    planner = NLPPlanner(scenario, model, NLPSettings(search_budget=0))
+    planner = NLPPlanner(scenario, model, NLPSettings(screen_budget=1))
     result = run(scenario, planner, RunSettings(cycles=2, inject_failures=frozenset({0})))
     first = result.cycles[0]
     assert first.fallback == "brake" and first.solver_status == "injected failure"
@@ -46,13 +46,10 @@ def test_failure_without_previous_plan_brakes_and_never_crashes(valet_a):
 
 def test_failure_with_valid_previous_plan_keeps_it(valet_a):
     scenario, model = valet_a
-    planner = NLPPlanner(scenario, model, NLPSettings(search_budget=0))
-    clean = run(scenario, planner, RunSettings(cycles=4))
-    planner = NLPPlanner(scenario, model, NLPSettings(search_budget=0))
+    planner = NLPPlanner(scenario, model)
     result = run(scenario, planner, RunSettings(cycles=4, inject_failures=frozenset({2})))
+    assert result.cycles[1].optimized_robustness > 0  # so the previous plan is still valid
     log = result.cycles[2]
-    if clean.cycles[1].optimized_robustness > 0:
-        assert log.fallback == "kept previous plan"
-    else:
-        assert log.fallback == "brake"
-    assert not result.geometry.collision or clean.geometry.collision
+    assert log.fallback == "kept previous plan" and log.solver_status == "injected failure"
+    assert [c.fallback for c in result.cycles].count(None) == 3
+    assert not result.geometry.collision and result.spec_robustness > 0

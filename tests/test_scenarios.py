@@ -159,7 +159,9 @@ def test_waypoints_stop_and_go_is_vectorised_and_consistent():
     np.testing.assert_allclose(pose[:, 0], [0, 0, 2, 4, 5, 10, 10])
     np.testing.assert_allclose(pose[-1, :2], [10, 5])
     v = m.velocity(t)
-    np.testing.assert_allclose(v[:, 0], [0, 0, 2, 0, 2, 0, 0], atol=1e-12)
+    # right-continuous like the pauses: at start_time the obstacle already moves, so a sensor
+    # reading at that instant predicts the motion that follows
+    np.testing.assert_allclose(v[:, 0], [0, 2, 2, 0, 2, 0, 0], atol=1e-12)
     assert v[5, 1] == pytest.approx(1.0)  # on the second segment, heading +y
     # finite differences of the pose agree with the velocity away from the switch times
     tt = np.linspace(1.05, 12, 400)

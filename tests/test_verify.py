@@ -27,17 +27,17 @@ def test_standing_at_the_goal_is_clean():
 
 def test_collision_time_obstacle_and_clearance():
     sc = scenarios.load("valet-a")
-    # stand in the crossing car's path at x = 20: it arrives from y = -4.5 at 2.5 m/s after 4 s
+    # stand in the crossing car's path at x = 20: it comes up from y = -14 at 2.5 m/s
     traj = np.tile([20.0, 4.25, 0.0, 0.0, 0.0], (sc.n_samples, 1))
     rep = check_trajectory(sc, sc.times, traj)
     assert rep.collision and rep.collision_obstacle == "crossing"
     # first contact: car front (y + 2.1) reaches the ego side (4.25 - 0.9) -> y = 1.25
-    assert rep.collision_time == pytest.approx(4.0 + (1.25 + 4.5) / 2.5, abs=0.03)
+    assert rep.collision_time == pytest.approx((1.25 + 14.0) / 2.5, abs=0.03)
     assert rep.min_clearance_m == 0.0 and rep.collides_with("crossing")
     assert not rep.collides_with("van") and not rep.reached_goal and not rep.ok
     # clearance before contact is the gap between the footprints
     i = np.searchsorted(rep.times, 1.0)
-    assert rep.clearance["crossing"][i] == pytest.approx((4.25 - 0.9) - (-4.5 + 2.1), abs=1e-9)
+    assert rep.clearance["crossing"][i] == pytest.approx((4.25 - 0.9) - (-11.5 + 2.1), abs=1e-9)
 
 
 def test_region_entries_and_red_light_intervals():

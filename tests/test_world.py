@@ -43,32 +43,33 @@ def test_perception_range_history_and_prediction(valet_a):
     world = World(valet_a, seed=0)
     p0 = world.perceive()
     ids = list(p0.ids)
-    crossing = ids.index("crossing")
-    # the crossing car (20, -4.5) is out of the 15 m range from the start (2, 5.4)
-    assert not p0.seen[crossing]
+    oncoming = ids.index("oncoming")
+    # the oncoming car (50, 7.75) is out of the 30 m range from the start (2, 4.25)
+    assert not p0.seen[oncoming]
     sig = p0.signals(valet_a.n_samples)
-    assert sig["crossing_xlb"].min() > FAR_AWAY - 10
-    # the van (10, 1.3) is within range from the start: exported at its true place
+    assert sig["oncoming_xlb"].min() > FAR_AWAY - 100
+    # the van (10, 1.25) is within range from the start: exported at its true place
     truth = true_signals(valet_a)
     np.testing.assert_allclose(sig["van_xlb"], truth["van_xlb"])
-    for _ in range(45):  # drive towards the crossing car at 2 m/s
+    for _ in range(45):  # drive towards the oncoming car at 2 m/s
         world.step([2.0, 0.0])
     p = world.perceive()
-    assert p.visible[crossing] and p.seen[crossing]
+    assert p.visible[oncoming] and p.seen[oncoming]
     sig = p.signals(valet_a.n_samples)
     k = p.k
     # past samples: far before the first sighting, true where observed
-    first = int(np.argmax(~np.isnan(p.history[crossing, :, 0])))
-    assert sig["crossing_ylb"][first - 1] > FAR_AWAY - 10
+    first = int(np.argmax(~np.isnan(p.history[oncoming, :, 0])))
+    assert 0 < first <= k
+    assert sig["oncoming_xlb"][first - 1] > FAR_AWAY - 100
     np.testing.assert_allclose(
-        sig["crossing_ylb"][first : k + 1], truth["crossing_ylb"][first : k + 1]
+        sig["oncoming_xlb"][first : k + 1], truth["oncoming_xlb"][first : k + 1]
     )
-    # future: constant velocity from the current pose (here moving +y at 2.5 m/s since t = 4)
-    pose = world.obstacle_poses()["crossing"]
+    # future: constant velocity from the current pose (moving -x at 3 m/s)
+    pose = world.obstacle_poses()["oncoming"]
     ahead = np.arange(1, valet_a.n_samples - k) * valet_a.dt
     np.testing.assert_allclose(
-        sig["crossing_ylb"][k + 1 :],
-        pose[1] + 2.5 * ahead - (2.1 + valet_a.ego.disc_radius),
+        sig["oncoming_xlb"][k + 1 :],
+        pose[0] - 3.0 * ahead - (2.1 + valet_a.ego.disc_radius),
         atol=1e-9,
     )
     assert set(sig) == set(truth)
@@ -114,7 +115,7 @@ def test_known_static_obstacles_are_map_knowledge(valet_a):
     j = p0.ids.index("car_front")
     start = valet_a.ego.start
     far = np.hypot(*(valet_a.obstacle("car_front").poses(0.0)[0, :2] - start[:2]))
-    assert far > 2 * valet_a.sensor_range and not p0.seen[j] and p0.known[j]
+    assert far > valet_a.sensor_range and not p0.seen[j] and p0.known[j]
     sig, truth = p0.signals(valet_a.n_samples), true_signals(valet_a)
     for name in valet_a.obstacle("car_front").signal_names():
         np.testing.assert_array_equal(sig[name], truth[name])

@@ -3,9 +3,12 @@ with Bayesian optimisation over the HSMM's discrete timing around it.
 
 Each planning step solves the whole-task problem (executed history pinned through bounds,
 perceived / predicted obstacle signals as parameters), warm-started from the previous step's
-solution. Only when that misses the robustness margin does the outer search run: it proposes
-per-state duration shifts and state skips, re-derives the HSMM reference (milliseconds), and
-solves again from a path along the new reference. The most robust verified plan wins.
+solution. Only when that misses the robustness margin does the outer search run. It screens
+HSMM timings cheaply (per-state duration shifts, optionally skips: re-derive the reference, lay
+a path along it, evaluate the exact robustness of that path — milliseconds each; structured
+"wait longer" probes, then Bayesian optimisation), and solves the NLP from the best few, each
+with its own reference, because the moving-obstacle local optima (pass before / after) are
+decided by timing. The most robust verified plan wins.
 """
 
 from __future__ import annotations
@@ -40,9 +43,10 @@ class NLPSettings:
     min_std: float = 0.1
     input_weight: tuple[float, float] = (1e-3, 1e-3)
     rate_weight: tuple[float, float] = (1e-1, 1e-1)
-    search_budget: int = 8
-    max_shift: int = 15
-    skips: bool = True
+    screen_budget: int = 32
+    solve_budget: int = 3
+    max_shift: int = 30
+    skips: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -50,8 +54,8 @@ class NLPSettings:
             raise ProblemError(f"unknown solver {self.solver!r}; choose one of {SOLVERS}")
         if self.encoding not in ENCODINGS:
             raise ProblemError(f"unknown encoding {self.encoding!r}; choose one of {ENCODINGS}")
-        if self.search_budget < 0 or self.max_shift < 0:
-            raise ProblemError("search_budget and max_shift must be >= 0")
+        if self.screen_budget < 1 or self.solve_budget < 1 or self.max_shift < 0:
+            raise ProblemError("screen_budget and solve_budget must be >= 1, max_shift >= 0")
 
 
 def disc_outputs(offsets: np.ndarray) -> dict:
@@ -104,6 +108,8 @@ class NLPPlanner:
         )
         self.problem.prepare(s.solver, s.encoding)
         self._previous: Solution | None = None
+        self._timing: HSMM = model  # the timing the previous plan followed
+        self._used_reference = self.nominal  # and the reference it tracked
         self._unoptimised: np.ndarray | None = None
 
     # ------------------------------------------------------------------ helpers
@@ -180,22 +186,28 @@ class NLPPlanner:
 
     def plan(self, request: PlanRequest) -> Plan:
         start = time.perf_counter()
+        margin = self.settings.margin - 1e-6
         signals = self._signals(request)
         x_init, u_init = self.initial_candidate(request)
         initial_robustness = self._exact(x_init, u_init, signals)
-        nominal = self._reference(self.model, request)
-        warm = self._previous
-        guess = (x_init, u_init) if warm is None else None
-        best = self._solve(request, nominal, guess=guess, warm=warm)
-        evaluations = 1
-        if warm is not None and best.robustness < self.settings.margin - 1e-6:
-            cold = self._solve(request, nominal, guess=self._guess(nominal, request))
-            best = max(best, cold, key=self._score)
-            evaluations += 1
-        searched = 0
-        if best.robustness < self.settings.margin - 1e-6 and self.settings.search_budget:
-            best, searched = self._timing_search(request, best, start)
-        self._previous = best
+        best, timing, solves, screened = None, self._timing, 0, 0
+        used = self._used_reference
+        if self._previous is not None:  # the receding-horizon fast path: same reference, warm
+            best = self._solve(request, used, warm=self._previous)
+            solves = 1
+        if best is None or best.robustness < margin:
+            candidates = self._screen(request, signals)
+            screened = len(candidates)
+            for _, model, reference, guess in candidates[: self.settings.solve_budget]:
+                if solves and self._out_of_time(request, start):
+                    break
+                sol = self._solve(request, reference, guess=guess)
+                solves += 1
+                if best is None or self._score(sol) > self._score(best):
+                    best, timing, used = sol, model, reference
+                if best.robustness >= margin:
+                    break
+        self._previous, self._timing, self._used_reference = best, timing, used
         return Plan(
             x=best.x,
             u=best.u,
@@ -203,46 +215,59 @@ class NLPPlanner:
             robustness=best.robustness,
             planning_time=time.perf_counter() - start,
             status=best.status,
-            evaluations=evaluations + searched,
+            evaluations=solves,
             info={
                 "encoding": best.encoding,
                 "solver": best.solver,
                 "encoded_robustness": best.encoded_robustness,
                 "iterations": best.iterations,
                 "tracking_cost": best.tracking_cost,
-                "timing_search_evaluations": searched,
+                "nlp_solves": solves,
+                "timing_candidates_screened": screened,
+                "duration_shifts": (timing.duration_means_ - self.model.duration_means_).tolist(),
             },
         )
 
-    def _timing_search(self, request: PlanRequest, best: Solution, start: float):
-        """Bayesian optimisation over per-state duration shifts and skips (integers)."""
+    def _out_of_time(self, request: PlanRequest, start: float) -> bool:
+        return request.budget_s is not None and time.perf_counter() - start > request.budget_s
+
+    def _screen(self, request: PlanRequest, signals) -> list[tuple]:
+        """Rank HSMM timings by the exact robustness of a path along their reference.
+
+        Each candidate costs a reproduction and one numpy evaluation (milliseconds), so many
+        timings are screened before any NLP is solved: the nominal and current timings,
+        structured "wait longer in state j" probes, then Bayesian optimisation (bayes_opt with
+        a sampled UCB) over per-state integer duration shifts (and skips, if enabled).
+        Returns ``(score, model, reference, guess)`` best first.
+        """
         s = self.settings
         k = self.model.n_states
         bounds = {f"shift_{i}": (-s.max_shift, s.max_shift, int) for i in range(k)}
         if s.skips:
             bounds |= {f"skip_{i}": (0, 1, int) for i in range(1, k - 1)}
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            optimizer = make_optimizer(bounds, s.seed + request.step)
-            optimizer.register(params={name: 0 for name in bounds}, target=self._target(best))
-            evaluations = 0
-            for _ in range(s.search_budget):
-                if request.budget_s is not None and time.perf_counter() - start > request.budget_s:
-                    break
-                params = optimizer.suggest()
-                shifts = [round(params[f"shift_{i}"]) for i in range(k)]
-                skip = [i for i in range(1, k - 1) if s.skips and round(params[f"skip_{i}"])]
-                model = self.model.with_timing(duration_shifts=shifts, skip=skip or None)
-                reference = self._reference(model, request)
-                sol = self._solve(request, reference, guess=self._guess(reference, request))
-                evaluations += 1
-                optimizer.register(params=params, target=self._target(sol))
-                if self._score(sol) > self._score(best):
-                    best = sol
-                if best.robustness >= s.margin - 1e-6:
-                    break
-        return best, evaluations
-
-    def _target(self, sol: Solution) -> float:
-        """BO target: exact robustness (capped at the margin), then a small tracking term."""
-        return min(sol.robustness, self.settings.margin) - 1e-3 * sol.tracking_cost
+        current = np.round(self._timing.duration_means_ - self.model.duration_means_)
+        probes = [dict.fromkeys(bounds, 0), {f"shift_{i}": int(v) for i, v in enumerate(current)}]
+        for j in range(k):
+            for delay in (s.max_shift // 3, 2 * s.max_shift // 3, s.max_shift):
+                probes.append({f"shift_{i}": delay if i == j else 0 for i in range(k)})
+        optimizer = make_optimizer(bounds, s.seed + request.step)
+        seen, ranked = set(), []
+        for n in range(max(s.screen_budget, 1)):
+            params = probes[n] if n < len(probes) else optimizer.suggest()
+            params = dict.fromkeys(bounds, 0) | {key: round(v) for key, v in params.items()}
+            key = tuple(params[name] for name in bounds)
+            if key in seen:
+                continue
+            seen.add(key)
+            shifts = [params[f"shift_{i}"] for i in range(k)]
+            skip = [i for i in range(1, k - 1) if params.get(f"skip_{i}", 0)]
+            model = self.model.with_timing(duration_shifts=shifts, skip=skip or None)
+            reference = self._reference(model, request)
+            guess = self._guess(reference, request)
+            score = self._exact(guess[0], guess[1], signals)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                optimizer.register(params=params, target=score)
+            ranked.append((score, model, reference, guess))
+        ranked.sort(key=lambda c: -c[0])
+        return ranked

@@ -317,6 +317,32 @@ class _Builder:
         end = self.n - 1 - max(self.reach(c) for c in node.children()) if b is None else i + b
         return range(i + a, end + 1)
 
+    def _chained(self, node: Always | Eventually) -> bool:
+        """Unbounded windows with an exact encoding are built as a chain ``r(i) = op(child(i+a),
+        r(i+1))``: linear size where one flat node per sample would be quadratic. (Smooth
+        encodings keep the flat form, which the numpy smooth semantics defines.)"""
+        if self._interval[self._key[id(node)]][1] is not None:
+            return False
+        exact = "epigraph" if isinstance(node, Always) else "bilinear"
+        return (self.min_encoding if isinstance(node, Always) else self.max_encoding) == exact
+
+    def _suffix(self, node: Always | Eventually, i: int) -> _Term:
+        """The chained value of an unbounded window at ``i``, built from the end backwards so
+        that every suffix is shared (memoised) and nothing recurses deeply."""
+        combine = self.minimum if isinstance(node, Always) else self.maximum
+        key = self._key[id(node)]
+        window = self._window(node, i)
+        offset = window.start - i
+        last = window.stop - 1 - offset  # the sample whose window holds one child only
+        for j in range(last, i - 1, -1):
+            if (key, j) in self._memo:
+                continue
+            child = self.value(node.child, j + offset)
+            self._memo[(key, j)] = (
+                child if j == last else combine([child, self._memo[(key, j + 1)]])
+            )
+        return self._memo[(key, i)]
+
     # --- node values
 
     def value(self, node: Formula, i: int) -> _Term:
@@ -337,6 +363,8 @@ class _Builder:
             return self.minimum([self.value(c, i) for c in node.operands])
         if isinstance(node, Or):
             return self.maximum([self.value(c, i) for c in node.operands])
+        if isinstance(node, Always | Eventually) and self._chained(node):
+            return self._suffix(node, i)
         if isinstance(node, Always):
             return self.minimum(self._values(node.child, self._window(node, i)))
         if isinstance(node, Eventually):
