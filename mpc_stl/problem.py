@@ -636,9 +636,17 @@ class Problem:
         if warm_start is not None:
             if warm_start.z.shape != (lay.n_z,) or warm_start.lam_g.shape != (n_g,):
                 raise ProblemError("warm_start comes from a problem of a different structure")
-            # the previous primal and dual, with the auxiliaries re-derived for the new
-            # parameters (a newly seen obstacle moves its epigraph values by hundreds of metres)
-            z = self._point(built, p, warm_start.x, warm_start.u)
+            # the previous primal and dual. Epigraph variables keep their previous values where
+            # these are still feasible under the new parameters and drop to their natural
+            # value (the min of their children) where not: a newly seen obstacle moves its
+            # margins by hundreds of metres. min(previous, natural) is feasible at every level.
+            natural = self._point(built, p, warm_start.x, warm_start.u)
+            z = warm_start.z.copy()
+            aux = slice(z.size - 1 - lay.n_aux, z.size - 1)
+            epigraph = np.isneginf(built.lbz[aux])
+            z[aux] = np.where(epigraph, np.minimum(z[aux], natural[aux]), z[aux])
+            z[: aux.start] = natural[: aux.start]
+            z[-1] = min(z[-1], natural[-1])
             return z, warm_start.lam_x.copy(), warm_start.lam_g.copy()
         if initial_guess is None:
             u = np.zeros((n, dyn.nu))
