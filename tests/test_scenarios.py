@@ -132,7 +132,8 @@ def test_obstacle_definition_is_an_or_over_discs():
 
 def test_named_formulas_and_unknown_name():
     sc = scenarios.load("valet-b")
-    assert "until" in sc.spec_text and "red_rule" in sc.definitions
+    assert sc.spec_text == "strict" and "until" in sc.definitions["strict"]
+    assert "red_rule" in sc.definitions and sc.formula() == sc.formula("strict")
     assert sc.formula("strict").signals >= {"light_red", "x", "y"}
     with pytest.raises(ScenarioError, match="no formula named 'nope'"):
         sc.formula("nope")

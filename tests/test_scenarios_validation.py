@@ -26,8 +26,8 @@ CASES = [
     (
         "unknown-key",
         BASE_A,
-        "range = 15.0",
-        "range = 15.0\nrnage = 3.0",
+        "range = 30.0",
+        "range = 30.0\nrnage = 3.0",
         "sensor.rnage: unknown key (did you mean 'range'?)",
     ),
     (
@@ -97,8 +97,8 @@ CASES = [
     (
         "spec-syntax",
         BASE_A,
-        'eventually[16,20](phi_safe)"',
-        'eventually[16,20](phi_safe"',
+        'eventually[16,20](always(phi_safe))"',
+        'eventually[16,20](always(phi_safe)"',
         "spec.formula: line 1, column",
     ),
     (
