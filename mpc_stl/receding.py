@@ -40,6 +40,7 @@ class RunSettings:
     period: float = 0.5  # seconds, periodic mode
     seed: int = 0
     inject_failures: frozenset[int] = frozenset()
+    timed: bool = True  # False: planners get no wall-clock budget (reproducible studies)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -160,7 +161,9 @@ def run(
     for index, (k0, k1) in enumerate(progress(segments) if progress else segments):
         budget = (k1 - k0) * dt if settings.mode == "periodic" else (n_steps / cycles) * dt
         signals = world.perceive().signals(n)
-        request = PlanRequest(k0, world.states, world.inputs, signals, budget_s=budget)
+        request = PlanRequest(
+            k0, world.states, world.inputs, signals, budget_s=budget if settings.timed else None
+        )
         started = time.perf_counter()
         plan = planner.plan(request)
         if index in settings.inject_failures:

@@ -83,12 +83,16 @@ class Cell:
     seed: int
     mode: str
     cycles: int | None = None
+    timed: bool = True  # False: no wall-clock budget, so the result does not depend on load
 
     @property
     def key(self) -> str:
         """File-name stem of the cell's record in ``OUT/cells``."""
         cycles = "" if self.cycles is None else f"_c{self.cycles}"
-        stem = f"{self.scenario}_{self.planner}_{self.solver}_{self.mode}{cycles}_s{self.seed}"
+        timed = "" if self.timed else "_untimed"
+        stem = (
+            f"{self.scenario}_{self.planner}_{self.solver}_{self.mode}{cycles}{timed}_s{self.seed}"
+        )
         return "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in stem)
 
     def label(self) -> str:
@@ -127,6 +131,7 @@ def make_grid(
     seed_offset: int = 0,
     mode: str = "cycles",
     cycles: int | None = None,
+    timed: bool = True,
 ) -> Grid:
     """The grid scenarios x planners x solvers x seeds ``seed_offset .. seed_offset+seeds-1``;
     bad names or counts raise one ``MpcStlError`` naming the option."""
@@ -158,7 +163,7 @@ def make_grid(
         )
     )
     cells = tuple(
-        Cell(name, digests[name], planner, solver, seed, mode, cycles)
+        Cell(name, digests[name], planner, solver, seed, mode, cycles, timed)
         for name in loaded
         for planner, solver in configs
         for seed in range(seed_offset, seed_offset + seeds)
@@ -190,7 +195,9 @@ def run_cell(cell: Cell, scenario) -> dict:
     try:
         with threadpool_limits(limits=1):
             variant = scenario if cell.seed == 0 else scenario.variant(cell.seed)
-            settings = RunSettings(seed=cell.seed, mode=cell.mode, cycles=cell.cycles)
+            settings = RunSettings(
+                seed=cell.seed, mode=cell.mode, cycles=cell.cycles, timed=cell.timed
+            )
             result = run_scenario(
                 variant, planner=cell.planner, solver=cell.solver, settings=settings
             )

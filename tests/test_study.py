@@ -17,7 +17,7 @@ from mpc_stl.study import COLUMNS, NO_SOLVER, TIMING_COLUMNS, make_grid, run_stu
 from scenarios.loader import builtin_dir
 
 GRID_ARGS = ["--scenarios", "valet-a", "--planners", "nlp", "--solvers", "ipopt"]
-GRID_ARGS += ["--seeds", "2", "--mode", "cycles", "--cycles", "1"]
+GRID_ARGS += ["--seeds", "2", "--mode", "cycles", "--cycles", "1", "--untimed"]
 
 
 def _rows(path):
@@ -57,7 +57,7 @@ def test_results_csv_has_one_row_per_cell_with_the_columns(study_dir):
 
 def test_report_and_figures_are_written_and_linked(study_dir):
     report = (study_dir / "report.md").read_text()
-    assert "--seeds 2 --seed-offset 0 --mode cycles --cycles 1 --jobs 2" in report
+    assert "--seeds 2 --seed-offset 0 --mode cycles --cycles 1 --untimed --jobs 2" in report
     assert "logical cores" in report
     assert "| nlp:ipopt | 2 | 0 |" in report
     for name in ("success_rate", "planning_time", "robustness"):
@@ -76,7 +76,7 @@ def test_rerun_runs_no_cell_and_rebuilds_the_same_results(study_dir, monkeypatch
         raise AssertionError("a finished cell was run again")
 
     monkeypatch.setattr(study, "run_cell", not_called)
-    grid = make_grid(["valet-a"], ["nlp"], ["ipopt"], 2, cycles=1)
+    grid = make_grid(["valet-a"], ["nlp"], ["ipopt"], 2, cycles=1, timed=False)
     outcome = run_study(grid, study_dir, jobs=1, progress=False)
     assert (outcome.ran, outcome.skipped) == (0, 2)
     assert (study_dir / "results.csv").read_text() == before
@@ -139,7 +139,8 @@ def test_a_changed_scenario_file_is_not_mixed_with_old_cells(tmp_path, monkeypat
     ],
 )
 def test_cli_bad_input_exits_2_with_one_line(change, message, tmp_path, capsys):
-    args = dict(zip(GRID_ARGS[::2], GRID_ARGS[1::2], strict=True))
+    pairs = [a for a in GRID_ARGS if a != "--untimed"]
+    args = dict(zip(pairs[::2], pairs[1::2], strict=True))
     args |= dict(zip(change[::2], change[1::2], strict=True))
     argv = ["compare", *[x for kv in args.items() for x in kv], "--out", str(tmp_path)]
     assert main(argv) == 2
@@ -179,10 +180,9 @@ def test_dask_runs_the_same_cells_as_joblib(tmp_path):
     assert _without_timing(_rows(tmp_path / "dask" / "results.csv")) == _without_timing(local)
 
 
-@pytest.mark.slow
 def test_dask_cluster_gives_the_same_results_as_joblib(study_dir, tmp_path):
-    """Real runs. Exact equality needs runs whose timing search is not cut by the cycle
-    budget (one 20 s cycle here); a loaded machine can break that."""
+    """Real runs on a 2-worker LocalCluster against the joblib study, same seeds. Untimed
+    (``--untimed``): with a wall-clock budget the search would depend on machine load."""
     with _local_cluster() as cluster:
         argv = ["compare", *GRID_ARGS, "--dask", cluster.scheduler_address]
         assert main([*argv, "--out", str(tmp_path), "--quiet"]) == 0

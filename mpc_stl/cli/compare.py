@@ -35,6 +35,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mode", default="cycles", help="cycles (default) or periodic")
     p.add_argument("--cycles", type=int, metavar="M", help="cycles per run (scenario's)")
     p.add_argument(
+        "--untimed",
+        action="store_true",
+        help="give planners no wall-clock budget, so results do not depend on machine load",
+    )
+    p.add_argument(
         "--jobs", type=int, default=os.cpu_count() or 1, metavar="J", help="processes (all cores)"
     )
     p.add_argument("--dask", metavar="ADDRESS", help="run the cells on this Dask scheduler")
@@ -65,6 +70,7 @@ def command(args: argparse.Namespace, baseline: str) -> list[str]:
     argv += ["--planners", ",".join(args.planners), "--solvers", ",".join(args.solvers)]
     argv += ["--seeds", str(args.seeds), "--seed-offset", str(args.seed_offset)]
     argv += ["--mode", args.mode] + (["--cycles", str(args.cycles)] if args.cycles else [])
+    argv += ["--untimed"] if args.untimed else []
     argv += ["--dask", args.dask] if args.dask else ["--jobs", str(args.jobs)]
     return [*argv, "--baseline", baseline, "--out", str(args.out)]
 
@@ -78,6 +84,7 @@ def execute(args: argparse.Namespace) -> int:
         seed_offset=args.seed_offset,
         mode=args.mode,
         cycles=args.cycles,
+        timed=not args.untimed,
     )
     baseline = _baseline(args.baseline, grid.configs())
     outcome = run_study(

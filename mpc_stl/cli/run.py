@@ -11,6 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from mpc_stl.errors import DataError
 from mpc_stl.pipeline import run_scenario
 from mpc_stl.planners import PLANNERS
 from mpc_stl.problem import SOLVERS
@@ -34,7 +35,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--period", type=float, default=0.5, metavar="S", help="replanning period, periodic mode"
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="0: the scenario as written; N > 0: its randomized variant N (as in compare)",
+    )
     p.add_argument(
         "--out",
         type=Path,
@@ -60,6 +66,10 @@ def execute(args: argparse.Namespace) -> int:
 
     settings = RunSettings(mode=args.mode, cycles=args.cycles, period=args.period, seed=args.seed)
     scenario = scenarios.load(args.scenario)
+    if args.seed < 0:
+        raise DataError(f"--seed must be >= 0, got {args.seed}")
+    if args.seed:
+        scenario = scenario.variant(args.seed)
     out = args.out or Path("runs") / f"{scenario.name}-{args.planner}-seed{args.seed}"
     check_output(out, overwrite=args.overwrite)
     if not args.quiet:
