@@ -195,7 +195,11 @@ class NLPPlanner:
         if self._previous is not None:  # the receding-horizon fast path: same reference, warm
             best = self._solve(request, used, warm=self._previous)
             solves = 1
-        if best is None or best.robustness < margin:
+        # search when there is no plan yet, when the warm plan is unsafe, or when it merely
+        # misses the margin and the step's time budget is not spent
+        if best is None or best.robustness <= 0 or (
+            best.robustness < margin and not self._out_of_time(request, start)
+        ):
             candidates = self._screen(request, signals)
             screened = len(candidates)
             for _, model, reference, guess in candidates[: self.settings.solve_budget]:
