@@ -47,9 +47,9 @@ from mpc_stl.errors import MpcStlError, ProblemError
 from mpc_stl.problem import Solution, as_bounds, as_vector
 from mpc_stl.stl import Formula, parse
 from mpc_stl.stl.ast import Always, And, Eventually, Or, Predicate, Release, Until
+from mpc_stl.stl.indexing import SampleTree
 from mpc_stl.stl.rewrite import split_abs
 from mpc_stl.stl.semantics import robustness as exact_robustness
-from mpc_stl.stl.semantics import to_steps
 
 ENCODINGS = ("two-sided", "one-sided")
 MIP_REL_GAP = 1e-6  # HiGHS's default 1e-4 would stop short of the optimum
@@ -272,10 +272,13 @@ def _status(result) -> str:
     return {2: "infeasible", 3: "unbounded"}.get(result.status, f"solver error: {message}")
 
 
-class _Model:
+class _Model(SampleTree):
     """The MILP of one problem: variables ``[X (N+1, nx), U (N, nu), r..., b..., |u|...]``."""
 
     def __init__(self, prob: MILPProblem) -> None:
+        self.root = split_abs(prob.formula)
+        super().__init__(self.root, prob.dt)
+        self.n = prob.N + 1
         self.prob = prob
         self.two_sided = prob.encoding == "two-sided"
         dyn, n = prob.dynamics, prob.N
@@ -290,49 +293,10 @@ class _Model:
         self.integer = [0] * (n_x + n_u)
         self.rows = _Rows()
         self.n_binaries = 0
-        self.root = split_abs(prob.formula)
-        self._key: dict[int, int] = {}
-        self._reach: dict[int, int] = {}
-        self._interval: dict[int, tuple[int, int | None]] = {}
-        self._index(self.root, {})
         self._margins: dict[int, tuple[sp.csr_matrix, np.ndarray]] = {}
-        self._memo: dict[tuple[int, int], _Val] = {}
         self._trajectory = self._symbolic_signals()
 
-    # --- structure: keys shared by equal sub-formulas, intervals in samples, reach
-
-    def _index(self, node: Formula, canon: dict[Formula, int]) -> None:
-        if id(node) in self._key:
-            return
-        for child in node.children():
-            self._index(child, canon)
-        key = canon.setdefault(node, len(canon))
-        self._key[id(node)] = key
-        reach = max((self._reach[self._key[id(c)]] for c in node.children()), default=0)
-        if isinstance(node, Always | Eventually | Until | Release):
-            dt = self.prob.dt
-            a = to_steps(node.a, dt, f"lower bound of {node}")
-            b = None if node.b is None else to_steps(node.b, dt, f"upper bound of {node}")
-            self._interval[key] = (a, b)
-            reach += a if b is None else b
-        self._reach[key] = reach
-
-    def _window(self, node: Formula, i: int) -> range:
-        a, b = self._interval[self._key[id(node)]]
-        if b is None:
-            reach = max(self._reach[self._key[id(c)]] for c in node.children())
-            return range(i + a, self.prob.N - reach + 1)
-        return range(i + a, i + b + 1)
-
     # --- node values
-
-    def value(self, node: Formula, i: int) -> _Val:
-        key = (self._key[id(node)], i)
-        val = self._memo.get(key)
-        if val is None:
-            val = self._build(node, i)
-            self._memo[key] = val
-        return val
 
     def _build(self, node: Formula, i: int) -> _Val:
         if isinstance(node, Predicate):

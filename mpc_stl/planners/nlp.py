@@ -197,8 +197,10 @@ class NLPPlanner:
             solves = 1
         # search when there is no plan yet, when the warm plan is unsafe, or when it merely
         # misses the margin and the step's time budget is not spent
-        if best is None or best.robustness <= 0 or (
-            best.robustness < margin and not self._out_of_time(request, start)
+        if (
+            best is None
+            or best.robustness <= 0
+            or (best.robustness < margin and not self._out_of_time(request, start))
         ):
             candidates = self._screen(request, signals)
             screened = len(candidates)

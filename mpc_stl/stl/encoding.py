@@ -42,6 +42,7 @@ from mpc_stl.stl.ast import (
     Release,
     Until,
 )
+from mpc_stl.stl.indexing import SampleTree, short
 from mpc_stl.stl.parser import parse
 from mpc_stl.stl.semantics import to_steps
 
@@ -252,7 +253,7 @@ class _Term(NamedTuple):
     guess: ca.SX
 
 
-class _Builder:
+class _Builder(SampleTree):
     """Builds node values on demand, collecting auxiliary variables and constraints."""
 
     def __init__(
@@ -267,21 +268,16 @@ class _Builder:
         k: float,
         smooth_max: str,
     ) -> None:
+        super().__init__(root, dt)
         self.columns = columns
-        self.dt = dt
         self.min_encoding = min_encoding
         self.max_encoding = max_encoding
         self.k = k
         self.smooth_max = smooth_max
-        self._key: dict[int, int] = {}  # id(node) -> key shared by equal sub-formulas
-        self._interval: dict[int, tuple[int, int | None]] = {}
-        self._reach: dict[int, int] = {}
         self._margins: dict[int, list[ca.SX]] = {}
-        self._memo: dict[tuple[int, int], _Term] = {}
         self._w: list[tuple[ca.SX, ca.SX, float, float]] = []  # (variables, guess, lb, ub)
         self._g: list[tuple[ca.SX, float, float]] = []  # (constraints, lb, ub)
         self._n_w = 0
-        self._index(root, {})
         needed = start + self.reach(root)
         self.n = needed + 1 if n is None else n  # constants only: any length fits
         if needed > self.n - 1:
@@ -290,32 +286,6 @@ class _Builder:
                 f"(evaluated at t = {start * dt:g} s, horizon {root.horizon:g} s), but they "
                 f"cover only [0, {(self.n - 1) * dt:g}] s ({self.n} samples, dt = {dt:g})"
             )
-
-    # --- structure: keys, interval steps and reach (samples read after the evaluation time)
-
-    def _index(self, node: Formula, canon: dict[Formula, int]) -> None:
-        if id(node) in self._key:
-            return
-        for child in node.children():
-            self._index(child, canon)
-        key = canon.setdefault(node, len(canon))
-        self._key[id(node)] = key
-        if key in self._reach:
-            return
-        reach = max((self._reach[self._key[id(c)]] for c in node.children()), default=0)
-        if isinstance(node, Always | Eventually | Until | Release):
-            a, b = _interval_steps(node, self.dt)
-            self._interval[key] = (a, b)
-            reach += a if b is None else b
-        self._reach[key] = reach
-
-    def reach(self, node: Formula) -> int:
-        return self._reach[self._key[id(node)]]
-
-    def _window(self, node: Formula, i: int) -> range:
-        a, b = self._interval[self._key[id(node)]]
-        end = self.n - 1 - max(self.reach(c) for c in node.children()) if b is None else i + b
-        return range(i + a, end + 1)
 
     def _chained(self, node: Always | Eventually) -> bool:
         """Unbounded windows with an exact encoding are built as a chain ``r(i) = op(child(i+a),
@@ -345,19 +315,11 @@ class _Builder:
 
     # --- node values
 
-    def value(self, node: Formula, i: int) -> _Term:
-        key = (self._key[id(node)], i)
-        term = self._memo.get(key)
-        if term is None:
-            term = self._build(node, i)
-            self._memo[key] = term
-        return term
-
     def _build(self, node: Formula, i: int) -> _Term:
         if isinstance(node, Predicate):
             margin = self._margin(node)[i]
             if margin.is_constant() and not math.isfinite(float(margin)):
-                raise SignalError(f"predicate {_short(node)} is not finite at sample {i}")
+                raise SignalError(f"predicate {short(node)} is not finite at sample {i}")
             return _Term(margin, margin)
         if isinstance(node, And):
             return self.minimum([self.value(c, i) for c in node.operands])
@@ -637,23 +599,3 @@ def _stack(blocks: list[tuple], n_sx: int) -> tuple:
     lower = np.repeat([b[n_sx] for b in blocks], sizes).astype(float)
     upper = np.repeat([b[n_sx + 1] for b in blocks], sizes).astype(float)
     return (*columns, lower, upper)
-
-
-def _interval_steps(
-    node: Always | Eventually | Until | Release, dt: float
-) -> tuple[int, int | None]:
-    """The node's bounds in samples (SignalError naming the node if not multiples of dt)."""
-    try:
-        return to_steps(node.a, dt, "lower bound"), (
-            None if node.b is None else to_steps(node.b, dt, "upper bound")
-        )
-    except SignalError as err:
-        raise SignalError(f"{err} in {_short(node)}") from None
-
-
-def _short(node: Formula, width: int = 60) -> str:
-    try:
-        text = str(node)
-    except ValueError:  # no text form (a lower bound without an upper one)
-        text = repr(node)
-    return text if len(text) <= width else text[: width - 3] + "..."
