@@ -423,7 +423,9 @@ class Problem:
     def _solver(self, built: _Built, encoding: str, solver: str) -> ca.Function:
         key = (solver, encoding)
         if key not in self._solvers:
-            opts: dict = {"print_time": False}
+            # NaN at a trial point (an exp overflowing far from the data) is handled by the
+            # solver's line search; CasADi would print a warning for each one
+            opts: dict = {"print_time": False, "show_eval_warnings": False}
             if solver == "ipopt":
                 opts |= _IPOPT_OPTIONS | _IPOPT_WARM
             elif solver == "fatrop":
