@@ -433,7 +433,13 @@ class Problem:
             elif solver == "sqpmethod":
                 opts |= {
                     "qpsol": "qrqp",
-                    "qpsol_options": {"print_iter": False, "print_header": False},
+                    "qpsol_options": {
+                        "print_iter": False,
+                        "print_header": False,
+                        "print_info": False,
+                        "error_on_fail": False,
+                    },
+                    "error_on_fail": False,
                     "print_header": False,
                     "print_iteration": False,
                     "print_status": False,
