@@ -39,7 +39,7 @@ def geometry_ok(scenario, plan) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", default="valet-a,valet-b")
-    parser.add_argument("--solvers", default="ipopt,fatrop,sqpmethod")
+    parser.add_argument("--solvers", default="ipopt,sqpmethod,fatrop")
     args = parser.parse_args()
     for name in args.scenarios.split(","):
         scenario = scenarios.load(name)
@@ -57,6 +57,22 @@ def main() -> None:
             )
         print(
             f"ratio paper / nlp planning time: {times['paper'] / times['nlp']:.1f}x (goal >= 50x)"
+        )
+
+        print("receding horizon, the paper's 4 cycles: planning time per cycle [s]")
+        per_cycle = {}
+        for planner_name in ("nlp", "paper"):
+            result = run(scenario, make_planner(planner_name, scenario, model), RunSettings())
+            per_cycle[planner_name] = np.array([c.optimization_time_s for c in result.cycles])
+            print(
+                f"{planner_name:>8} {np.array2string(per_cycle[planner_name], precision=3)} "
+                f"spec {result.spec_robustness:+.3f} collision {result.geometry.collision}"
+            )
+        ratio = per_cycle["paper"] / per_cycle["nlp"]
+        print(
+            f"ratio paper / nlp per cycle: {np.array2string(ratio, precision=1)}; "
+            f"median {np.median(ratio):.1f}x, replans (cycles 2-4) "
+            f"{np.median(ratio[1:]):.1f}x (goal >= 50x)"
         )
 
         planner = NLPPlanner(scenario, model)

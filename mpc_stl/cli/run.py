@@ -68,9 +68,9 @@ def execute(args: argparse.Namespace) -> int:
     scenario = scenarios.load(args.scenario)
     if args.seed < 0:
         raise DataError(f"--seed must be >= 0, got {args.seed}")
+    out = args.out or Path("runs") / f"{scenario.name}-{args.planner}-seed{args.seed}"
     if args.seed:
         scenario = scenario.variant(args.seed)
-    out = args.out or Path("runs") / f"{scenario.name}-{args.planner}-seed{args.seed}"
     check_output(out, overwrite=args.overwrite)
     if not args.quiet:
         print(f"{scenario.name}: learning from demonstrations ...", file=sys.stderr)
