@@ -580,7 +580,9 @@ class Problem:
         try:
             res = fn(**args)
             stats = fn.stats()
-            status = str(stats.get("return_status", "unknown"))
+            status = stats.get("return_status", "unknown")
+            if not isinstance(status, str):  # fatrop reports a bare return code
+                status = f"{solver} return code {status}"
             success = bool(stats.get("success", False))
             iterations = int(stats.get("iter_count", -1))
             z = np.asarray(res["x"], dtype=float).ravel()

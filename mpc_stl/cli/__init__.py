@@ -27,6 +27,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 1 failed run, 2 bad input)."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # the CLI only writes files; notebooks keep their inline backend
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
