@@ -120,3 +120,10 @@ def test_subprocess_exit_status_and_no_traceback(csv_t: Path) -> None:
     )
     assert bad.returncode == 2 and bad.stdout == ""
     assert bad.stderr == "mpc-stl robustness: error: unknown signal(s) z; known signals: x, y\n"
+
+
+def test_spec_syntax_error_is_one_line_with_its_place(capsys, csv_t: Path) -> None:
+    status, out, err = run(capsys, "always[0,1](x > 0))", "--signal", str(csv_t))
+    assert (status, out) == (2, "")
+    assert len(err.splitlines()) == 1
+    assert "line 1, column 19" in err and "always[0,1](x > 0)>>>)" in err

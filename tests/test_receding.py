@@ -62,9 +62,7 @@ def test_replanning_avoids_pedestrians_that_leave_their_predicted_motion():
     model = fit_demonstrations(scenario.demonstrations(seed=0), 8, seed=0)
     open_loop = run(scenario, NLPPlanner(scenario, model), RunSettings(cycles=1))
     assert open_loop.geometry.collision
-    replanned = run(
-        scenario, NLPPlanner(scenario, model), RunSettings(mode="periodic", period=1.0)
-    )
+    replanned = run(scenario, NLPPlanner(scenario, model), RunSettings(mode="periodic", period=1.0))
     assert len(replanned.cycles) == 20
     assert not replanned.geometry.collision
     assert all(c.fallback is None for c in replanned.cycles)

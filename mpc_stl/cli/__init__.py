@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from hsmm import HSMMError
-from mpc_stl.errors import MpcStlError
+from mpc_stl.errors import MpcStlError, SpecError
 
 from . import compare, robustness, run, scenarios
 
@@ -25,6 +25,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def one_line(err: Exception) -> str:
+    """The error as one line; a spec error keeps its place, marked with >>> in the text."""
+    if isinstance(err, SpecError) and err.line:
+        source = err.text.splitlines()[err.line - 1] if err.text.splitlines() else ""
+        cut = max(err.column - 1, 0)
+        return (
+            f"line {err.line}, column {err.column}: {err.reason}: {source[:cut]}>>>{source[cut:]}"
+        )
+    return " ".join(str(err).split("\n"))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 1 failed run, 2 bad input)."""
     import matplotlib
@@ -35,7 +46,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except (MpcStlError, HSMMError) as err:
-        print(f"mpc-stl {args.command}: error: {err}", file=sys.stderr)
+        print(f"mpc-stl {args.command}: error: {one_line(err)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
