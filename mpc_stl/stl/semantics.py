@@ -156,13 +156,14 @@ def _ops(semantics: str, params: dict[str, Any]) -> _Ops:
     return _Ops(lambda v, m: soft_min(v, m, k), lambda v, m: soft_max(v, m, k))
 
 
-def _positive(value: Any, name: str) -> float:
+def _positive(value: Any, name: str, error: type = SpecError, unit: str = "") -> float:
+    """``value`` as a positive finite float, else ``error`` naming ``name``."""
     try:
         out = float(value)
     except (TypeError, ValueError):
-        raise SpecError(f"{name} must be a positive number, got {value!r}") from None
+        raise error(f"{name} must be a positive number{unit}, got {value!r}") from None
     if not (math.isfinite(out) and out > 0):
-        raise SpecError(f"{name} must be a positive finite number, got {value!r}")
+        raise error(f"{name} must be a positive finite number{unit}, got {value!r}")
     return out
 
 
@@ -170,13 +171,7 @@ def _positive(value: Any, name: str) -> float:
 
 
 def _check_dt(dt: Any) -> float:
-    try:
-        out = float(dt)
-    except (TypeError, ValueError):
-        raise SignalError(f"dt must be a positive number of seconds, got {dt!r}") from None
-    if not (math.isfinite(out) and out > 0):
-        raise SignalError(f"dt must be a positive finite number of seconds, got {dt!r}")
-    return out
+    return _positive(dt, "dt", SignalError, " of seconds")
 
 
 def to_steps(seconds: float, dt: float, what: str) -> int:
