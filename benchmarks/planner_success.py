@@ -38,12 +38,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", default="valet-a,valet-b")
     parser.add_argument("--variants", type=int, default=20)
+    parser.add_argument("--tradeoff-only", action="store_true", help="skip the success rates")
     args = parser.parse_args()
     configs = {
         "nominal only": NLPSettings(screen_budget=1, solve_budget=1),
         "with timing search": NLPSettings(),
     }
-    for name in args.scenarios.split(","):
+    for name in [] if args.tradeoff_only else args.scenarios.split(","):
         base = scenarios.load(name)
         print(f"\n== {name}: {args.variants} randomized variants, one whole-task plan each")
         print(
@@ -71,13 +72,11 @@ def main() -> None:
 
     scenario = scenarios.load(args.scenarios.split(",")[0])
     model = fit_demonstrations(scenario.demonstrations(seed=0), 8, seed=0)
-    print(f"\n== objective trade-off on {scenario.name} (nominal reference, no search)")
+    print(f"\n== objective trade-off on {scenario.name} (one plan from the start, with search)")
     print(f"{'rob. weight':>11} {'margin':>7} {'robustness':>11} {'tracking':>9} {'time [s]':>9}")
     for weight in (10.0, 100.0, 1000.0):
         for margin in (0.05, 0.1, 0.3):
-            settings = NLPSettings(
-                robustness_weight=weight, margin=margin, screen_budget=1, solve_budget=1
-            )
+            settings = NLPSettings(robustness_weight=weight, margin=margin)
             plan, _, elapsed = plan_once(scenario, model, settings)
             print(
                 f"{weight:>11g} {margin:>7g} {plan.robustness:>11.3f} "
