@@ -21,6 +21,11 @@ EITHER_OR = (
 U_BOUNDS = ([-2.0, -2.0], [2.0, 2.0])
 
 
+def reach_avoid(**options) -> Problem:
+    """The double-integrator reach-avoid problem of these tests (30 steps of 0.2 s)."""
+    return Problem(DoubleIntegrator(2, dt=0.2), REACH_AVOID, np.zeros(4), 30, **options)
+
+
 def _outside_obstacle_and_in_goal(x: np.ndarray) -> None:
     pts = shapely.points(x[:, :2])
     obstacle = shapely.box(2, 1.5, 3, 3.5)
@@ -31,7 +36,7 @@ def _outside_obstacle_and_in_goal(x: np.ndarray) -> None:
 
 @pytest.mark.parametrize("encoding", ["smooth", "bilinear"])
 def test_reach_avoid_double_integrator(encoding):
-    prob = Problem(DoubleIntegrator(2, dt=0.2), REACH_AVOID, np.zeros(4), 30, u_bounds=U_BOUNDS)
+    prob = reach_avoid(u_bounds=U_BOUNDS)
     single = prob.solve(encoding=encoding)
     sol = prob.solve(encoding=encoding, restarts=4)
     assert sol.robustness >= min(single.robustness, prob.margin)
@@ -53,7 +58,7 @@ def test_either_or_double_integrator():
 
 
 def test_warm_start_reuses_structure_and_is_faster_in_iterations():
-    prob = Problem(DoubleIntegrator(2, dt=0.2), REACH_AVOID, np.zeros(4), 30, u_bounds=U_BOUNDS)
+    prob = reach_avoid(u_bounds=U_BOUNDS)
     cold = prob.solve()
     warm = prob.solve(warm_start=cold)
     assert warm.success and warm.robustness > 0
@@ -81,7 +86,7 @@ def test_known_signals_are_parameters():
 
 
 def test_fixed_prefix_is_kept():
-    prob = Problem(DoubleIntegrator(2, dt=0.2), REACH_AVOID, np.zeros(4), 30, u_bounds=U_BOUNDS)
+    prob = reach_avoid(u_bounds=U_BOUNDS)
     first = prob.solve()
     m = 5
     second = prob.solve(
@@ -128,7 +133,7 @@ def test_bad_problems_raise_clear_errors(kwargs, message):
 
 
 def test_unknown_solver_and_encoding():
-    prob = Problem(DoubleIntegrator(2, dt=0.2), REACH_AVOID, np.zeros(4), 30)
+    prob = reach_avoid()
     with pytest.raises(ProblemError, match="unknown solver"):
         prob.solve(solver="cplex")
     with pytest.raises(ProblemError, match="unknown encoding"):
@@ -136,14 +141,7 @@ def test_unknown_solver_and_encoding():
 
 
 def test_solver_failure_returns_best_verified_point():
-    prob = Problem(
-        DoubleIntegrator(2, dt=0.2),
-        REACH_AVOID,
-        np.zeros(4),
-        30,
-        u_bounds=U_BOUNDS,
-        solver_options={"ipopt.max_iter": 1},
-    )
+    prob = reach_avoid(u_bounds=U_BOUNDS, solver_options={"ipopt.max_iter": 1})
     sol = prob.solve()
     assert not sol.success
     assert "best verified" in sol.status
