@@ -6,7 +6,7 @@ the exact space robustness of the plan and the geometric check. Then the recedin
 the median and p95 of warm-started re-plans of the whole task while the vehicle drives (every
 0.5 s, new perception each time). Last, the NLP solvers side by side on the same single plan.
 
-    python benchmarks/planner_vs_paper.py [--scenarios valet-a,valet-b] [--solvers ipopt,fatrop,sqpmethod]
+    python benchmarks/planner_vs_paper.py [--scenarios valet-a,valet-b] [--solvers ipopt,sqpmethod,fatrop]
 """
 
 from __future__ import annotations
@@ -39,7 +39,12 @@ def geometry_ok(scenario, plan) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", default="valet-a,valet-b")
-    parser.add_argument("--solvers", default="ipopt,sqpmethod,fatrop")
+    parser.add_argument(
+        "--solvers",
+        default="ipopt,sqpmethod",
+        help="NLP solvers to compare; fatrop is left out by default: in its general mode (the "
+        "STL auxiliaries defeat its OCP structure detection) one valet-a plan takes minutes",
+    )
     args = parser.parse_args()
     for name in args.scenarios.split(","):
         scenario = scenarios.load(name)
