@@ -545,12 +545,14 @@ class Problem:
             other = self._attempt(built, p, sig, x0, bounds, solver, encoding, guess, None)
             total = best.solve_time + other.solve_time
             iters = best.iterations + other.iterations
-            if self._rank(other) > self._rank(best):
+            if self.rank(other) > self.rank(best):
                 best = other
             best = replace(best, solve_time=total, iterations=iters)
         return best
 
-    def _rank(self, sol: Solution) -> tuple[float, float]:
+    def rank(self, sol: Solution) -> tuple[float, float]:
+        """Sort key of solutions, best largest: exact robustness up to the margin, then the
+        lower objective (robustness beyond the margin is not worth tracking cost)."""
         return (min(sol.robustness, self.margin), -sol.objective)
 
     def _random_guess(self, rng, x0, fixed_steps, fixed_u) -> tuple[np.ndarray, np.ndarray]:

@@ -153,9 +153,6 @@ class NLPPlanner:
             **fixed,
         )
 
-    def _score(self, sol: Solution) -> tuple[float, float]:
-        return (min(sol.robustness, self.settings.margin), -sol.objective)
-
     def _exact(self, x: np.ndarray, u: np.ndarray, signals) -> float:
         values = dict(signals) | self.problem.trajectory_signals(x, u)
         return float(exact_robustness(self.formula, values, dt=self.dt))
@@ -209,7 +206,7 @@ class NLPPlanner:
                     break
                 sol = self._solve(request, reference, guess=guess)
                 solves += 1
-                if best is None or self._score(sol) > self._score(best):
+                if best is None or self.problem.rank(sol) > self.problem.rank(best):
                     best, timing, used = sol, model, reference
                 if best.robustness >= margin:
                     break
