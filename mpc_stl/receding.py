@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, Planner, PlanRequest
 from mpc_stl.stl.semantics import robustness as exact_robustness
@@ -152,6 +153,7 @@ def run(
     edges = _boundaries(n_steps, settings.mode, cycles, period_steps)
     formula = scenario.formula()
     limits = scenario.ego.limits
+    model = Unicycle(dt)  # the world's ego model: a braking plan is its rollout
     world = World(scenario, seed=settings.seed)
     plan_u: np.ndarray | None = None
     plan_x: np.ndarray | None = None
@@ -180,8 +182,9 @@ def run(
                 fallback = "kept previous plan"
             else:
                 fallback = "brake"
-                plan_u = np.vstack([world.inputs, _brake(request.u_prev, n_steps - k0, limits, dt)])
-                plan_x = None
+                braking = _brake(request.u_prev, n_steps - k0, limits, dt)
+                plan_u = np.vstack([world.inputs, braking])
+                plan_x = np.vstack([world.states[:-1], model.simulate(world.ego_state, braking)])
         else:
             plan_u, plan_x = plan.u, plan.x
         for k in range(k0, k1):
@@ -201,8 +204,6 @@ def run(
                 planned=plan.x[:, :3].copy(),
             )
         )
-        if plan_x is None:  # after braking, the executed inputs are the plan from now on
-            plan_x = np.vstack([world.states, np.repeat(world.states[-1:], n - world.k - 1, 0)])
     trajectory = world.trajectory()
     times = np.arange(n) * dt
     truth = world.true_signals(n)
