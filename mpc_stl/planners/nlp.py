@@ -134,7 +134,7 @@ class NLPPlanner:
         inputs[:s] = request.u_history
         return poses, inputs
 
-    def _solve(self, request: PlanRequest, reference, guess=None, warm=None) -> Solution:
+    def _solve(self, request: PlanRequest, signals, reference, guess=None, warm=None) -> Solution:
         fixed = {}
         if request.step:
             fixed = {
@@ -145,9 +145,9 @@ class NLPPlanner:
         return self.problem.solve(
             solver=self.settings.solver,
             encoding=self.settings.encoding,
-            signals=self._signals(request),
+            signals=signals,
             reference=reference,
-            u_prev=request.u_prev if request.step else np.zeros(2),
+            u_prev=request.u_prev,
             initial_guess=guess,
             warm_start=warm,
             **fixed,
@@ -190,7 +190,7 @@ class NLPPlanner:
         best, timing, solves, screened = None, self._timing, 0, 0
         used = self._used_reference
         if self._previous is not None:  # the receding-horizon fast path: same reference, warm
-            best = self._solve(request, used, warm=self._previous)
+            best = self._solve(request, signals, used, warm=self._previous)
             solves = 1
         # search when there is no plan yet, when the warm plan is unsafe, or when it merely
         # misses the margin and the step's time budget is not spent
@@ -204,7 +204,7 @@ class NLPPlanner:
             for _, model, reference, guess in candidates[: self.settings.solve_budget]:
                 if solves and self._out_of_time(request, start):
                     break
-                sol = self._solve(request, reference, guess=guess)
+                sol = self._solve(request, signals, reference, guess=guess)
                 solves += 1
                 if best is None or self.problem.rank(sol) > self.problem.rank(best):
                     best, timing, used = sol, model, reference
