@@ -23,39 +23,23 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 
+from mpc_stl.backends import Backend, check_solver
 from mpc_stl.dynamics import Dynamics
 from mpc_stl.errors import ProblemError
+from mpc_stl.global_search import (
+    SearchSettings,
+    check_strategy,
+    cross_entropy,
+    knot_inputs,
+    rate_limit,
+)
 from mpc_stl.stl import Formula, parse
 from mpc_stl.stl.encoding import encode
 from mpc_stl.stl.rewrite import split_abs
+from mpc_stl.stl.semantics import batch_robustness
 from mpc_stl.stl.semantics import robustness as exact_robustness
 
-SOLVERS = ("ipopt", "fatrop", "sqpmethod")
 ENCODINGS = ("smooth", "bilinear")
-
-_IPOPT_OPTIONS = {
-    "ipopt.print_level": 0,
-    "ipopt.sb": "yes",
-    "ipopt.tol": 1e-6,
-    "ipopt.acceptable_tol": 1e-4,
-    "ipopt.acceptable_iter": 5,
-    "ipopt.max_iter": 300,
-    "ipopt.mu_strategy": "adaptive",
-    "ipopt.nlp_scaling_method": "gradient-based",
-    # IPOPT relaxes bounds by 1e-8 by default; a simplex weight of -1e-8 times an unbounded
-    # epigraph variable would then let the bilinear max exceed the true max. Keep bounds exact.
-    "ipopt.bound_relax_factor": 0.0,
-}
-# One IPOPT instance serves cold and warm starts (building one takes seconds on long
-# horizons): it always reads the given multipliers, which are zero for a cold start. With
-# IPOPT's default mu_init a warm re-solve takes a few iterations; a small mu_init would save
-# one or two but makes cold starts from poor guesses several times slower (measured).
-_IPOPT_WARM = {
-    "ipopt.warm_start_init_point": "yes",
-    "ipopt.warm_start_bound_push": 1e-6,
-    "ipopt.warm_start_slack_bound_push": 1e-6,
-    "ipopt.warm_start_mult_bound_push": 1e-6,
-}
 
 
 @dataclass(frozen=True)
@@ -110,6 +94,7 @@ class _Built:
     tracking: ca.Function
     objective: ca.Function
     description: str
+    k: float
 
 
 def _unicycle_features(x: ca.SX) -> ca.SX:
@@ -206,8 +191,9 @@ class Problem:
         self.n_features = 0 if self.reference is None else self.reference[0].shape[1]
         if self.reference is not None and self.features is None:
             self.features = self._default_features(self.n_features)
-        self._built: dict[str, _Built] = {}
-        self._solvers: dict[tuple[str, str], ca.Function] = {}
+        self._built: dict[tuple[str, float], _Built] = {}
+        self._solvers: dict[tuple[str, str, float], Backend] = {}
+        self._rollout_fns: dict[int, ca.Function] = {}
 
     # ------------------------------------------------------------------ trajectory signals
     def _check_outputs(self, outputs: Mapping) -> ca.Function | None:
@@ -310,11 +296,14 @@ class Problem:
         )
 
     # ------------------------------------------------------------------ building
-    def _build(self, encoding: str) -> _Built:
+    def _build(self, encoding: str, k: float | None = None) -> _Built:
+        """The NLP of this problem for ``encoding`` at smooth temperature ``k`` (default: the
+        problem's), built once and cached."""
         if encoding not in ENCODINGS:
             raise ProblemError(f"unknown encoding {encoding!r}; choose one of {ENCODINGS}")
-        if encoding in self._built:
-            return self._built[encoding]
+        k = self.k if k is None else float(k)
+        if (encoding, k) in self._built:
+            return self._built[(encoding, k)]
         dyn, n = self.dynamics, self.N
         nx, nu = dyn.nx, dyn.nu
         X = ca.SX.sym("X", nx, n + 1)
@@ -346,7 +335,7 @@ class Problem:
             self.dt,
             min_encoding="epigraph",
             max_encoding=encoding,
-            k=self.k,
+            k=k,
         )
         s = ca.SX.sym("s")
         z = ca.vertcat(ca.vec(X), ca.vec(U), enc.w, s)
@@ -416,50 +405,21 @@ class Problem:
             tracking=ca.Function("tracking", [z, p], [tracking]),
             objective=ca.Function("objective", [z, p], [objective]),
             description=enc.describe(),
+            k=k,
         )
-        self._built[encoding] = built
+        self._built[(encoding, k)] = built
         return built
 
-    def _solver(self, built: _Built, encoding: str, solver: str) -> ca.Function:
-        key = (solver, encoding)
+    def _solver(self, built: _Built, encoding: str, solver: str) -> Backend:
+        key = (solver, encoding, built.k)
         if key not in self._solvers:
-            # NaN at a trial point (an exp overflowing far from the data) is handled by the
-            # solver's line search; CasADi would print a warning for each one
-            opts: dict = {"print_time": False, "show_eval_warnings": False}
-            if solver == "ipopt":
-                opts |= _IPOPT_OPTIONS | _IPOPT_WARM
-            elif solver == "fatrop":
-                opts |= {"fatrop.print_level": 0, "fatrop.max_iter": 300}
-            elif solver == "sqpmethod":
-                opts |= {
-                    "qpsol": "qrqp",
-                    "qpsol_options": {
-                        "print_iter": False,
-                        "print_header": False,
-                        "print_info": False,
-                        "error_on_fail": False,
-                    },
-                    "error_on_fail": False,
-                    "print_header": False,
-                    "print_iteration": False,
-                    "print_status": False,
-                    "max_iter": 100,
-                    "convexify_strategy": "regularize",
-                }
-            opts |= self.solver_options
-            try:
-                self._solvers[key] = ca.nlpsol(f"stl_{solver}", solver, built.nlp, opts)
-            except RuntimeError as err:
-                raise ProblemError(
-                    f"solver {solver!r} cannot be built for this problem: {err}"
-                ) from None
+            self._solvers[key] = Backend(solver, built.nlp, self.solver_options)
         return self._solvers[key]
 
     def prepare(self, solver: str = "ipopt", encoding: str = "smooth") -> None:
         """Build the NLP and its cold and warm-start solvers now (seconds for long horizons),
         so that later solves only solve."""
-        if solver not in SOLVERS:
-            raise ProblemError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
+        check_solver(solver)
         built = self._build(encoding)
         self._solver(built, encoding, solver)
 
@@ -492,6 +452,9 @@ class Problem:
         fixed_u: np.ndarray | None = None,
         initial_guess: tuple[np.ndarray, np.ndarray] | None = None,
         warm_start: Solution | None = None,
+        strategy: str = "auto",
+        time_limit: float | None = None,
+        search: SearchSettings | None = None,
         restarts: int = 0,
         seed: int = 0,
     ) -> Solution:
@@ -500,13 +463,22 @@ class Problem:
         ``fixed_steps = m`` pins states 0..m and inputs 0..m-1 to ``fixed_x`` / ``fixed_u`` (an
         executed history), so the spec is judged on history + plan. ``initial_guess`` is a
         state / input trajectory; ``warm_start`` a previous solution of this problem (primal and
-        dual). Never raises for a solver failure: the status says so and the best verified
-        point (the solver's iterate or the initial guess, whichever is more robust) is returned.
-        ``restarts`` extra cold solves from seeded random input rollouts fight local optima
-        (pass left / right of an obstacle): the most robust result wins, ties by objective.
+        dual). ``strategy`` chooses how start points are found (:mod:`mpc_stl.global_search`:
+        ``auto`` = a local solve, then cross-entropy sampling if it misses the margin; ``local``,
+        ``sampling``, ``continuation``), tuned by ``search``. ``time_limit`` (seconds) bounds the
+        whole solve, search and NLP. ``restarts`` adds cold solves from seeded random input
+        rollouts. Never raises for a solver failure: the status says so, and the best verified
+        trajectory found (exact robustness, dynamically exact) is returned.
         """
-        if solver not in SOLVERS:
-            raise ProblemError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
+        check_solver(solver)
+        check_strategy(strategy)
+        search = SearchSettings() if search is None else search
+        if not isinstance(search, SearchSettings):
+            raise ProblemError(f"search must be a SearchSettings, got {type(search).__name__}")
+        deadline = _deadline(time_limit)
+        if isinstance(restarts, bool) or not isinstance(restarts, int | np.integer) or restarts < 0:
+            raise ProblemError(f"restarts must be an integer >= 0, got {restarts!r}")
+        start = time.perf_counter()
         built = self._build(encoding)
         dyn, n = self.dynamics, self.N
         x0 = self.x0 if x0 is None else as_vector(x0, dyn.nx, "x0")
@@ -522,6 +494,7 @@ class Problem:
         lbg, ubg = built.lbg.copy(), built.ubg.copy()
         nxs = dyn.nx * (n + 1)
         lbz[: dyn.nx] = ubz[: dyn.nx] = x0
+        fx, fu = np.asarray([x0]), np.zeros((0, dyn.nu))
         if fixed_steps:
             fx, fu = self._check_fixed(fixed_steps, fixed_x, fixed_u, x0)
             lbz[: dyn.nx * (fixed_steps + 1)] = ubz[: dyn.nx * (fixed_steps + 1)] = fx.ravel()
@@ -534,73 +507,187 @@ class Problem:
                 past.append(slice(dyn.nx * n, dyn.nx * n + dyn.nu * fixed_steps))
             for rows in past:
                 lbg[rows], ubg[rows] = -np.inf, np.inf
+        run = _Run(built, p, sig, x0, (lbz, ubz, lbg, ubg), solver, encoding, deadline, fx, fu)
+        run.u_prev = u_prev
 
-        if restarts < 0:
-            raise ProblemError(f"restarts must be >= 0, got {restarts}")
-        bounds = (lbz, ubz, lbg, ubg)
-        best = self._attempt(built, p, sig, x0, bounds, solver, encoding, initial_guess, warm_start)
+        if strategy == "continuation":
+            best = self._continuation(run, search, initial_guess, warm_start)
+        elif strategy == "sampling":
+            best = self._sampling(run, search, seed, None)
+        else:
+            best = self._attempt(run, initial_guess, warm_start)
+            if strategy == "auto" and not self._reached(best) and not run.out_of_time():
+                best = self._sampling(run, search, seed, best)
         rng = np.random.default_rng(seed)
         for _ in range(restarts):
-            guess = self._random_guess(rng, x0, fixed_steps, fixed_u)
-            other = self._attempt(built, p, sig, x0, bounds, solver, encoding, guess, None)
-            total = best.solve_time + other.solve_time
-            iters = best.iterations + other.iterations
-            if self.rank(other) > self.rank(best):
-                best = other
-            best = replace(best, solve_time=total, iterations=iters)
-        return best
+            if run.out_of_time():
+                break
+            other = self._attempt(run, self._random_guess(rng, run), None)
+            best = self._better(best, other)
+        return replace(best, solve_time=time.perf_counter() - start, iterations=run.iterations)
 
     def rank(self, sol: Solution) -> tuple[float, float]:
         """Sort key of solutions, best largest: exact robustness up to the margin, then the
         lower objective (robustness beyond the margin is not worth tracking cost)."""
         return (min(sol.robustness, self.margin), -sol.objective)
 
-    def _random_guess(self, rng, x0, fixed_steps, fixed_u) -> tuple[np.ndarray, np.ndarray]:
-        """A smooth random input sequence inside the bounds, rolled out from ``x0``."""
-        dyn, n = self.dynamics, self.N
-        lo, hi = self.u_bounds
-        lo = np.where(np.isfinite(lo), lo, -1.0)
-        hi = np.where(np.isfinite(hi), hi, 1.0)
-        knots = rng.uniform(lo, hi, size=(4, dyn.nu))
-        grid = np.linspace(0, 1, n)
-        u = np.column_stack(
-            [np.interp(grid, np.linspace(0, 1, 4), knots[:, j]) for j in range(dyn.nu)]
-        )
-        if fixed_steps:
-            u[:fixed_steps] = fixed_u
-        return dyn.simulate(x0, u), u
+    def _reached(self, sol: Solution) -> bool:
+        """The solution's exact robustness reaches the margin (no search can rank higher on
+        robustness)."""
+        return sol.robustness >= self.margin - 1e-6 * max(1.0, abs(self.margin))
 
-    def _attempt(self, built, p, sig, x0, bounds, solver, encoding, initial_guess, warm_start):
-        lbz, ubz, lbg, ubg = bounds
-        z0, lam_x0, lam_g0 = self._initial_point(built, p, x0, initial_guess, warm_start)
+    def _better(self, best: Solution | None, other: Solution) -> Solution:
+        return other if best is None or self.rank(other) > self.rank(best) else best
+
+    # ------------------------------------------------------------------ global strategies
+    def _sampling(
+        self, run: _Run, search: SearchSettings, seed: int, local: Solution | None
+    ) -> Solution:
+        """Cross-entropy seeds scored by exact robustness, refined by the NLP (module doc of
+        :mod:`mpc_stl.global_search`)."""
+        m = run.fixed_u.shape[0]
+        low, high = self._sample_box()
+        seeds = () if local is None else (local.u[m:],)
+        found = cross_entropy(
+            lambda u: self._score(run, u),
+            low,
+            high,
+            self.N - m,
+            search,
+            np.random.default_rng(seed),
+            target=self.margin,
+            out_of_time=run.out_of_time,
+            seeds=seeds,
+        )
+        best = local
+        for cand in [c for c in found if c.feasible][:1]:
+            best = self._better(best, self._verified(run, cand.inputs))
+        for cand in found[: search.refine]:
+            if self._reached(best) or run.out_of_time():
+                break
+            xs, us = self._full_trajectory(run, cand.inputs[None])
+            best = self._better(best, self._attempt(run, (xs[0], us[0]), None))
+        return best
+
+    def _continuation(
+        self, run: _Run, search: SearchSettings, initial_guess, warm_start
+    ) -> Solution:
+        """NLP solves at rising smooth temperatures, each started from the previous one."""
+        stages = [*sorted({k for k in search.continuation if k < self.k}), self.k]
+        best, guess, warm = None, initial_guess, warm_start
+        for k in stages:
+            if best is not None and run.out_of_time():
+                break
+            stage = replace(run, built=self._build(run.encoding, k), iterations=0)
+            sol = self._attempt(stage, guess, warm)
+            run.iterations += stage.iterations
+            guess, warm = (sol.x, sol.u), None
+            if k == self.k or best is None:
+                best = self._better(best, self._rescore(run, sol))
+        return best
+
+    def _rescore(self, run: _Run, sol: Solution) -> Solution:
+        """A stage's solution judged by the problem's own NLP (its objective and encoding)."""
+        if sol.encoding == run.built.description:
+            return sol
+        z = self._point(run.built, run.p, sol.x, sol.u)
+        info = {k: getattr(sol, k) for k in ("status", "success", "iterations", "solve_time")}
+        info |= {"solver": sol.solver, "encoding": run.built.description}
+        return self._solution(run.built, run.p, run.sig, z, sol.lam_x, sol.lam_g, info)
+
+    def _sample_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where sampled inputs live: the input bounds, +-1 where unbounded."""
+        lo, hi = self.u_bounds
+        return np.where(np.isfinite(lo), lo, -1.0), np.where(np.isfinite(hi), hi, 1.0)
+
+    def _full_trajectory(self, run: _Run, u_free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """States ``(B, N+1, nx)`` and inputs ``(B, N, nu)``: the pinned history followed by the
+        model's response to ``u_free`` ``(B, N-m, nu)`` (rate-limited where bounded)."""
+        m = run.fixed_u.shape[0]
+        b = u_free.shape[0]
+        if self.du_bounds is not None:
+            last = run.fixed_u[-1] if m else run.u_prev
+            u_free = rate_limit(u_free, last, *self.du_bounds)
+        u_free = np.clip(u_free, *self.u_bounds)
+        nx, nu = self.dynamics.nx, self.dynamics.nu
+        steps = self.N - m
+        fn = self._rollout_fns.get(steps)
+        if fn is None:
+            fn = self._rollout_fns[steps] = self.dynamics.step.mapaccum("rollout", steps)
+        start = np.tile(run.fixed_x[-1][:, None], (1, b))
+        xs_free = np.asarray(fn.map(b)(start, u_free.reshape(b * steps, nu).T), dtype=float)
+        xs_free = xs_free.T.reshape(b, steps, nx)
+        xs = np.concatenate([np.broadcast_to(run.fixed_x, (b, m + 1, nx)), xs_free], axis=1)
+        us = np.concatenate([np.broadcast_to(run.fixed_u, (b, m, nu)), u_free], axis=1)
+        return xs, us
+
+    def _score(self, run: _Run, u_free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Exact robustness of many input sequences' rollouts, minus a penalty for leaving
+        the state bounds, and whether each stays inside them."""
+        xs, us = self._full_trajectory(run, u_free)
+        values = dict(run.sig) | self._batch_signals(xs, us)
+        rho = batch_robustness(self.formula, values, self.dt)
+        lo, hi = self.x_bounds
+        violation = np.maximum(np.maximum(lo - xs, xs - hi), 0.0).max(axis=(1, 2))
+        return rho - 1e3 * violation, violation <= 1e-9
+
+    def _batch_signals(self, xs: np.ndarray, us: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`trajectory_signals` of ``B`` trajectories at once, each ``(B, N+1)``."""
+        dyn = self.dynamics
+        upad = np.concatenate([us, us[:, -1:]], axis=1)
+        rows = {name: xs[:, :, i] for i, name in enumerate(dyn.state_names)}
+        rows |= {name: upad[:, :, i] for i, name in enumerate(dyn.input_names)}
+        if self.outputs is not None:
+            b, n1 = xs.shape[:2]
+            out = np.asarray(
+                self.outputs.map(b * n1)(xs.reshape(-1, dyn.nx).T, upad.reshape(-1, dyn.nu).T)
+            )
+            rows |= {name: out[j].reshape(b, n1) for j, name in enumerate(self.output_names)}
+        return rows
+
+    def _verified(self, run: _Run, u_free: np.ndarray) -> Solution:
+        """A sampled rollout as a solution: dynamically exact, judged by the exact semantics."""
+        xs, us = self._full_trajectory(run, u_free[None])
+        z = self._point(run.built, run.p, xs[0], us[0])
+        lay = run.built.layout
+        info = {"status": "sampled rollout (no NLP refinement)", "success": False}
+        info |= {"iterations": 0, "solve_time": 0.0, "solver": run.solver}
+        info |= {"encoding": run.built.description}
+        n_g = run.built.lbg.shape[0]
+        return self._solution(run.built, run.p, run.sig, z, np.zeros(lay.n_z), np.zeros(n_g), info)
+
+    def _random_guess(self, rng, run: _Run) -> tuple[np.ndarray, np.ndarray]:
+        """A smooth random input sequence inside the bounds, rolled out from ``x0``."""
+        m = run.fixed_u.shape[0]
+        low, high = self._sample_box()
+        knots = rng.uniform(low, high, size=(1, 4, self.dynamics.nu))
+        xs, us = self._full_trajectory(run, knot_inputs(knots, self.N - m))
+        return xs[0], us[0]
+
+    def _attempt(self, run: _Run, initial_guess, warm_start) -> Solution:
+        built = run.built
+        lbz, ubz, lbg, ubg = run.bounds
+        z0, lam_x0, lam_g0 = self._initial_point(built, run.p, run.x0, initial_guess, warm_start)
         z0 = np.clip(z0, lbz, ubz)
-        fn = self._solver(built, encoding, solver)
-        args = {"x0": z0, "p": p, "lbx": lbz, "ubx": ubz, "lbg": lbg, "ubg": ubg}
-        if solver == "ipopt":
-            args |= {"lam_x0": lam_x0, "lam_g0": lam_g0}
+        args = {"x0": z0, "p": run.p, "lbx": lbz, "ubx": ubz, "lbg": lbg, "ubg": ubg}
+        args |= {"lam_x0": lam_x0, "lam_g0": lam_g0}
         start = time.perf_counter()
-        try:
-            res = fn(**args)
-            stats = fn.stats()
-            status = stats.get("return_status", "unknown")
-            if not isinstance(status, str):  # fatrop reports a bare return code
-                status = f"{solver} return code {status}"
-            success = bool(stats.get("success", False))
-            iterations = int(stats.get("iter_count", -1))
-            z = np.asarray(res["x"], dtype=float).ravel()
-            lam_x = np.asarray(res["lam_x"], dtype=float).ravel()
-            lam_g = np.asarray(res["lam_g"], dtype=float).ravel()
-        except RuntimeError as err:  # evaluation errors inside the solver
-            status, success, iterations = f"solver error: {err}".splitlines()[0], False, -1
-            z, lam_x, lam_g = z0, lam_x0, lam_g0
+        raw = self._solver(built, run.encoding, run.solver).solve(args, run.deadline)
         elapsed = time.perf_counter() - start
-        info = {"status": status, "success": success, "iterations": iterations}
-        info |= {"solve_time": elapsed, "solver": solver, "encoding": built.description}
-        best = self._solution(built, p, sig, z, lam_x, lam_g, info)
-        if not success or self._dynamics_residual(z) > 1e-6:
+        run.iterations += max(raw.iterations, 0)
+        z, lam_x, lam_g = raw.z, raw.lam_x, raw.lam_g
+        if raw.iterations < 0:  # an evaluation error: nothing but the start point is known
+            z, lam_x, lam_g = z0, lam_x0, lam_g0
+        status = "time limit reached" if raw.interrupted else raw.status
+        info = {"status": status, "success": raw.success, "iterations": raw.iterations}
+        info |= {"solve_time": elapsed, "solver": run.solver, "encoding": built.description}
+        best = self._solution(built, run.p, run.sig, z, lam_x, lam_g, info)
+        if not raw.success or self._dynamics_residual(z) > 1e-6:
             # best verified point: roll the solver's and the initial inputs through the model
             candidates = [
-                self._solution(built, p, sig, self._rollout(zc, x0, built, p), lx, lg, info)
+                self._solution(
+                    built, run.p, run.sig, self._rollout(zc, run.x0, built, run.p), lx, lg, info
+                )
                 for zc, lx, lg in ((z, lam_x, lam_g), (z0, lam_x0, lam_g0))
             ]
             best = max(candidates, key=lambda c: c.robustness)
@@ -700,6 +787,39 @@ class Problem:
             lam_g=lam_g,
             **info,
         )
+
+
+@dataclass
+class _Run:
+    """One call of :meth:`Problem.solve`: the built NLP, its parameter values and bounds, the
+    pinned history, the deadline, and the NLP iterations spent so far."""
+
+    built: _Built
+    p: np.ndarray
+    sig: dict[str, np.ndarray]
+    x0: np.ndarray
+    bounds: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    solver: str
+    encoding: str
+    deadline: float
+    fixed_x: np.ndarray  # (m + 1, nx), the pinned states (x0 alone without a history)
+    fixed_u: np.ndarray  # (m, nu)
+    u_prev: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    iterations: int = 0
+
+    def out_of_time(self) -> bool:
+        return time.perf_counter() > self.deadline
+
+
+def _deadline(time_limit: float | None) -> float:
+    """The wall-clock deadline of a solve with ``time_limit`` seconds (None: no limit)."""
+    if time_limit is None:
+        return np.inf
+    if isinstance(time_limit, bool) or not isinstance(time_limit, int | float | np.number):
+        raise ProblemError(f"time_limit must be a number of seconds, got {time_limit!r}")
+    if not (time_limit > 0):  # also NaN
+        raise ProblemError(f"time_limit must be > 0 seconds (or None), got {time_limit!r}")
+    return time.perf_counter() + float(time_limit)
 
 
 # ---------------------------------------------------------------------- argument helpers

@@ -142,10 +142,14 @@ def test_unknown_solver_and_encoding():
 
 def test_solver_failure_returns_best_verified_point():
     prob = reach_avoid(u_bounds=U_BOUNDS, solver_options={"ipopt.max_iter": 1})
-    sol = prob.solve()
+    sol = prob.solve(strategy="local")
     assert not sol.success
     assert "best verified" in sol.status
     np.testing.assert_allclose(prob.dynamics.simulate(sol.x[0], sol.u), sol.x, atol=1e-9)
+    # the global search falls back on its sampled rollouts, which are exact too
+    best = prob.solve()
+    assert not best.success and best.robustness >= sol.robustness
+    np.testing.assert_allclose(prob.dynamics.simulate(best.x[0], best.u), best.x, atol=1e-9)
 
 
 def test_outputs_become_signals():

@@ -150,6 +150,7 @@ class NLPPlanner:
             u_prev=request.u_prev,
             initial_guess=guess,
             warm_start=warm,
+            strategy="local",  # the timing screening below is this planner's global search
             **fixed,
         )
 

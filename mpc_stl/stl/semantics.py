@@ -231,8 +231,11 @@ def _label(node: Formula) -> str:
 class _Evaluator:
     """Traces of the sub-formulas of one NNF formula, each computed once."""
 
-    def __init__(self, arrays: dict[str, np.ndarray], n: int, dt: float, ops: _Ops) -> None:
+    def __init__(
+        self, arrays: dict[str, np.ndarray], n: int, dt: float, ops: _Ops, batch: int = 0
+    ) -> None:
         self.arrays, self.n, self.dt, self.ops = arrays, n, dt, ops
+        self.shape = (batch, n) if batch else (n,)
         self._traces: dict[Formula, np.ndarray] = {}
         self._horizons: dict[Formula, int] = {}
 
@@ -266,8 +269,8 @@ class _Evaluator:
             return self._predicate(node)
         if isinstance(node, And | Or):
             kids = [self.trace(c) for c in node.operands]
-            m = min(len(k) for k in kids)
-            stacked = np.stack([k[:m] for k in kids], axis=-1)
+            m = min(k.shape[-1] for k in kids)
+            stacked = np.stack([k[..., :m] for k in kids], axis=-1)
             return (ops.conj if isinstance(node, And) else ops.disj)(stacked, None)
         if isinstance(node, Always | Eventually):
             child = self.trace(node.child)
@@ -278,8 +281,8 @@ class _Evaluator:
             return windows.window_reduce(child, lo, hi, reducer)
         if isinstance(node, Until | Release):
             left, right = self.trace(node.left), self.trace(node.right)
-            m = min(len(left), len(right))
-            left, right = left[:m], right[:m]
+            m = min(left.shape[-1], right.shape[-1])
+            left, right = left[..., :m], right[..., :m]
             lo, hi = self.bounds(node)
             release = isinstance(node, Release)
             if ops.exact:
@@ -293,7 +296,7 @@ class _Evaluator:
     def _predicate(self, node: Predicate) -> np.ndarray:
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             margin = np.asarray(node.margin(self.arrays, np.abs), dtype=float)
-        margin = np.broadcast_to(margin, (self.n,))
+        margin = np.broadcast_to(margin, self.shape)
         bad = ~np.isfinite(margin)
         if bad.any():
             i = int(np.argmax(bad))
@@ -368,3 +371,48 @@ def robustness(
     window = {name: a[start:stop] for name, a in ev.arrays.items()}
     sliced = _Evaluator(window, stop - start, ev.dt, ev.ops)
     return float(sliced.trace(nnf)[0])
+
+
+def batch_robustness(
+    formula: Formula | str, signals: Mapping[str, Any], dt: float, t: float = 0.0
+) -> np.ndarray:
+    """Exact (``space``) robustness at time ``t`` of ``B`` signal sets at once.
+
+    ``signals[name]`` is a ``(B, n)`` array (row ``b`` = candidate ``b``) or a 1-D ``(n,)``
+    array shared by all candidates (a known signal). Returns ``(B,)``, equal row by row to
+    :func:`robustness`. Used to score many candidate trajectories in one vectorised pass.
+    """
+    if isinstance(formula, str):
+        from mpc_stl.stl.parser import parse
+
+        formula = parse(formula)
+    if not isinstance(formula, Formula):
+        raise SpecError(f"expected an STL formula, got {type(formula).__name__}")
+    dt = _check_dt(dt)
+    nnf = formula.nnf()
+    if not isinstance(signals, Mapping):
+        raise SignalError(f"signals must be a mapping name -> array, got {type(signals).__name__}")
+    missing = sorted(nnf.signals - set(signals))
+    if missing:
+        known = ", ".join(sorted(map(str, signals))) or "none"
+        raise SignalError(f"unknown signal(s) {', '.join(missing)}; known signals: {known}")
+    arrays = {name: np.asarray(signals[name], dtype=float) for name in nnf.signals}
+    rows = {a.shape[0] for a in arrays.values() if a.ndim == 2}
+    lengths = {a.shape[-1] for a in arrays.values()}
+    if len(rows) != 1 or len(lengths) != 1 or any(a.ndim not in (1, 2) for a in arrays.values()):
+        shapes = ", ".join(f"{name}: {a.shape}" for name, a in arrays.items())
+        raise SignalError(f"batch signals must be (B, n) with one B and n (1-D: shared): {shapes}")
+    if not all(np.all(np.isfinite(a)) for a in arrays.values()):
+        raise SignalError("batch signals contain NaN or inf")
+    (batch,), (n,) = rows, lengths
+    ev = _Evaluator(arrays, n, dt, _ops("space", {}), batch=batch)
+    h = ev.horizon(nnf)
+    if not (isinstance(t, numbers.Real) and math.isfinite(t) and t >= 0):
+        raise SignalError(f"t must be a finite time >= 0 in seconds, got {t!r}")
+    start = to_steps(float(t), ev.dt, "t")
+    if start + h >= n:
+        raise _too_short(h, n, ev.dt, float(t))
+    stop = start + h + 1 if nnf.bounded else n
+    window = {name: a[..., start:stop] for name, a in arrays.items()}
+    sliced = _Evaluator(window, stop - start, ev.dt, ev.ops, batch=batch)
+    return np.array(sliced.trace(nnf)[:, 0])

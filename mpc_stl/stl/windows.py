@@ -7,7 +7,8 @@ smooth and Varnai semantics. Every kernel is vectorised over time; Python loops 
 window offsets, doubling steps or memory chunks, never over samples.
 
 Conventions: windows look forward, ``x[t + lo .. t + hi]``; ``hi=None`` means up to the last
-sample. A kernel returns one value per ``t`` whose window fits in ``x``.
+sample. A kernel returns one value per ``t`` whose window fits in ``x``. The exact kernels work
+along the last axis, so a ``(B, n)`` block of signals is evaluated as ``B`` traces at once.
 """
 
 from __future__ import annotations
@@ -28,22 +29,23 @@ CHUNK = 1 << 22
 
 
 def sliding_extreme(x: np.ndarray, width: int, take_max: bool) -> np.ndarray:
-    """``min`` (or ``max``) of ``x[t : t + width]`` for ``t = 0 .. len(x) - width``."""
+    """``min`` (or ``max``) of ``x[..., t : t + width]`` for ``t = 0 .. n - width``."""
     filt = maximum_filter1d if take_max else minimum_filter1d
-    return filt(x, width, origin=-(width // 2), mode="nearest")[: len(x) - width + 1]
+    out = filt(x, width, axis=-1, origin=-(width // 2), mode="nearest")
+    return out[..., : x.shape[-1] - width + 1]
 
 
 def suffix_extreme(x: np.ndarray, take_max: bool) -> np.ndarray:
-    """``min`` (or ``max``) of ``x[t:]`` for every ``t``."""
+    """``min`` (or ``max``) of ``x[..., t:]`` for every ``t``."""
     ufunc = np.maximum if take_max else np.minimum
-    return ufunc.accumulate(x[::-1])[::-1]
+    return ufunc.accumulate(x[..., ::-1], axis=-1)[..., ::-1]
 
 
 def window_extreme(x: np.ndarray, lo: int, hi: int | None, take_max: bool) -> np.ndarray:
-    """Exact ``min``/``max`` of ``x[t + lo .. t + hi]`` (``hi=None``: to the end)."""
+    """Exact ``min``/``max`` of ``x[..., t + lo .. t + hi]`` (``hi=None``: to the end)."""
     if hi is None:
-        return suffix_extreme(x[lo:], take_max)
-    return sliding_extreme(x[lo:], hi - lo + 1, take_max)
+        return suffix_extreme(x[..., lo:], take_max)
+    return sliding_extreme(x[..., lo:], hi - lo + 1, take_max)
 
 
 def _compose(outer: tuple, inner: tuple) -> tuple:
@@ -64,17 +66,18 @@ def until_extreme(p: np.ndarray, q: np.ndarray, lo: int, hi: int | None) -> np.n
     """
     step = (q, np.maximum(p, q))
     if hi is None:
-        lower = _suffix_compose(step)[0][lo:]
+        lower = _suffix_compose(step)[0][..., lo:]
     else:
-        lower = _window_compose(step, hi - lo + 1)[0][lo:]
+        lower = _window_compose(step, hi - lo + 1)[0][..., lo:]
     if lo == 0:
         return lower
-    return np.minimum(sliding_extreme(p, lo, take_max=False)[: len(lower)], lower)
+    n = lower.shape[-1]
+    return np.minimum(sliding_extreme(p, lo, take_max=False)[..., :n], lower)
 
 
 def _window_compose(step: tuple, width: int) -> tuple:
     """Compositions ``f_t o ... o f_{t+width-1}`` for every ``t`` by binary lifting."""
-    n = len(step[0])
+    n = step[0].shape[-1]
     block, size = step, 1
     acc, acc_len = None, 0
     remaining = width
@@ -84,12 +87,18 @@ def _window_compose(step: tuple, width: int) -> tuple:
                 acc = block
             else:
                 m = n - acc_len - size + 1
-                acc = _compose((acc[0][:m], acc[1][:m]), (block[0][acc_len:], block[1][acc_len:]))
+                acc = _compose(
+                    (acc[0][..., :m], acc[1][..., :m]),
+                    (block[0][..., acc_len:], block[1][..., acc_len:]),
+                )
             acc_len += size
         remaining >>= 1
         if remaining:
-            m = len(block[0]) - size
-            block = _compose((block[0][:m], block[1][:m]), (block[0][size:], block[1][size:]))
+            m = block[0].shape[-1] - size
+            block = _compose(
+                (block[0][..., :m], block[1][..., :m]),
+                (block[0][..., size:], block[1][..., size:]),
+            )
             size *= 2
     return acc
 
@@ -97,10 +106,12 @@ def _window_compose(step: tuple, width: int) -> tuple:
 def _suffix_compose(step: tuple) -> tuple:
     """Compositions ``f_t o ... o f_{n-1}`` for every ``t`` by a Hillis-Steele doubling scan."""
     lo, hi = (a.copy() for a in step)
-    n, shift = len(lo), 1
+    n, shift = lo.shape[-1], 1
     while shift < n:
-        new_lo, new_hi = _compose((lo[:-shift], hi[:-shift]), (lo[shift:], hi[shift:]))
-        lo[:-shift], hi[:-shift] = new_lo, new_hi
+        new_lo, new_hi = _compose(
+            (lo[..., :-shift], hi[..., :-shift]), (lo[..., shift:], hi[..., shift:])
+        )
+        lo[..., :-shift], hi[..., :-shift] = new_lo, new_hi
         shift *= 2
     return lo, hi
 

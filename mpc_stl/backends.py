@@ -1,0 +1,173 @@
+"""NLP solver back-ends: one CasADi ``nlpsol`` per (problem structure, solver), with the tuned
+options and a wall-clock deadline that every interruptible solver honours.
+
+IPOPT and ``sqpmethod`` call CasADi's ``iteration_callback`` once per iteration; a callback that
+returns 1 stops them (status ``User_Requested_Stop``). The callback reads a deadline that each
+solve sets, so one built solver serves solves with different time limits. ``fatrop`` never
+calls it (measured with CasADi 3.6-3.8), so a time limit cannot be honoured there and is
+refused up front.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from mpc_stl.errors import ProblemError
+
+SOLVERS = ("ipopt", "fatrop", "sqpmethod")
+INTERRUPTIBLE = frozenset({"ipopt", "sqpmethod"})
+
+_IPOPT_OPTIONS = {
+    "ipopt.print_level": 0,
+    "ipopt.sb": "yes",
+    "ipopt.tol": 1e-6,
+    "ipopt.acceptable_tol": 1e-4,
+    "ipopt.acceptable_iter": 5,
+    "ipopt.max_iter": 300,
+    "ipopt.mu_strategy": "adaptive",
+    "ipopt.nlp_scaling_method": "gradient-based",
+    # IPOPT relaxes bounds by 1e-8 by default; a simplex weight of -1e-8 times an unbounded
+    # epigraph variable would then let the bilinear max exceed the true max. Keep bounds exact.
+    "ipopt.bound_relax_factor": 0.0,
+}
+# One IPOPT instance serves cold and warm starts (building one takes seconds on long
+# horizons): it always reads the given multipliers, which are zero for a cold start. With
+# IPOPT's default mu_init a warm re-solve takes a few iterations; a small mu_init would save
+# one or two but makes cold starts from poor guesses several times slower (measured).
+_IPOPT_WARM = {
+    "ipopt.warm_start_init_point": "yes",
+    "ipopt.warm_start_bound_push": 1e-6,
+    "ipopt.warm_start_slack_bound_push": 1e-6,
+    "ipopt.warm_start_mult_bound_push": 1e-6,
+}
+_SQP_OPTIONS = {
+    "qpsol": "qrqp",
+    "qpsol_options": {
+        "print_iter": False,
+        "print_header": False,
+        "print_info": False,
+        "error_on_fail": False,
+    },
+    "error_on_fail": False,
+    "print_header": False,
+    "print_iteration": False,
+    "print_status": False,
+    "max_iter": 100,
+    "convexify_strategy": "regularize",
+}
+
+
+def check_solver(solver: str) -> None:
+    """A :class:`ProblemError` unless ``solver`` is one of :data:`SOLVERS`."""
+    if solver not in SOLVERS:
+        raise ProblemError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
+
+
+class _Deadline(ca.Callback):
+    """CasADi iteration callback that asks the solver to stop once ``deadline`` has passed."""
+
+    def __init__(self, n_x: int, n_g: int, n_p: int) -> None:
+        ca.Callback.__init__(self)
+        self._sizes = {"x": n_x, "lam_x": n_x, "g": n_g, "lam_g": n_g, "lam_p": n_p, "f": 1}
+        self.deadline = np.inf
+        self.construct("deadline", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._sizes.get(ca.nlpsol_out(i), 0), 1)
+
+    def eval(self, arg: list) -> list:
+        return [1 if time.perf_counter() > self.deadline else 0]
+
+
+@dataclass
+class RawResult:
+    """What one solver call returned, before the problem interprets it."""
+
+    z: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    status: str
+    success: bool
+    iterations: int
+    interrupted: bool
+
+
+class Backend:
+    """One built solver of one NLP; :meth:`solve` runs it from a start point until a deadline."""
+
+    def __init__(self, solver: str, nlp: dict, options: dict) -> None:
+        check_solver(solver)
+        self.solver = solver
+        opts: dict = {"print_time": False, "show_eval_warnings": False}
+        self._deadline: _Deadline | None = None
+        if solver in INTERRUPTIBLE:
+            sizes = (nlp["x"].numel(), nlp["g"].numel(), nlp["p"].numel())
+            self._deadline = _Deadline(*sizes)
+            opts["iteration_callback"] = self._deadline
+        if solver == "ipopt":
+            opts |= _IPOPT_OPTIONS | _IPOPT_WARM
+        elif solver == "fatrop":
+            opts |= {"fatrop.print_level": 0, "fatrop.max_iter": 300}
+        else:
+            opts |= _SQP_OPTIONS
+        opts |= options
+        try:
+            self._fn = ca.nlpsol(f"stl_{solver}", solver, nlp, opts)
+        except RuntimeError as err:
+            raise ProblemError(
+                f"solver {solver!r} cannot be built for this problem: {err}"
+            ) from None
+
+    def solve(self, args: dict, deadline: float = np.inf) -> RawResult:
+        """Solve from ``args`` (``x0``, ``p``, bounds, multipliers); never raises for a solver
+        failure: an evaluation error comes back as an unsuccessful result at the start point."""
+        if np.isfinite(deadline) and self._deadline is None:
+            raise ProblemError(
+                f"solver {self.solver!r} cannot be interrupted, so a time limit cannot be "
+                f"honoured; use one of {sorted(INTERRUPTIBLE)} or no time_limit"
+            )
+        if self.solver != "ipopt":
+            args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
+        if self._deadline is not None:
+            self._deadline.deadline = deadline
+        try:
+            res = self._fn(**args)
+        except RuntimeError as err:  # evaluation errors inside the solver
+            return RawResult(
+                np.asarray(args["x0"], dtype=float),
+                np.asarray(args.get("lam_x0", np.zeros(0)), dtype=float),
+                np.asarray(args.get("lam_g0", np.zeros(0)), dtype=float),
+                f"solver error: {err}".splitlines()[0],
+                False,
+                -1,
+                False,
+            )
+        stats = self._fn.stats()
+        status = stats.get("return_status", "unknown")
+        if not isinstance(status, str):  # fatrop reports a bare return code
+            status = f"{self.solver} return code {status}"
+        return RawResult(
+            np.asarray(res["x"], dtype=float).ravel(),
+            np.asarray(res["lam_x"], dtype=float).ravel(),
+            np.asarray(res["lam_g"], dtype=float).ravel(),
+            status,
+            bool(stats.get("success", False)),
+            int(stats.get("iter_count", -1)),
+            status == "User_Requested_Stop",
+        )

@@ -1,0 +1,168 @@
+"""Global strategies of ``Problem.solve()``: escape the local optima of disjunctive STL specs.
+
+An NLP solver climbs the smooth robustness from its start point and stops in whichever
+either-or branch, target order or side of an obstacle that start point leads to. The strategies
+here choose start points globally and leave the polishing to the NLP:
+
+- ``local``: one NLP solve from the given guess (zero inputs by default) or warm start.
+- ``sampling``: cross-entropy search (Rubinstein; Kapoor et al. 2020 use it for STL) over
+  smooth input sequences. Inputs are piecewise linear between a few knots inside the bounds
+  (rate-limited when the problem has rate bounds), rolled out through the model in one batched
+  CasADi call, and scored by the *exact* space robustness of all rollouts in one vectorised pass
+  (milliseconds for hundreds). Elites refit a Gaussian over the knots; the best distinct
+  candidates seed NLP solves.
+- ``continuation``: NLP solves at increasing smooth temperatures ``k`` (loose to the problem's
+  own), each warm-started from the last: at small ``k`` the Boltzmann soft-max is close to the
+  mean of a disjunction's branches, so gradients see every branch before the encoding tightens.
+- ``auto`` (default): ``local``, and ``sampling`` only when that misses the robustness margin.
+
+Whatever the strategy, the returned solution's robustness is the exact one of its trajectory,
+and raw sampled rollouts compete too (they are dynamically exact by construction), so a
+``time_limit`` that stops the NLP early still returns the best verified trajectory found.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpc_stl.errors import ProblemError
+
+STRATEGIES = ("auto", "local", "sampling", "continuation")
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """Knobs of the global strategies (defaults measured in ``benchmarks/global_stl.py``).
+
+    samples, iterations, elite: cross-entropy population per iteration, iteration cap, elite
+        share. knots: input knots per channel (piecewise linear between them). smoothing: weight
+        of the new elite statistics in each update. refine: NLP solves from the best distinct
+        candidates. continuation: smooth temperatures solved before the problem's own ``k``.
+    """
+
+    samples: int = 256
+    iterations: int = 12
+    elite: float = 0.1
+    knots: int = 6
+    smoothing: float = 0.7
+    refine: int = 3
+    continuation: tuple[float, ...] = (1.0, 3.0)
+
+    def __post_init__(self) -> None:
+        for name in ("samples", "iterations", "knots", "refine"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+                raise ProblemError(f"search setting {name} must be an integer >= 1, got {value!r}")
+        if self.knots < 2:
+            raise ProblemError(f"search setting knots must be >= 2, got {self.knots}")
+        if not 0 < self.elite < 1 or self.elite * self.samples < 2:
+            raise ProblemError(
+                f"search setting elite must be in (0, 1) with at least 2 elites among "
+                f"{self.samples} samples, got {self.elite!r}"
+            )
+        if not 0 < self.smoothing <= 1:
+            raise ProblemError(f"search setting smoothing must be in (0, 1], got {self.smoothing}")
+        ks = tuple(self.continuation)
+        if not all(isinstance(k, int | float) and math.isfinite(k) and k > 0 for k in ks):
+            raise ProblemError(f"continuation temperatures must be positive, got {ks!r}")
+
+
+def check_strategy(strategy: str) -> None:
+    """A :class:`ProblemError` unless ``strategy`` names one of :data:`STRATEGIES`."""
+    if strategy not in STRATEGIES:
+        raise ProblemError(f"unknown strategy {strategy!r}; choose one of {STRATEGIES}")
+
+
+def knot_inputs(knots: np.ndarray, n: int) -> np.ndarray:
+    """Piecewise-linear input sequences ``(B, n, nu)`` through ``knots`` ``(B, K, nu)`` spread
+    evenly over the ``n`` steps."""
+    _b, k, _nu = knots.shape
+    pos = np.linspace(0.0, k - 1.0, n)
+    left = np.minimum(pos.astype(int), k - 2)
+    frac = (pos - left)[None, :, None]
+    return knots[:, left] * (1 - frac) + knots[:, left + 1] * frac
+
+
+def rate_limit(u: np.ndarray, u_prev: np.ndarray, du_low: np.ndarray, du_high: np.ndarray):
+    """``u`` ``(B, n, nu)`` made to respect per-step change bounds, starting from ``u_prev``:
+    each step moves toward its target as far as the bounds allow."""
+    out = np.empty_like(u)
+    last = np.broadcast_to(u_prev, (u.shape[0], u.shape[2]))
+    for j in range(u.shape[1]):
+        last = last + np.clip(u[:, j] - last, du_low, du_high)
+        out[:, j] = last
+    return out
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A sampled input sequence with the exact robustness (penalised score) of its rollout."""
+
+    score: float
+    inputs: np.ndarray  # (n_free, nu)
+    feasible: bool  # inside the state bounds
+
+
+def cross_entropy(
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    low: np.ndarray,
+    high: np.ndarray,
+    n: int,
+    settings: SearchSettings,
+    rng: np.random.Generator,
+    *,
+    target: float,
+    out_of_time: Callable[[], bool],
+    seeds: tuple[np.ndarray, ...] = (),
+) -> list[Candidate]:
+    """Cross-entropy maximisation of ``evaluate`` over knot inputs within ``[low, high]``.
+
+    ``evaluate(u)`` maps input sequences ``(B, n, nu)`` to ``(scores, feasible)``. ``seeds``
+    are input sequences ``(n, nu)`` scored in the first population (e.g. the local solution).
+    Stops at ``target``, after the iteration cap, after three iterations without improvement
+    or when ``out_of_time()``. Returns the best candidate of each iteration, best first, one per
+    distinct input sequence.
+    """
+    nu = low.shape[0]
+    k = min(settings.knots, n) if n >= 2 else 2
+    mean = np.broadcast_to((low + high) / 2, (k, nu)).copy()
+    std = np.broadcast_to((high - low) / 2, (k, nu)).copy()
+    n_elite = max(2, int(settings.elite * settings.samples))
+    found: list[Candidate] = []
+    best, stale = -np.inf, 0
+    for it in range(settings.iterations):
+        knots = np.clip(mean + std * rng.standard_normal((settings.samples, k, nu)), low, high)
+        u = knot_inputs(knots, n)
+        if it == 0 and seeds:
+            u = np.concatenate([np.stack(seeds), u])
+            knots = np.concatenate([np.stack([_fit_knots(s, k) for s in seeds]), knots])
+        scores, feasible = evaluate(u)
+        order = np.argsort(-scores)
+        top = order[0]
+        found.append(Candidate(float(scores[top]), u[top], bool(feasible[top])))
+        elite = knots[order[:n_elite]]
+        a = settings.smoothing
+        mean = (1 - a) * mean + a * elite.mean(axis=0)
+        std = (1 - a) * std + a * elite.std(axis=0)
+        if scores[top] > best + 1e-9:
+            best, stale = float(scores[top]), 0
+        else:
+            stale += 1
+        if best >= target or stale >= 3 or out_of_time():
+            break
+    found.sort(key=lambda c: -c.score)
+    distinct: list[Candidate] = []
+    for cand in found:
+        if not any(np.allclose(cand.inputs, d.inputs, atol=1e-9) for d in distinct):
+            distinct.append(cand)
+    return distinct
+
+
+def _fit_knots(u: np.ndarray, k: int) -> np.ndarray:
+    """Knots ``(k, nu)`` sampled from an input sequence, so a seed joins the elite statistics."""
+    idx = np.round(np.linspace(0, u.shape[0] - 1, k)).astype(int)
+    return u[idx]
