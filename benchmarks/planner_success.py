@@ -3,7 +3,8 @@
 On randomized variants of each scenario (``Scenario.variant(seed)``: obstacle offsets and
 speeds, start offsets, within the ranges the scenario file declares), one ``nlp`` plan of the
 whole task from the start, with the true obstacle motion as known signals, (a) from the nominal
-HSMM reference only and (b) with the Bayesian timing search when (a) misses the margin.
+HSMM reference only, (b) with the Bayesian timing search when (a) misses the margin, and (c)
+with ``Problem.solve``'s generic global search (cross-entropy sampling) instead of (b).
 Success = exact robustness > 0 and the shapely check finds no collision, no forbidden entry and
 the goal reached. Also the objective's trade-off: robustness weight / margin against tracking.
 
@@ -43,6 +44,7 @@ def main() -> None:
     configs = {
         "nominal only": NLPSettings(screen_budget=1, solve_budget=1),
         "with timing search": NLPSettings(),
+        "with generic search": NLPSettings(search="sampling"),
     }
     for name in [] if args.tradeoff_only else args.scenarios.split(","):
         base = scenarios.load(name)

@@ -36,10 +36,10 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 import scenarios
+from mpc_stl.backends import SOLVERS
 from mpc_stl.errors import DataError, ProblemError
 from mpc_stl.pipeline import run_scenario
 from mpc_stl.planners import PLANNERS
-from mpc_stl.problem import SOLVERS
 from mpc_stl.receding import MODES, RunResult, RunSettings
 
 SOLVER_FREE = frozenset({"paper"})

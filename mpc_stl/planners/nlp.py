@@ -21,13 +21,16 @@ import casadi as ca
 import numpy as np
 
 from hsmm import HSMM
+from mpc_stl.backends import SOLVERS
 from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, PlanRequest
-from mpc_stl.problem import ENCODINGS, SOLVERS, Problem, Solution
+from mpc_stl.problem import ENCODINGS, Problem, Solution
 from mpc_stl.references import inputs_along, reproduce, smooth_path, soft_reference
 from mpc_stl.search import make_optimizer
 from mpc_stl.stl.semantics import robustness as exact_robustness
+
+SEARCHES = ("timing", "sampling")
 
 
 @dataclass(frozen=True)
@@ -48,12 +51,15 @@ class NLPSettings:
     max_shift: int = 30
     skips: bool = False
     seed: int = 0
+    search: str = "timing"  # or "sampling": Problem.solve's generic global search instead
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
             raise ProblemError(f"unknown solver {self.solver!r}; choose one of {SOLVERS}")
         if self.encoding not in ENCODINGS:
             raise ProblemError(f"unknown encoding {self.encoding!r}; choose one of {ENCODINGS}")
+        if self.search not in SEARCHES:
+            raise ProblemError(f"unknown search {self.search!r}; choose one of {SEARCHES}")
         if self.screen_budget < 1 or self.solve_budget < 1 or self.max_shift < 0:
             raise ProblemError("screen_budget and solve_budget must be >= 1, max_shift >= 0")
 
@@ -134,7 +140,9 @@ class NLPPlanner:
         inputs[:s] = request.u_history
         return poses, inputs
 
-    def _solve(self, request: PlanRequest, signals, reference, guess=None, warm=None) -> Solution:
+    def _solve(
+        self, request: PlanRequest, signals, reference, guess=None, warm=None, strategy="local"
+    ) -> Solution:
         fixed = {}
         if request.step:
             fixed = {
@@ -150,7 +158,8 @@ class NLPPlanner:
             u_prev=request.u_prev,
             initial_guess=guess,
             warm_start=warm,
-            strategy="local",  # the timing screening below is this planner's global search
+            strategy=strategy,
+            seed=self.settings.seed + request.step,
             **fixed,
         )
 
@@ -200,7 +209,16 @@ class NLPPlanner:
             or best.robustness <= 0
             or (best.robustness < margin and not self._out_of_time(request, start))
         ):
-            candidates = self._screen(request, signals)
+            candidates = []
+            if self.settings.search == "timing":
+                candidates = self._screen(request, signals)
+            else:  # the generic search of Problem.solve, along the nominal reference
+                reference = self._reference(self.model, request)
+                guess = self._guess(reference, request)
+                sol = self._solve(request, signals, reference, guess=guess, strategy="auto")
+                solves += 1
+                if best is None or self.problem.rank(sol) > self.problem.rank(best):
+                    best, timing, used = sol, self.model, reference
             screened = len(candidates)
             for _, model, reference, guess in candidates[: self.settings.solve_budget]:
                 if solves and self._out_of_time(request, start):

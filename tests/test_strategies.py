@@ -1,0 +1,170 @@
+"""Global strategies of Problem.solve(): batched exact scoring, the strategies themselves, the
+whole-solve time limit, and their bad-input errors."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+from test_stl_rtamt import random_formula
+
+from mpc_stl import DoubleIntegrator, Problem, ProblemError
+from mpc_stl.global_search import STRATEGIES, SearchSettings, knot_inputs, rate_limit
+from mpc_stl.stl.semantics import batch_robustness, robustness
+
+
+def _box(x0: float, x1: float, y0: float, y1: float) -> str:
+    return f"(x > {x0} and x < {x1} and y > {y0} and y < {y1})"
+
+
+def either_or(margin: float = 0.2, **options) -> Problem:
+    """stlpy's EitherOr geometry (dt = 1, 20 steps, dwell 5): the local solve misses it."""
+    dwell = "always[0,5]"
+    spec = (
+        f"(eventually[0,15]({dwell}{_box(1, 2, 6, 7)}) or "
+        f"eventually[0,15]({dwell}{_box(7, 8, 4.5, 5.5)})) and eventually[0,20]{_box(7, 8, 8, 9)}"
+        f" and always[0,20](not {_box(3, 5, 4, 6)})"
+    )
+    return Problem(
+        DoubleIntegrator(2, dt=1.0),
+        spec,
+        np.array([2.0, 2.0, 0.0, 0.0]),
+        20,
+        u_bounds=([-2, -2], [2, 2]),
+        Q=0.1 * np.diag([0, 0, 1, 1]),
+        R=0.1 * np.eye(2),
+        S=np.zeros(2),
+        margin=margin,
+        **options,
+    )
+
+
+def _exact(problem: Problem, sol) -> float:
+    values = dict(problem.signals) | problem.trajectory_signals(sol.x, sol.u)
+    return robustness(problem.formula, values, dt=problem.dt)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_batch_robustness_equals_robustness_row_by_row(seed: int) -> None:
+    rng = random.Random(seed)
+    formula = random_formula(rng, rng.randint(1, 4), 1.0)
+    while not formula.signals:  # a batch needs at least one (B, n) signal
+        formula = random_formula(rng, rng.randint(1, 4), 1.0)
+    n = int(formula.horizon) + 3
+    gen = np.random.default_rng(seed)
+    batch = {name: gen.normal(size=(7, n)) for name in sorted(formula.signals)}
+    if len(batch) > 1:  # one signal shared by all rows, as known signals are
+        name = sorted(batch)[0]
+        batch[name] = batch[name][0]
+    got = batch_robustness(formula, batch, dt=1.0, t=1.0)
+    for b in range(7):
+        row = {k: (v if v.ndim == 1 else v[b]) for k, v in batch.items()}
+        assert got[b] == pytest.approx(robustness(formula, row, dt=1.0, t=1.0), abs=1e-12)
+
+
+def test_batch_robustness_bad_shapes() -> None:
+    with pytest.raises(ValueError, match=r"\(B, n\)"):
+        batch_robustness("x > 0 and y > 0", {"x": np.zeros((3, 4)), "y": np.zeros((2, 4))}, 1.0)
+    with pytest.raises(ValueError, match="NaN"):
+        batch_robustness("x > 0", {"x": np.full((3, 4), np.nan)}, 1.0)
+    with pytest.raises(ValueError, match="unknown signal"):
+        batch_robustness("x > 0", {"y": np.zeros((3, 4))}, 1.0)
+
+
+def test_knots_and_rate_limit() -> None:
+    knots = np.array([[[0.0], [1.0], [0.0]]])
+    u = knot_inputs(knots, 5)
+    np.testing.assert_allclose(u[0, :, 0], [0, 0.5, 1, 0.5, 0])
+    limited = rate_limit(u, np.array([0.0]), np.array([-0.3]), np.array([0.3]))
+    assert np.all(np.abs(np.diff(np.r_[0.0, limited[0, :, 0]])) <= 0.3 + 1e-12)
+    np.testing.assert_allclose(limited[0, :, 0], [0, 0.3, 0.6, 0.5, 0.2])
+
+
+def test_local_solve_misses_either_or_but_every_global_strategy_satisfies_it() -> None:
+    prob = either_or()
+    local = prob.solve(strategy="local")
+    assert local.robustness < 0  # the reason this issue exists: a local optimum
+    for strategy in ("auto", "sampling", "continuation"):
+        sol = prob.solve(strategy=strategy)
+        assert sol.robustness > 0, strategy
+        assert sol.robustness == pytest.approx(_exact(prob, sol), abs=1e-12)
+        np.testing.assert_allclose(prob.dynamics.simulate(sol.x[0], sol.u), sol.x, atol=1e-6)
+
+
+def test_uncapped_sampling_reaches_the_either_or_optimum() -> None:
+    # the goal box is 1 wide, so no trajectory is more robust than 0.5 (stlpy's MICP: 0.5)
+    sol = either_or(margin=np.inf).solve()
+    assert sol.robustness == pytest.approx(0.5, abs=1e-3)
+
+
+def test_sampling_respects_a_pinned_history_and_rate_bounds() -> None:
+    prob = either_or(du_bounds=([-1, -1], [1, 1]))
+    first = prob.solve()
+    assert first.robustness > 0
+    hist_x, hist_u = first.x[:4], first.u[:3]
+    sol = prob.solve(
+        strategy="sampling", fixed_steps=3, fixed_x=hist_x, fixed_u=hist_u, u_prev=np.zeros(2)
+    )
+    np.testing.assert_allclose(sol.x[:4], hist_x)
+    np.testing.assert_allclose(sol.u[:3], hist_u)
+    du = np.diff(np.vstack([np.zeros(2), sol.u]), axis=0)
+    assert np.all(np.abs(du) <= 1 + 1e-6)
+    assert sol.robustness > 0
+
+
+def test_time_limit_stops_the_solve_with_a_verified_trajectory() -> None:
+    prob = either_or(margin=np.inf)
+    full = prob.solve()
+    short = prob.solve(time_limit=1e-3)
+    assert short.iterations < full.iterations
+    np.testing.assert_allclose(prob.dynamics.simulate(short.x[0], short.u), short.x, atol=1e-6)
+    assert short.robustness == pytest.approx(_exact(prob, short), abs=1e-12)
+
+
+def test_continuation_counts_the_iterations_of_every_stage() -> None:
+    prob = either_or()
+    sol = prob.solve(strategy="continuation", search=SearchSettings(continuation=(1.0,)))
+    one_stage = prob.solve(strategy="local")
+    assert sol.iterations > one_stage.iterations > 0
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"strategy": "nope"}, "unknown strategy"),
+        ({"time_limit": 0}, "time_limit must be > 0"),
+        ({"time_limit": -1.0}, "time_limit must be > 0"),
+        ({"time_limit": float("nan")}, "time_limit must be > 0"),
+        ({"time_limit": "1"}, "time_limit must be a number"),
+        ({"time_limit": True}, "time_limit must be a number"),
+        ({"search": {"samples": 3}}, "search must be a SearchSettings"),
+        ({"restarts": -1}, "restarts must be an integer"),
+        ({"solver": "fatrop", "time_limit": 1.0}, "cannot be interrupted"),
+    ],
+)
+def test_bad_solve_options(kwargs: dict, match: str) -> None:
+    with pytest.raises(ProblemError, match=match):
+        either_or().solve(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"samples": 0}, "samples must be an integer"),
+        ({"iterations": 2.5}, "iterations must be an integer"),
+        ({"knots": 1}, "knots must be >= 2"),
+        ({"elite": 1.5}, "elite must be in"),
+        ({"elite": 0.01, "samples": 50}, "at least 2 elites"),
+        ({"smoothing": 0.0}, "smoothing must be in"),
+        ({"continuation": (0.0,)}, "continuation temperatures"),
+        ({"refine": True}, "refine must be an integer"),
+    ],
+)
+def test_bad_search_settings(kwargs: dict, match: str) -> None:
+    with pytest.raises(ProblemError, match=match):
+        SearchSettings(**kwargs)
+
+
+def test_strategy_names_are_public() -> None:
+    assert set(STRATEGIES) == {"auto", "local", "sampling", "continuation"}
