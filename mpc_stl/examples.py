@@ -20,6 +20,7 @@ The benchmarks use stlpy's published parameters: ``DoubleIntegrator(2, dt=1)``, 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -417,13 +418,15 @@ def certified_problems(
     kinds: tuple[str, ...] = KINDS,
     time_limit: float = 60.0,
     max_tries: int | None = None,
+    progress: Callable[[Example, Certificate], None] | None = None,
 ) -> list[tuple[Example, Certificate]]:
     """The first ``count`` random problems (seeds 0, 1, ...; kind and horizon cycling through
     ``kinds`` and ``horizons``) whose optimum the MILP proves positive, with their certificates.
 
     Deterministic: the same arguments give the same problems (unless a time limit cuts a
     borderline MILP). Raises ``ProblemError`` when ``max_tries`` (default ``10 * count``)
-    candidates give fewer than ``count``.
+    candidates give fewer than ``count``. ``progress`` is called with every candidate and its
+    certificate (long runs report as they go).
     """
     count = _horizon(count, "count")
     horizons = list(horizons)
@@ -436,6 +439,8 @@ def certified_problems(
         horizon = horizons[(seed // len(kinds)) % len(horizons)]
         example = random_problem(seed, kind, horizon)
         cert = certify(example, time_limit)
+        if progress is not None:
+            progress(example, cert)
         if cert.positive:
             found.append((example, cert))
             if len(found) == count:
