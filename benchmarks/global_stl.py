@@ -6,7 +6,7 @@ DoubleIntegrator(2, dt=1), inputs in [-2, 2], Q = 0.1 diag(0, 0, 1, 1), R = 0.1 
 random double-integrator problems (reach-avoid, either-or with dwell, tight inputs; horizons
 10..40) whose optimum the MILP proves positive. Columns:
 
-- for every strategy in mpc_stl.problem.STRATEGIES: the exact robustness of
+- for every strategy in mpc_stl.global_search.STRATEGIES: the exact robustness of
   ``Problem(...).solve(strategy=name)`` with default settings and its wall time (build + solve),
   and the exact robustness with ``margin=np.inf`` as a share of the MILP optimum;
 - stlpy's ScipyGradientSolver (same Q, R; it has no input bounds) on the stlpy rows, timed here,
@@ -23,12 +23,10 @@ the horizon per method.
 from __future__ import annotations
 
 import argparse
-import inspect
 import time
 
 import numpy as np
 
-import mpc_stl.problem as problem_module
 from mpc_stl.examples import (
     KINDS,
     Certificate,
@@ -39,18 +37,16 @@ from mpc_stl.examples import (
     reach_avoid,
     stlpy_benchmarks,
 )
+from mpc_stl.global_search import STRATEGIES
 from mpc_stl.problem import Problem, Solution
 
-STRATEGIES: tuple[str, ...] = getattr(problem_module, "STRATEGIES", ("local",))
-HAS_STRATEGY = "strategy" in inspect.signature(Problem.solve).parameters
 RANDOM_HORIZONS = [10, 15, 20, 25, 30, 35, 40]
 
 
 def solve(problem: Problem, strategy: str) -> tuple[Solution, float]:
-    """One default-settings solve with ``strategy`` (today's code: the plain ``solve()``),
-    timed including the build."""
+    """One default-settings solve with ``strategy``, timed including the build."""
     start = time.perf_counter()
-    sol = problem.solve(strategy=strategy) if HAS_STRATEGY else problem.solve()
+    sol = problem.solve(strategy=strategy)
     return sol, time.perf_counter() - start
 
 
@@ -161,9 +157,8 @@ def main() -> None:
         benchmarks, count, horizons = [reach_avoid(), either_or()], 6, [10, 15]
     else:
         benchmarks, count, horizons = stlpy_benchmarks(), args.count, RANDOM_HORIZONS
-    api = "solve(strategy=name)" if HAS_STRATEGY else "solve() (no strategy keyword yet)"
     print(
-        f"strategies {', '.join(STRATEGIES)} via {api}; MILP time limit {args.time_limit:g} s; "
+        f"strategies {', '.join(STRATEGIES)}; MILP time limit {args.time_limit:g} s; "
         f"random kinds {', '.join(KINDS)}, horizons {horizons}\n"
     )
     table = Table()

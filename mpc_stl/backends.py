@@ -61,10 +61,16 @@ _SQP_OPTIONS = {
 }
 
 
-def check_solver(solver: str) -> None:
-    """A :class:`ProblemError` unless ``solver`` is one of :data:`SOLVERS`."""
+def check_solver(solver: str, timed: bool = False) -> None:
+    """A :class:`ProblemError` unless ``solver`` is one of :data:`SOLVERS` and, when ``timed``,
+    can honour a time limit."""
     if solver not in SOLVERS:
         raise ProblemError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
+    if timed and solver not in INTERRUPTIBLE:
+        raise ProblemError(
+            f"solver {solver!r} cannot be interrupted, so a time limit cannot be "
+            f"honoured; use one of {sorted(INTERRUPTIBLE)} or no time_limit"
+        )
 
 
 class _Deadline(ca.Callback):
@@ -137,11 +143,7 @@ class Backend:
     def solve(self, args: dict, deadline: float = np.inf) -> RawResult:
         """Solve from ``args`` (``x0``, ``p``, bounds, multipliers); never raises for a solver
         failure: an evaluation error comes back as an unsuccessful result at the start point."""
-        if np.isfinite(deadline) and self._deadline is None:
-            raise ProblemError(
-                f"solver {self.solver!r} cannot be interrupted, so a time limit cannot be "
-                f"honoured; use one of {sorted(INTERRUPTIBLE)} or no time_limit"
-            )
+        check_solver(self.solver, timed=bool(np.isfinite(deadline)))
         if self.solver != "ipopt":
             args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
         if self._deadline is not None:

@@ -14,7 +14,9 @@ here choose start points globally and leave the polishing to the NLP:
 - ``continuation``: NLP solves at increasing smooth temperatures ``k`` (loose to the problem's
   own), each warm-started from the last: at small ``k`` the Boltzmann soft-max is close to the
   mean of a disjunction's branches, so gradients see every branch before the encoding tightens.
-- ``auto`` (default): ``local``, and ``sampling`` only when that misses the robustness margin.
+- ``auto`` (default): with an initial guess or warm start, ``local`` from it and ``sampling``
+  only when that misses the robustness margin; without, ``sampling`` (the zero-input sequence in
+  its first population) and, if that misses the margin, a last NLP solve from the default start.
 
 Whatever the strategy, the returned solution's robustness is the exact one of its trajectory,
 and raw sampled rollouts compete too (they are dynamically exact by construction), so a
@@ -40,20 +42,23 @@ class SearchSettings:
 
     samples, iterations, elite: cross-entropy population per iteration, iteration cap, elite
         share. knots: input knots per channel (piecewise linear between them). smoothing: weight
-        of the new elite statistics in each update. refine: NLP solves from the best distinct
-        candidates. continuation: smooth temperatures solved before the problem's own ``k``.
+        of the new elite statistics in each update. patience: iterations without improvement
+        before a round stops. rounds: independent cross-entropy rounds, each followed by an NLP
+        solve from its best rollout, until one reaches the margin. continuation: smooth
+        temperatures solved before the problem's own ``k``.
     """
 
     samples: int = 256
-    iterations: int = 12
+    iterations: int = 25
     elite: float = 0.1
-    knots: int = 6
+    knots: int = 8
     smoothing: float = 0.7
-    refine: int = 3
+    patience: int = 8
+    rounds: int = 5
     continuation: tuple[float, ...] = (1.0, 3.0)
 
     def __post_init__(self) -> None:
-        for name in ("samples", "iterations", "knots", "refine"):
+        for name in ("samples", "iterations", "knots", "patience", "rounds"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
                 raise ProblemError(f"search setting {name} must be an integer >= 1, got {value!r}")
@@ -118,22 +123,21 @@ def cross_entropy(
     target: float,
     out_of_time: Callable[[], bool],
     seeds: tuple[np.ndarray, ...] = (),
-) -> list[Candidate]:
+) -> Candidate:
     """Cross-entropy maximisation of ``evaluate`` over knot inputs within ``[low, high]``.
 
     ``evaluate(u)`` maps input sequences ``(B, n, nu)`` to ``(scores, feasible)``. ``seeds``
     are input sequences ``(n, nu)`` scored in the first population (e.g. the local solution).
-    Stops at ``target``, after the iteration cap, after three iterations without improvement
-    or when ``out_of_time()``. Returns the best candidate of each iteration, best first, one per
-    distinct input sequence.
+    Stops at ``target``, after the iteration cap, after ``patience`` iterations without
+    improvement or when ``out_of_time()``. Returns the best candidate seen.
     """
     nu = low.shape[0]
     k = min(settings.knots, n) if n >= 2 else 2
     mean = np.broadcast_to((low + high) / 2, (k, nu)).copy()
     std = np.broadcast_to((high - low) / 2, (k, nu)).copy()
     n_elite = max(2, int(settings.elite * settings.samples))
-    found: list[Candidate] = []
-    best, stale = -np.inf, 0
+    best: Candidate | None = None
+    stale = 0
     for it in range(settings.iterations):
         knots = np.clip(mean + std * rng.standard_normal((settings.samples, k, nu)), low, high)
         u = knot_inputs(knots, n)
@@ -143,23 +147,17 @@ def cross_entropy(
         scores, feasible = evaluate(u)
         order = np.argsort(-scores)
         top = order[0]
-        found.append(Candidate(float(scores[top]), u[top], bool(feasible[top])))
+        if best is None or scores[top] > best.score + 1e-9:
+            best, stale = Candidate(float(scores[top]), u[top], bool(feasible[top])), 0
+        else:
+            stale += 1
         elite = knots[order[:n_elite]]
         a = settings.smoothing
         mean = (1 - a) * mean + a * elite.mean(axis=0)
         std = (1 - a) * std + a * elite.std(axis=0)
-        if scores[top] > best + 1e-9:
-            best, stale = float(scores[top]), 0
-        else:
-            stale += 1
-        if best >= target or stale >= 3 or out_of_time():
+        if best.score >= target or stale >= settings.patience or out_of_time():
             break
-    found.sort(key=lambda c: -c.score)
-    distinct: list[Candidate] = []
-    for cand in found:
-        if not any(np.allclose(cand.inputs, d.inputs, atol=1e-9) for d in distinct):
-            distinct.append(cand)
-    return distinct
+    return best
 
 
 def _fit_knots(u: np.ndarray, k: int) -> np.ndarray:

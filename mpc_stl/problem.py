@@ -464,18 +464,19 @@ class Problem:
         executed history), so the spec is judged on history + plan. ``initial_guess`` is a
         state / input trajectory; ``warm_start`` a previous solution of this problem (primal and
         dual). ``strategy`` chooses how start points are found (:mod:`mpc_stl.global_search`:
-        ``auto`` = a local solve, then cross-entropy sampling if it misses the margin; ``local``,
-        ``sampling``, ``continuation``), tuned by ``search``. ``time_limit`` (seconds) bounds the
+        ``auto`` = a local solve from the given guess or warm start, then cross-entropy sampling
+        if it misses the margin; without either, sampling first; ``local``, ``sampling``,
+        ``continuation``), tuned by ``search``. ``time_limit`` (seconds) bounds the
         whole solve, search and NLP. ``restarts`` adds cold solves from seeded random input
         rollouts. Never raises for a solver failure: the status says so, and the best verified
         trajectory found (exact robustness, dynamically exact) is returned.
         """
-        check_solver(solver)
         check_strategy(strategy)
         search = SearchSettings() if search is None else search
         if not isinstance(search, SearchSettings):
             raise ProblemError(f"search must be a SearchSettings, got {type(search).__name__}")
         deadline = _deadline(time_limit)
+        check_solver(solver, timed=time_limit is not None)
         if isinstance(restarts, bool) or not isinstance(restarts, int | np.integer) or restarts < 0:
             raise ProblemError(f"restarts must be an integer >= 0, got {restarts!r}")
         start = time.perf_counter()
@@ -510,14 +511,17 @@ class Problem:
         run = _Run(built, p, sig, x0, (lbz, ubz, lbg, ubg), solver, encoding, deadline, fx, fu)
         run.u_prev = u_prev
 
+        given = initial_guess is not None or warm_start is not None
         if strategy == "continuation":
             best = self._continuation(run, search, initial_guess, warm_start)
-        elif strategy == "sampling":
-            best = self._sampling(run, search, seed, None)
-        else:
+        elif strategy == "local" or (strategy == "auto" and given):
             best = self._attempt(run, initial_guess, warm_start)
             if strategy == "auto" and not self._reached(best) and not run.out_of_time():
                 best = self._sampling(run, search, seed, best)
+        else:  # sampling first; in auto mode the default start point gets its solve last
+            best = self._sampling(run, search, seed, None)
+            if strategy == "auto" and not self._reached(best) and not run.out_of_time():
+                best = self._better(best, self._attempt(run, None, None))
         rng = np.random.default_rng(seed)
         for _ in range(restarts):
             if run.out_of_time():
@@ -531,10 +535,10 @@ class Problem:
         lower objective (robustness beyond the margin is not worth tracking cost)."""
         return (min(sol.robustness, self.margin), -sol.objective)
 
-    def _reached(self, sol: Solution) -> bool:
+    def _reached(self, sol: Solution | None) -> bool:
         """The solution's exact robustness reaches the margin (no search can rank higher on
         robustness)."""
-        return sol.robustness >= self.margin - 1e-6 * max(1.0, abs(self.margin))
+        return sol is not None and sol.robustness >= self.margin - 1e-6 * max(1.0, self.margin)
 
     def _better(self, best: Solution | None, other: Solution) -> Solution:
         return other if best is None or self.rank(other) > self.rank(best) else best
@@ -543,30 +547,37 @@ class Problem:
     def _sampling(
         self, run: _Run, search: SearchSettings, seed: int, local: Solution | None
     ) -> Solution:
-        """Cross-entropy seeds scored by exact robustness, refined by the NLP (module doc of
-        :mod:`mpc_stl.global_search`)."""
+        """Cross-entropy rounds scored by exact robustness, each best rollout refined by the NLP
+        (module doc of :mod:`mpc_stl.global_search`). The first population holds the inputs of
+        ``local`` (a solution so far), else zero inputs."""
         m = run.fixed_u.shape[0]
         low, high = self._sample_box()
-        seeds = () if local is None else (local.u[m:],)
-        found = cross_entropy(
-            lambda u: self._score(run, u),
-            low,
-            high,
-            self.N - m,
-            search,
-            np.random.default_rng(seed),
-            target=self.margin,
-            out_of_time=run.out_of_time,
-            seeds=seeds,
-        )
+        start = np.zeros((self.N - m, self.dynamics.nu)) if local is None else local.u[m:]
+        seeds = (np.clip(start, low, high),)
+        rng = np.random.default_rng(seed)
         best = local
-        for cand in [c for c in found if c.feasible][:1]:
-            best = self._better(best, self._verified(run, cand.inputs))
-        for cand in found[: search.refine]:
+        for _ in range(search.rounds):
+            top = cross_entropy(
+                lambda u: self._score(run, u),
+                low,
+                high,
+                self.N - m,
+                search,
+                rng,
+                target=self.margin,
+                out_of_time=run.out_of_time,
+                seeds=seeds,
+            )
+            seeds = ()
+            if top.feasible:
+                best = self._better(best, self._verified(run, top.inputs))
+            if run.out_of_time():
+                break
+            # polished by the NLP even when the rollout reaches the margin: it minimises the cost
+            xs, us = self._full_trajectory(run, top.inputs[None])
+            best = self._better(best, self._attempt(run, (xs[0], us[0]), None))
             if self._reached(best) or run.out_of_time():
                 break
-            xs, us = self._full_trajectory(run, cand.inputs[None])
-            best = self._better(best, self._attempt(run, (xs[0], us[0]), None))
         return best
 
     def _continuation(
@@ -622,14 +633,15 @@ class Problem:
         return xs, us
 
     def _score(self, run: _Run, u_free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Exact robustness of many input sequences' rollouts, minus a penalty for leaving
-        the state bounds, and whether each stays inside them."""
+        """Exact robustness of many input sequences' rollouts (for one that leaves the state
+        bounds, at most minus its largest violation) and whether each stays inside them."""
         xs, us = self._full_trajectory(run, u_free)
         values = dict(run.sig) | self._batch_signals(xs, us)
         rho = batch_robustness(self.formula, values, self.dt)
         lo, hi = self.x_bounds
         violation = np.maximum(np.maximum(lo - xs, xs - hi), 0.0).max(axis=(1, 2))
-        return rho - 1e3 * violation, violation <= 1e-9
+        feasible = violation <= 1e-9
+        return np.where(feasible, rho, np.minimum(rho, -violation)), feasible
 
     def _batch_signals(self, xs: np.ndarray, us: np.ndarray) -> dict[str, np.ndarray]:
         """:meth:`trajectory_signals` of ``B`` trajectories at once, each ``(B, N+1)``."""

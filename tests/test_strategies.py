@@ -158,7 +158,8 @@ def test_bad_solve_options(kwargs: dict, match: str) -> None:
         ({"elite": 0.01, "samples": 50}, "at least 2 elites"),
         ({"smoothing": 0.0}, "smoothing must be in"),
         ({"continuation": (0.0,)}, "continuation temperatures"),
-        ({"refine": True}, "refine must be an integer"),
+        ({"rounds": True}, "rounds must be an integer"),
+        ({"patience": 0}, "patience must be an integer"),
     ],
 )
 def test_bad_search_settings(kwargs: dict, match: str) -> None:
