@@ -36,7 +36,7 @@ from mpc_stl.global_search import (
 from mpc_stl.stl import Formula, parse
 from mpc_stl.stl.encoding import encode
 from mpc_stl.stl.rewrite import split_abs
-from mpc_stl.stl.semantics import batch_robustness
+from mpc_stl.stl.semantics import BatchRobustness
 from mpc_stl.stl.semantics import robustness as exact_robustness
 
 ENCODINGS = ("smooth", "bilinear")
@@ -193,7 +193,8 @@ class Problem:
             self.features = self._default_features(self.n_features)
         self._built: dict[tuple[str, float], _Built] = {}
         self._solvers: dict[tuple[str, str, float], Backend] = {}
-        self._rollout_fns: dict[int, ca.Function] = {}
+        self._batch_fns: dict[tuple[str, int, int], ca.Function] = {}
+        self._scorer: BatchRobustness | None = None
 
     # ------------------------------------------------------------------ trajectory signals
     def _check_outputs(self, outputs: Mapping) -> ca.Function | None:
@@ -622,11 +623,9 @@ class Problem:
         u_free = np.clip(u_free, *self.u_bounds)
         nx, nu = self.dynamics.nx, self.dynamics.nu
         steps = self.N - m
-        fn = self._rollout_fns.get(steps)
-        if fn is None:
-            fn = self._rollout_fns[steps] = self.dynamics.step.mapaccum("rollout", steps)
+        fn = self._batched("rollout", steps, b)
         start = np.tile(run.fixed_x[-1][:, None], (1, b))
-        xs_free = np.asarray(fn.map(b)(start, u_free.reshape(b * steps, nu).T), dtype=float)
+        xs_free = np.asarray(fn(start, u_free.reshape(b * steps, nu).T), dtype=float)
         xs_free = xs_free.T.reshape(b, steps, nx)
         xs = np.concatenate([np.broadcast_to(run.fixed_x, (b, m + 1, nx)), xs_free], axis=1)
         us = np.concatenate([np.broadcast_to(run.fixed_u, (b, m, nu)), u_free], axis=1)
@@ -637,11 +636,25 @@ class Problem:
         bounds, at most minus its largest violation) and whether each stays inside them."""
         xs, us = self._full_trajectory(run, u_free)
         values = dict(run.sig) | self._batch_signals(xs, us)
-        rho = batch_robustness(self.formula, values, self.dt)
+        if self._scorer is None:
+            self._scorer = BatchRobustness(self.formula, self.dt)
+        rho = self._scorer(values)
         lo, hi = self.x_bounds
         violation = np.maximum(np.maximum(lo - xs, xs - hi), 0.0).max(axis=(1, 2))
         feasible = violation <= 1e-9
         return np.where(feasible, rho, np.minimum(rho, -violation)), feasible
+
+    def _batched(self, what: str, steps: int, b: int) -> ca.Function:
+        """The model's rollout over ``steps`` (``mapaccum``) or the outputs of ``steps``
+        samples, mapped over ``b`` candidates; built once per size."""
+        key = (what, steps, b)
+        if key not in self._batch_fns:
+            if what == "rollout":
+                fn = self.dynamics.step.mapaccum("rollout", steps)
+            else:
+                fn = self.outputs.map(steps)
+            self._batch_fns[key] = fn.map(b)
+        return self._batch_fns[key]
 
     def _batch_signals(self, xs: np.ndarray, us: np.ndarray) -> dict[str, np.ndarray]:
         """:meth:`trajectory_signals` of ``B`` trajectories at once, each ``(B, N+1)``."""
@@ -651,9 +664,8 @@ class Problem:
         rows |= {name: upad[:, :, i] for i, name in enumerate(dyn.input_names)}
         if self.outputs is not None:
             b, n1 = xs.shape[:2]
-            out = np.asarray(
-                self.outputs.map(b * n1)(xs.reshape(-1, dyn.nx).T, upad.reshape(-1, dyn.nu).T)
-            )
+            fn = self._batched("outputs", n1, b)
+            out = np.asarray(fn(xs.reshape(-1, dyn.nx).T, upad.reshape(-1, dyn.nu).T))
             rows |= {name: out[j].reshape(b, n1) for j, name in enumerate(self.output_names)}
         return rows
 

@@ -57,10 +57,10 @@ def test_batch_robustness_equals_robustness_row_by_row(seed: int) -> None:
     if len(batch) > 1:  # one signal shared by all rows, as known signals are
         name = sorted(batch)[0]
         batch[name] = batch[name][0]
-    got = batch_robustness(formula, batch, dt=1.0, t=1.0)
+    got = batch_robustness(formula, batch, dt=1.0)
     for b in range(7):
         row = {k: (v if v.ndim == 1 else v[b]) for k, v in batch.items()}
-        assert got[b] == pytest.approx(robustness(formula, row, dt=1.0, t=1.0), abs=1e-12)
+        assert got[b] == pytest.approx(robustness(formula, row, dt=1.0), abs=1e-12)
 
 
 def test_batch_robustness_bad_shapes() -> None:

@@ -20,6 +20,7 @@ max over the offsets ``j``.
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from collections.abc import Mapping
@@ -264,23 +265,29 @@ class _Evaluator:
         return self._traces[node]
 
     def _compute(self, node: Formula) -> np.ndarray:
-        ops = self.ops
         if isinstance(node, Predicate):
             return self._predicate(node)
+        return self._apply(node, [self.trace(c) for c in node.children()])
+
+    def _apply(self, node: Formula, kids: list[np.ndarray]) -> np.ndarray:
+        """The trace of a non-predicate node from its children's traces."""
+        ops = self.ops
         if isinstance(node, And | Or):
-            kids = [self.trace(c) for c in node.operands]
             m = min(k.shape[-1] for k in kids)
-            stacked = np.stack([k[..., :m] for k in kids], axis=-1)
+            kids = [k[..., :m] for k in kids]
+            if ops.exact:  # pairwise: a reduction over a short last axis is ~40x slower
+                return functools.reduce(np.minimum if isinstance(node, And) else np.maximum, kids)
+            stacked = np.stack(kids, axis=-1)
             return (ops.conj if isinstance(node, And) else ops.disj)(stacked, None)
         if isinstance(node, Always | Eventually):
-            child = self.trace(node.child)
+            (child,) = kids
             lo, hi = self.bounds(node)
             if ops.exact:
                 return windows.window_extreme(child, lo, hi, take_max=isinstance(node, Eventually))
             reducer = ops.disj if isinstance(node, Eventually) else ops.conj
             return windows.window_reduce(child, lo, hi, reducer)
         if isinstance(node, Until | Release):
-            left, right = self.trace(node.left), self.trace(node.right)
+            left, right = kids
             m = min(left.shape[-1], right.shape[-1])
             left, right = left[..., :m], right[..., :m]
             lo, hi = self.bounds(node)
@@ -373,46 +380,84 @@ def robustness(
     return float(sliced.trace(nnf)[0])
 
 
-def batch_robustness(
-    formula: Formula | str, signals: Mapping[str, Any], dt: float, t: float = 0.0
-) -> np.ndarray:
-    """Exact (``space``) robustness at time ``t`` of ``B`` signal sets at once.
+class BatchRobustness:
+    """Exact (``space``) robustness at ``t = 0`` of many candidate signal sets, compiled once.
 
-    ``signals[name]`` is a ``(B, n)`` array (row ``b`` = candidate ``b``) or a 1-D ``(n,)``
-    array shared by all candidates (a known signal). Returns ``(B,)``, equal row by row to
-    :func:`robustness`. Used to score many candidate trajectories in one vectorised pass.
+    Scoring thousands of candidate trajectories (the global search of ``Problem.solve``) calls
+    this many times on one formula, so the formula tree is flattened once into a list of
+    operations over distinct sub-formulas (equal sub-formulas shared) with their bounds in
+    samples; a call then runs the vectorised kernels along the last axis without touching the
+    tree. ``signals[name]`` is ``(B, n)`` (row ``b`` = candidate ``b``) or ``(n,)`` shared by
+    all candidates (a known signal); the result is ``(B,)``, equal row by row to
+    :func:`robustness`.
     """
-    if isinstance(formula, str):
-        from mpc_stl.stl.parser import parse
 
-        formula = parse(formula)
-    if not isinstance(formula, Formula):
-        raise SpecError(f"expected an STL formula, got {type(formula).__name__}")
-    dt = _check_dt(dt)
-    nnf = formula.nnf()
-    if not isinstance(signals, Mapping):
-        raise SignalError(f"signals must be a mapping name -> array, got {type(signals).__name__}")
-    missing = sorted(nnf.signals - set(signals))
-    if missing:
-        known = ", ".join(sorted(map(str, signals))) or "none"
-        raise SignalError(f"unknown signal(s) {', '.join(missing)}; known signals: {known}")
-    arrays = {name: np.asarray(signals[name], dtype=float) for name in nnf.signals}
-    rows = {a.shape[0] for a in arrays.values() if a.ndim == 2}
-    lengths = {a.shape[-1] for a in arrays.values()}
-    if len(rows) != 1 or len(lengths) != 1 or any(a.ndim not in (1, 2) for a in arrays.values()):
-        shapes = ", ".join(f"{name}: {a.shape}" for name, a in arrays.items())
-        raise SignalError(f"batch signals must be (B, n) with one B and n (1-D: shared): {shapes}")
-    if not all(np.all(np.isfinite(a)) for a in arrays.values()):
-        raise SignalError("batch signals contain NaN or inf")
-    (batch,), (n,) = rows, lengths
-    ev = _Evaluator(arrays, n, dt, _ops("space", {}), batch=batch)
-    h = ev.horizon(nnf)
-    if not (isinstance(t, numbers.Real) and math.isfinite(t) and t >= 0):
-        raise SignalError(f"t must be a finite time >= 0 in seconds, got {t!r}")
-    start = to_steps(float(t), ev.dt, "t")
-    if start + h >= n:
-        raise _too_short(h, n, ev.dt, float(t))
-    stop = start + h + 1 if nnf.bounded else n
-    window = {name: a[..., start:stop] for name, a in arrays.items()}
-    sliced = _Evaluator(window, stop - start, ev.dt, ev.ops, batch=batch)
-    return np.array(sliced.trace(nnf)[:, 0])
+    def __init__(self, formula: Formula | str, dt: float) -> None:
+        if isinstance(formula, str):
+            from mpc_stl.stl.parser import parse
+
+            formula = parse(formula)
+        if not isinstance(formula, Formula):
+            raise SpecError(f"expected an STL formula, got {type(formula).__name__}")
+        self.dt = _check_dt(dt)
+        nnf = formula.nnf()
+        self._ev = _Evaluator({}, 0, self.dt, _ops("space", {}))
+        self.horizon = self._ev.horizon(nnf)  # validates every bound once
+        self.bounded = nnf.bounded
+        self.signals = nnf.signals
+        index: dict[Formula, int] = {}
+        self._plan: list[tuple[Formula, tuple[int, ...]]] = []
+        stack: list[tuple[Formula, bool]] = [(nnf, False)]
+        while stack:  # iterative post-order: children before parents
+            node, expanded = stack.pop()
+            if node in index:
+                continue
+            if expanded or not node.children():
+                kids = tuple(index[c] for c in node.children())
+                index[node] = len(self._plan)
+                self._plan.append((node, kids))
+            else:
+                stack.append((node, True))
+                stack.extend((c, False) for c in reversed(node.children()))
+
+    def __call__(self, signals: Mapping[str, Any]) -> np.ndarray:
+        if not isinstance(signals, Mapping):
+            raise SignalError(
+                f"signals must be a mapping name -> array, got {type(signals).__name__}"
+            )
+        missing = sorted(self.signals - set(signals))
+        if missing:
+            known = ", ".join(sorted(map(str, signals))) or "none"
+            raise SignalError(f"unknown signal(s) {', '.join(missing)}; known signals: {known}")
+        arrays = {name: np.asarray(signals[name], dtype=float) for name in self.signals}
+        rows = {a.shape[0] for a in arrays.values() if a.ndim == 2}
+        lengths = {a.shape[-1] for a in arrays.values()}
+        if (
+            len(rows) != 1
+            or len(lengths) != 1
+            or any(a.ndim not in (1, 2) for a in arrays.values())
+        ):
+            shapes = ", ".join(f"{name}: {a.shape}" for name, a in arrays.items())
+            raise SignalError(
+                f"batch signals must be (B, n) with one B and n (1-D: shared): {shapes}"
+            )
+        if not all(np.all(np.isfinite(a)) for a in arrays.values()):
+            raise SignalError("batch signals contain NaN or inf")
+        (batch,), (n,) = rows, lengths
+        if self.horizon >= n:
+            raise _too_short(self.horizon, n, self.dt)
+        stop = self.horizon + 1 if self.bounded else n
+        window = {name: a[..., :stop] for name, a in arrays.items()}
+        ev = _Evaluator(window, stop, self.dt, self._ev.ops, batch=batch)
+        traces: list[np.ndarray] = []
+        for node, kids in self._plan:
+            if isinstance(node, Predicate):
+                traces.append(ev._predicate(node))
+            else:
+                traces.append(ev._apply(node, [traces[i] for i in kids]))
+        return np.array(traces[-1][:, 0])
+
+
+def batch_robustness(formula: Formula | str, signals: Mapping[str, Any], dt: float) -> np.ndarray:
+    """:class:`BatchRobustness` of ``formula`` applied once (see there)."""
+    return BatchRobustness(formula, dt)(signals)
