@@ -13,6 +13,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_stl.errors import ProblemError
+from mpc_stl.validate import describe, integer, number
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,8 +33,12 @@ class Dynamics:
     _jacobian: ca.Function = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if not self.dt > 0:
-            raise ProblemError(f"dt must be positive, got {self.dt}")
+        object.__setattr__(self, "dt", number(self.dt, "dt", positive=True, unit="s"))
+        if not isinstance(self.step, ca.Function):
+            raise ProblemError(f"step must be a CasADi Function, got {describe(self.step)}")
+        names = (*self.state_names, *self.input_names)
+        if not all(isinstance(name, str) and name for name in names):
+            raise ProblemError(f"state and input names must be non-empty strings: {names}")
         if len(set(self.state_names) | set(self.input_names)) != self.nx + self.nu:
             raise ProblemError(
                 f"state and input names must be unique: {self.state_names} {self.input_names}"
@@ -68,7 +73,7 @@ class Dynamics:
         dt: float,
     ) -> Dynamics:
         """Wrap a user's CasADi function ``(x, u) -> x_next`` with named states and inputs."""
-        return cls(tuple(state_names), tuple(input_names), float(dt), step)
+        return cls(tuple(state_names), tuple(input_names), dt, step)
 
     def next_state(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """One numeric step."""
@@ -97,11 +102,11 @@ def _unicycle_rhs(state: ca.SX, control: ca.SX) -> ca.SX:
 
 def Unicycle(dt: float, substeps: int = 1) -> Dynamics:
     """Differential-drive vehicle: states ``x, y, theta``; inputs ``v, omega``; RK4 integration."""
-    if substeps < 1:
-        raise ProblemError(f"substeps must be >= 1, got {substeps}")
+    dt = number(dt, "dt", positive=True, unit="s")
+    substeps = integer(substeps, "substeps", minimum=1, maximum=1000)
     x = ca.SX.sym("x", 3)
     u = ca.SX.sym("u", 2)
-    h = float(dt) / substeps
+    h = dt / substeps
     s = x
     for _ in range(substeps):
         k1 = _unicycle_rhs(s, u)
@@ -119,8 +124,8 @@ def DoubleIntegrator(dim: int = 2, dt: float = 0.1) -> Dynamics:
     Exact zero-order-hold discretisation: ``p+ = p + dt v + dt^2/2 a``, ``v+ = v + dt a``.
     """
     axes = ("x", "y", "z")
-    if dim not in (1, 2, 3):
-        raise ProblemError(f"DoubleIntegrator dim must be 1, 2 or 3, got {dim}")
+    dim = integer(dim, "DoubleIntegrator dim", minimum=1, maximum=3)
+    dt = number(dt, "dt", positive=True, unit="s")
     eye = np.eye(dim)
     a_mat = np.block([[eye, dt * eye], [np.zeros((dim, dim)), eye]])
     b_mat = np.vstack([0.5 * dt**2 * eye, dt * eye])

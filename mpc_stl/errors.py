@@ -20,10 +20,23 @@ class SpecError(MpcStlError):
         self.column = column
         self.reason = message
         if line:
-            source_line = text.splitlines()[line - 1] if text.splitlines() else ""
-            caret = " " * max(column - 1, 0) + "^"
-            message = f"line {line}, column {column}: {message}\n  {source_line}\n  {caret}"
+            before, after = self.excerpt()
+            caret = " " * len(before) + "^"
+            message = f"line {line}, column {column}: {message}\n  {before}{after}\n  {caret}"
         super().__init__(message)
+
+    def excerpt(self, width: int = 40) -> tuple[str, str]:
+        """The error's source line split at the column, each side cut to ``width`` characters
+        (``...`` marks a cut), so a message stays short whatever the length of the line."""
+        lines = self.text.splitlines()
+        source = lines[self.line - 1] if 0 < self.line <= len(lines) else ""
+        cut = max(self.column - 1, 0)
+        before, after = source[:cut], source[cut:]
+        if len(before) > width:
+            before = "..." + before[-width:]
+        if len(after) > width:
+            after = after[:width] + "..."
+        return before, after
 
 
 class SignalError(MpcStlError):

@@ -29,6 +29,16 @@ from mpc_stl.stl import Formula, parse
 from mpc_stl.stl.encoding import encode
 from mpc_stl.stl.rewrite import split_abs
 from mpc_stl.stl.semantics import robustness as exact_robustness
+from mpc_stl.validate import (
+    MAX_STEPS,
+    array,
+    callables,
+    describe,
+    integer,
+    is_real,
+    number,
+    psd,
+)
 
 SOLVERS = ("ipopt", "fatrop", "sqpmethod")
 ENCODINGS = ("smooth", "bilinear")
@@ -162,15 +172,22 @@ class Problem:
         solver_options: Mapping[str, object] | None = None,
         outputs: Mapping[str, Callable[[ca.SX, ca.SX], ca.SX]] | None = None,
     ) -> None:
+        if not isinstance(dynamics, Dynamics):
+            raise ProblemError(
+                "dynamics must be a Dynamics (Unicycle, DoubleIntegrator or "
+                f"Dynamics.from_casadi), got {type(dynamics).__name__}"
+            )
         self.dynamics = dynamics
-        self.outputs = self._check_outputs(outputs or {})
+        self.outputs = self._check_outputs(callables(outputs, "outputs"))
+        if solver_options is not None and not isinstance(solver_options, Mapping):
+            raise ProblemError(
+                f"solver_options must be a mapping of option names, got {describe(solver_options)}"
+            )
         self.solver_options = dict(solver_options or {})
-        self.formula = parse(spec) if isinstance(spec, str) else spec
-        if not isinstance(self.formula, Formula):
+        if not isinstance(spec, str | Formula):
             raise ProblemError(f"spec must be STL text or a Formula, got {type(spec).__name__}")
-        if not (isinstance(horizon, int | np.integer) and horizon >= 1):
-            raise ProblemError(f"horizon must be a positive number of steps, got {horizon!r}")
-        self.N = int(horizon)
+        self.formula = parse(spec) if isinstance(spec, str) else spec
+        self.N = integer(horizon, "horizon (steps)", minimum=1, maximum=MAX_STEPS)
         self.dt = dynamics.dt
         nx, nu = dynamics.nx, dynamics.nu
         self.x0 = as_vector(x0, nx, "x0")
@@ -181,21 +198,28 @@ class Problem:
         self.Q = _weight(Q, nx, "Q")
         self.R = _weight(R, nu, "R", default=1e-3)
         self.S = _weight(S, nu, "S", default=1e-2)
-        if robustness_weight <= 0 or not np.isfinite(robustness_weight):
-            raise ProblemError(f"robustness_weight must be positive, got {robustness_weight}")
-        if not margin > 0:
-            raise ProblemError(f"margin must be positive (use np.inf for no cap), got {margin}")
-        if not k > 0:
-            raise ProblemError(f"k must be positive, got {k}")
-        self.robustness_weight = float(robustness_weight)
+        self.robustness_weight = number(robustness_weight, "robustness_weight", positive=True)
+        if not (is_real(margin) and float(margin) > 0):  # NaN fails too; inf: no cap
+            raise ProblemError(
+                f"margin must be positive (use np.inf for no cap), got {describe(margin)}"
+            )
         self.margin = float(margin)
-        self.k = float(k)
-        self.reference_weight = float(reference_weight)
+        self.k = number(k, "k", positive=True)
+        self.reference_weight = number(reference_weight, "reference_weight", nonnegative=True)
+        if features is not None and not callable(features):
+            raise ProblemError(
+                f"features must be a function of the state, got {describe(features)}"
+            )
+        if signals is not None and not isinstance(signals, Mapping):
+            raise ProblemError(f"signals must be a mapping name -> array, got {describe(signals)}")
+        signals = {
+            name: array(value, f"signal {name!r}") for name, value in (signals or {}).items()
+        }
 
         needed = self.formula.signals
         own = set(dynamics.state_names) | set(dynamics.input_names) | set(self.output_names)
         self.signal_names = tuple(sorted(needed - own))
-        self.signals = self._check_signals(signals or {})
+        self.signals = self._check_signals(signals)
         if self.formula.horizon > self.N * self.dt + 1e-9:
             raise ProblemError(
                 f"the spec needs {self.formula.horizon:g} s of trajectory but the horizon covers "
@@ -203,6 +227,8 @@ class Problem:
             )
         self.features = features
         self.reference = self._check_reference(reference) if reference is not None else None
+        if self.reference is not None:
+            psd(self.reference[1], "reference precisions", error=ProblemError)
         self.n_features = 0 if self.reference is None else self.reference[0].shape[1]
         if self.reference is not None and self.features is None:
             self.features = self._default_features(self.n_features)
@@ -704,7 +730,7 @@ class Problem:
 
 # ---------------------------------------------------------------------- argument helpers
 def as_vector(value, n: int, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float).ravel()
+    arr = array(value, name, error=ProblemError).ravel()
     if arr.shape != (n,):
         raise ProblemError(f"{name} must have {n} entries, got shape {np.shape(value)}")
     if not np.all(np.isfinite(arr)):
@@ -715,27 +741,37 @@ def as_vector(value, n: int, name: str) -> np.ndarray:
 def as_bounds(bounds, n: int, name: str) -> tuple[np.ndarray, np.ndarray]:
     if bounds is None:
         return np.full(n, -np.inf), np.full(n, np.inf)
+    if isinstance(bounds, str | bytes):
+        raise ProblemError(f"{name} must be a (lower, upper) pair, got {describe(bounds)}")
     try:
         lo, hi = bounds
     except (TypeError, ValueError):
         raise ProblemError(f"{name} must be a (lower, upper) pair") from None
-    lo = np.broadcast_to(np.asarray(lo, dtype=float), (n,)).copy() if np.ndim(lo) == 0 else lo
-    hi = np.broadcast_to(np.asarray(hi, dtype=float), (n,)).copy() if np.ndim(hi) == 0 else hi
-    lo = np.asarray(lo, dtype=float).ravel()
-    hi = np.asarray(hi, dtype=float).ravel()
+    lo = array(lo, f"{name} lower", error=ProblemError)
+    hi = array(hi, f"{name} upper", error=ProblemError)
+    lo = np.broadcast_to(lo, (n,)).copy() if lo.ndim == 0 else lo.ravel()
+    hi = np.broadcast_to(hi, (n,)).copy() if hi.ndim == 0 else hi.ravel()
     if lo.shape != (n,) or hi.shape != (n,):
         raise ProblemError(f"{name} must be two arrays of {n} entries, got {lo.shape}, {hi.shape}")
-    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
-        raise ProblemError(f"{name} must satisfy lower <= upper without NaN: {lo} {hi}")
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
+        raise ProblemError(f"{name} contains NaN")
+    if np.any(lo > hi):
+        i = int(np.argmax(lo > hi))
+        raise ProblemError(
+            f"{name} must satisfy lower <= upper: entry {i} has lower {lo[i]:g} > upper {hi[i]:g}"
+        )
     return lo, hi
 
 
 def _weight(w, n: int, name: str, default: float = 0.0) -> np.ndarray:
     if w is None:
         return default * np.eye(n)
-    arr = np.asarray(w, dtype=float)
+    arr = array(w, name, error=ProblemError)
+    if not np.all(np.isfinite(arr)):
+        raise ProblemError(f"{name} contains NaN or inf")
     if arr.ndim == 1 and arr.shape == (n,):
         arr = np.diag(arr)
-    if arr.shape != (n, n) or not np.all(np.isfinite(arr)):
+    if arr.shape != (n, n):
         raise ProblemError(f"{name} must be ({n}, {n}) or a diagonal of {n}, got {arr.shape}")
+    psd(arr, name, error=ProblemError)
     return arr

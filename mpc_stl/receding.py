@@ -25,6 +25,7 @@ from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, Planner, PlanRequest
 from mpc_stl.stl.semantics import robustness as exact_robustness
+from mpc_stl.validate import MAX_SEED, MAX_STEPS, describe, integer, number
 from mpc_stl.verify import GeometryReport, check_trajectory
 from mpc_stl.world import World, ego_signals
 
@@ -45,11 +46,13 @@ class RunSettings:
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
-            raise ProblemError(f"unknown mode {self.mode!r}; choose one of {MODES}")
-        if self.cycles is not None and self.cycles < 1:
-            raise ProblemError(f"cycles must be >= 1, got {self.cycles}")
-        if not self.period > 0:
-            raise ProblemError(f"period must be positive, got {self.period}")
+            raise ProblemError(f"unknown mode {self.mode!r:.40}; choose one of {MODES}")
+        if self.cycles is not None:
+            integer(self.cycles, "cycles", minimum=1, maximum=MAX_STEPS)
+        number(self.period, "period", positive=True, unit="s")
+        integer(self.seed, "seed", minimum=0, maximum=MAX_SEED)
+        if not isinstance(self.timed, bool):
+            raise ProblemError(f"timed must be True or False, got {describe(self.timed)}")
 
 
 @dataclass(frozen=True)

@@ -60,6 +60,8 @@ FIGURES: dict[str, Callable[[RunResult], Figure | None]] = {
 }
 _NUMBER = "%.12g"
 _DPI = 110
+MARKER = ".mpc-stl-run"
+"""Written into every run folder: ``--overwrite`` replaces only folders that carry it."""
 
 
 def _finite_or_none(value):
@@ -156,6 +158,10 @@ def write_obstacles(result: RunResult, path: Path) -> None:
 
 def _write_files(result: RunResult, folder: Path, *, solver: str, animate: bool) -> list[str]:
     """Everything into ``folder``; returns the file names, ``summary.json`` last."""
+    (folder / MARKER).write_text(
+        "written by mpc-stl run: 'mpc-stl run --overwrite' may replace this folder\n",
+        encoding="utf-8",
+    )
     write_trajectory(result, folder / "trajectory.csv")
     write_obstacles(result, folder / "obstacles.csv")
     files = ["trajectory.csv", "obstacles.csv"]
@@ -175,15 +181,30 @@ def _write_files(result: RunResult, folder: Path, *, solver: str, animate: bool)
 
 def check_output(directory: Path | str, *, overwrite: bool = False) -> Path:
     """Fail early (``DataError``) unless ``directory`` can receive a run: it must not exist, be
-    an empty folder, or (with ``overwrite``) be a folder; its parent is created and must be
-    writable. Returns the path."""
+    an empty folder, or (with ``overwrite``) be a run folder this project wrote (it holds the
+    ``MARKER`` file); its parent is created and must be writable. Returns the path."""
     target = Path(directory)
+    if target.is_symlink():
+        raise DataError(f"output folder {target}: is a symbolic link; give the folder itself")
     if target.exists() and not target.is_dir():
         raise DataError(f"output folder {target}: exists and is not a folder")
-    if target.is_dir() and not overwrite and any(target.iterdir()):
-        raise DataError(
-            f"output folder {target}: exists and is not empty (use --overwrite to replace it)"
-        )
+    if target.is_dir() and any(target.iterdir()):
+        if not overwrite:
+            raise DataError(
+                f"output folder {target}: exists and is not empty (use --overwrite to replace it)"
+            )
+        if not (target / MARKER).is_file():
+            if (target / "summary.json").is_file():
+                raise DataError(
+                    f"output folder {target}: has no {MARKER} marker, so --overwrite will not "
+                    "replace it (run folders written before the marker existed have none): "
+                    f"if it is such a run folder, delete it (rm -r {target}) or mark it "
+                    f"(touch {target / MARKER}), or choose another --out"
+                )
+            raise DataError(
+                f"output folder {target}: was not written by mpc-stl run (no {MARKER} marker), "
+                "so --overwrite will not replace it; choose another --out"
+            )
     os.rmdir(_staging(target))
     return target
 

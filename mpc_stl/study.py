@@ -41,6 +41,7 @@ from mpc_stl.pipeline import run_scenario
 from mpc_stl.planners import PLANNERS
 from mpc_stl.problem import SOLVERS
 from mpc_stl.receding import MODES, RunResult, RunSettings
+from mpc_stl.validate import MAX_CELLS, MAX_JOBS, MAX_SEED, MAX_STEPS, describe, integer
 
 SOLVER_FREE = frozenset({"paper"})
 NO_SOLVER = "-"
@@ -141,12 +142,17 @@ def make_grid(
         raise ProblemError("--scenarios: give at least one scenario")
     if mode not in MODES:
         raise ProblemError(f"--mode: unknown mode {mode!r}; choose one of {MODES}")
-    if seeds < 1:
-        raise ProblemError(f"--seeds must be >= 1, got {seeds}")
-    if seed_offset < 0:
-        raise ProblemError(f"--seed-offset must be >= 0, got {seed_offset}")
-    if cycles is not None and cycles < 1:
-        raise ProblemError(f"--cycles must be >= 1, got {cycles}")
+    seeds = integer(seeds, "--seeds", minimum=1, maximum=MAX_CELLS)
+    seed_offset = integer(seed_offset, "--seed-offset", minimum=0, maximum=MAX_SEED)
+    if seed_offset + seeds - 1 > MAX_SEED:
+        raise ProblemError(f"--seed-offset + --seeds - 1 must be <= {MAX_SEED}")
+    if cycles is not None:
+        integer(cycles, "--cycles", minimum=1, maximum=MAX_STEPS)
+    if not isinstance(timed, bool):
+        raise ProblemError(f"timed must be True or False, got {describe(timed)}")
+    n_cells = len(set(scenario_names)) * len(set(planners)) * len(set(solvers)) * seeds
+    if n_cells > MAX_CELLS:
+        raise ProblemError(f"the grid has {n_cells} cells; a study may have at most {MAX_CELLS}")
     loaded = {}
     digests = {}
     for name in dict.fromkeys(scenario_names):
@@ -177,7 +183,7 @@ def _check_names(option: str, given: Sequence[str], known: Sequence[str]) -> Non
     unknown = [name for name in given if name not in known]
     if unknown:
         raise ProblemError(
-            f"--{option}s: unknown {option} {unknown[0]!r}; choose from {', '.join(known)}"
+            f"--{option}s: unknown {option} {unknown[0]!r:.40}; choose from {', '.join(known)}"
         )
 
 
@@ -267,19 +273,27 @@ def run_study(
 ) -> StudyOutcome:
     """Run the grid's unfinished cells (joblib with ``jobs`` processes, or on the Dask
     scheduler at ``dask_address``), write each record as it finishes, then ``results.csv``."""
-    if jobs < 1:
-        raise ProblemError(f"--jobs must be >= 1, got {jobs}")
+    jobs = integer(jobs, "--jobs", minimum=1, maximum=MAX_JOBS)
     cells_dir = _prepare(Path(out))
     done = {cell.key: rec for cell in grid.cells if (rec := _load(cells_dir, cell)) is not None}
     if retry_errors:
         done = {key: rec for key, rec in done.items() if rec["row"]["status"] != "error"}
     todo = [cell for cell in grid.cells if cell.key not in done]
     results = _dask(todo, grid, dask_address) if dask_address else _joblib(todo, grid, jobs)
-    with tqdm(total=len(todo), unit="cell", disable=not progress or not todo) as bar:
-        for record in results:
-            _write_json(cells_dir / f"{Cell(**record['cell']).key}.json", record)
-            done[Cell(**record["cell"]).key] = record
-            bar.update()
+    try:
+        with tqdm(total=len(todo), unit="cell", disable=not progress or not todo) as bar:
+            for record in results:
+                path = cells_dir / f"{Cell(**record['cell']).key}.json"
+                if path.resolve().parent != cells_dir.resolve():  # keys are sanitised; be sure
+                    raise DataError(f"cell file {path} would lie outside {cells_dir}")
+                _write_json(path, record)
+                done[Cell(**record["cell"]).key] = record
+                bar.update()
+    except BaseException:
+        # Ctrl-C, SIGTERM (the CLI turns it into KeyboardInterrupt) or an error: stop the
+        # workers now; the finished cells are on disk, each complete, for a resumed run.
+        _stop(results, joblib=not dask_address)
+        raise
     records = [done[cell.key] for cell in grid.cells]
     results_csv = Path(out) / "results.csv"
     write_results(records, results_csv)
@@ -319,6 +333,25 @@ def _load(cells_dir: Path, cell: Cell) -> dict | None:
     return record
 
 
+def _stop(results: Iterable[dict], *, joblib: bool) -> None:
+    """Stop the cells in flight: close the result generator (joblib aborts its tasks, the Dask
+    generator cancels its futures) and kill joblib's worker processes, which its reusable
+    executor would otherwise keep busy with the abandoned cells."""
+    close = getattr(results, "close", None)
+    if close is not None:
+        close()
+    if not joblib:
+        return
+    try:
+        from joblib.externals.loky import reusable_executor
+
+        executor = reusable_executor._executor
+    except (ImportError, AttributeError):  # pragma: no cover - another joblib layout
+        return
+    if executor is not None:
+        executor.shutdown(wait=True, kill_workers=True)
+
+
 def _joblib(todo: list[Cell], grid: Grid, jobs: int) -> Iterable[dict]:
     if not todo:
         return []
@@ -338,6 +371,7 @@ def _dask(todo: list[Cell], grid: Grid, address: str) -> Iterator[dict]:
         client = Client(address, timeout="20s")
     except (OSError, TimeoutError) as err:
         raise ProblemError(f"--dask {address}: cannot connect to the scheduler: {err}") from None
+    futures = []
     try:
         scenarios_on_cluster = {
             name: client.scatter(s, broadcast=True) for name, s in grid.scenarios.items()
@@ -349,6 +383,8 @@ def _dask(todo: list[Cell], grid: Grid, address: str) -> Iterator[dict]:
         for future in as_completed(futures):
             yield future.result()
     finally:
+        if futures:  # stopped early: no cluster time for cells nobody waits for
+            client.cancel(futures)
         client.close()
 
 
@@ -357,14 +393,25 @@ def _write_json(path: Path, record: dict) -> None:
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    """Write via a temporary file in the same directory, fsync, rename: never a torn file."""
+    """Write via a temporary file in the same directory, fsync, rename: never a torn file, and
+    no temporary file left behind when interrupted."""
     with tempfile.NamedTemporaryFile(
         "w", dir=path.parent, prefix=f".{path.name}.", delete=False, encoding="utf-8", newline=""
     ) as tmp:
-        tmp.write(text)
-        tmp.flush()
-        os.fsync(tmp.fileno())
-    os.replace(tmp.name, path)
+        try:
+            tmp.write(text)
+            tmp.flush()
+            os.fsync(tmp.fileno())
+        except BaseException:
+            tmp.close()
+            os.remove(tmp.name)
+            raise
+    try:
+        os.replace(tmp.name, path)
+    except BaseException:
+        if os.path.exists(tmp.name):
+            os.remove(tmp.name)
+        raise
 
 
 def write_results(records: Sequence[dict], path: Path) -> None:

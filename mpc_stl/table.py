@@ -5,7 +5,8 @@ Every planning step is a row: its time span, the exact robustness before and aft
 optimisation, the planning wall time, the step's duration (the paper's "simulation time", the
 budget the planning must fit in), the share of that budget used, and what the solver said /
 what the loop did with the plan. Nothing is rounded away silently: non-finite robustness
-prints as ``-inf`` and over-budget steps are flagged.
+prints as ``-inf`` and over-budget steps are flagged ``OVER`` (the first plan, made at t = 0
+before the car moves, is marked ``pre-start`` instead: nothing waits for it).
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ _RIGHT = 7  # the first seven columns are right-aligned numbers
 def _cells(cycle: CycleLog) -> tuple[str, ...]:
     share = cycle.optimization_time_s / cycle.cycle_duration_s
     status = cycle.solver_status + (f"; fallback: {cycle.fallback}" if cycle.fallback else "")
+    # the first plan is made at t = 0, before the car moves: nothing waits for it, so a long
+    # first plan is no overrun (every later plan is made while the car drives)
+    over = " OVER" if share > 1 and cycle.t_start > 0 else (" pre-start" if share > 1 else "")
     return (
         str(cycle.cycle),
         f"{cycle.t_start:g}-{cycle.t_end:g}",
@@ -37,7 +41,7 @@ def _cells(cycle: CycleLog) -> tuple[str, ...]:
         f"{cycle.optimized_robustness:+.3f}",
         f"{cycle.optimization_time_s:.3f}",
         f"{cycle.cycle_duration_s:.3f}",
-        f"{100 * share:.0f}%" + (" OVER" if share > 1 else ""),
+        f"{100 * share:.0f}%" + over,
         status,
     )
 
@@ -70,6 +74,7 @@ def _spans(entries: dict[str, list[tuple[float, float]]]) -> str:
 def result_block(result: RunResult) -> str:
     """The verdict: goal, collision, clearance, whole-task spec, entries, worst budget share."""
     geometry = result.geometry
+    ego = result.scenario.ego
     collision = (
         f"yes, with {geometry.collision_obstacle} at {geometry.collision_time:g} s"
         if geometry.collision
@@ -78,7 +83,7 @@ def result_block(result: RunResult) -> str:
     worst = max(result.cycles, key=lambda c: c.optimization_time_s / c.cycle_duration_s)
     verdict = "satisfied" if result.spec_satisfied else "VIOLATED"
     lines = [
-        ("goal reached", "yes" if geometry.reached_goal else "no"),
+        ("goal reached", geometry.goal_verdict(ego.heading_tolerance, ego.goal_region)),
         ("collision", collision),
         ("min clearance", f"{geometry.min_clearance_m:.3f} m"),
         ("spec robustness", f"{result.spec_robustness:+.3f} ({verdict}, whole task, executed)"),

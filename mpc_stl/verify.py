@@ -36,6 +36,22 @@ class GeometryReport:
     forbidden_entries: dict[str, list[tuple[float, float]]]
     red_entries: dict[str, list[tuple[float, float]]]
     reached_goal: bool
+    goal_covered: bool = True  # the final footprint lies inside the goal region
+    goal_heading_error: float = 0.0  # radians, final heading - goal heading, in [-pi, pi]
+
+    def goal_verdict(self, heading_tolerance: float, region: str) -> str:
+        """``yes``, or ``no`` with the goal condition(s) that failed."""
+        if self.reached_goal:
+            return "yes"
+        reasons = []
+        if not self.goal_covered:
+            reasons.append(f"footprint not inside {region!r}")
+        if abs(self.goal_heading_error) > heading_tolerance:
+            reasons.append(
+                f"heading off by {np.degrees(abs(self.goal_heading_error)):.1f} deg "
+                f"> {np.degrees(heading_tolerance):.1f} deg tolerance"
+            )
+        return "no" + (f" ({'; '.join(reasons)})" if reasons else "")
 
     @property
     def ok(self) -> bool:
@@ -57,6 +73,8 @@ class GeometryReport:
             "forbidden_entries": self.forbidden_entries,
             "red_entries": self.red_entries,
             "reached_goal": self.reached_goal,
+            "goal_covered": self.goal_covered,
+            "goal_heading_error_deg": float(np.degrees(self.goal_heading_error)),
         }
 
 
@@ -114,11 +132,9 @@ def check_trajectory(
         for light in scenario.lights
     }
     final = rectangles(states[-1:, :3], ego.length, ego.width)[0]
-    heading_error = np.angle(np.exp(1j * (states[-1, 2] - ego.goal[2])))
-    reached = bool(
-        scenario.regions[ego.goal_region].covers(final)
-        and abs(heading_error) <= ego.heading_tolerance
-    )
+    heading_error = float(np.angle(np.exp(1j * (states[-1, 2] - ego.goal[2]))))
+    covered = bool(scenario.regions[ego.goal_region].covers(final))
+    reached = covered and abs(heading_error) <= ego.heading_tolerance
     return GeometryReport(
         times=fine,
         collision=collision,
@@ -131,4 +147,6 @@ def check_trajectory(
         forbidden_entries=forbidden,
         red_entries=red,
         reached_goal=reached,
+        goal_covered=covered,
+        goal_heading_error=heading_error,
     )

@@ -18,6 +18,12 @@ import numpy as np
 import shapely
 
 from mpc_stl.errors import ScenarioError, SpecError
+from mpc_stl.validate import (
+    MAX_SCENARIO_BYTES,
+    MAX_SEED,
+    MAX_SPEC_CHARS,
+    MAX_STEPS,
+)
 from scenarios import motion as mo
 from scenarios.model import (
     REGION_KINDS,
@@ -34,6 +40,32 @@ from scenarios.spec import automatic_definitions
 
 _MISSING = object()
 _IDENT = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
+NAME_PATTERN = re.compile(r"[A-Za-z][A-Za-z0-9_.-]{0,63}\Z")
+"""A scenario name: it becomes part of file and folder names (``runs/NAME-nlp-seed0``,
+``scenario_NAME.png``), so letters, digits, ``_ . -``, starting with a letter, at most 64."""
+_CONTROL = re.compile(r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
+
+# Largest magnitude of a number by unit: generous for any road scene, and far from where
+# floating point or the geometry library lose their meaning.
+MAX_MAGNITUDE = {
+    "m": 1e6,
+    "s": 1e6,
+    "m/s": 1e3,
+    "rad/s": 1e3,
+    "m/s^2": 1e4,
+    "rad/s^2": 1e4,
+    "deg": 360.0,
+    "1 (relative)": 10.0,
+    "1 (factor)": 100.0,
+}
+MAX_ITEMS = 1000
+"""Most entries of any array or table in a scenario file (obstacles, regions, points, ...)."""
+MAX_DISCS = 32
+"""Most discs covering the ego footprint."""
+MAX_DEMONSTRATIONS = 100
+"""Most demonstrations (each is simulated, and all are learnt from)."""
+MAX_SIGNAL_BYTES = 2**30
+"""Memory the scenario's signals and demonstrations may take (samples x signals x 8 bytes)."""
 _UNITS = "plain numbers in SI units (m, s, m/s, rad/s); angles in degrees under *_deg keys"
 
 
@@ -48,21 +80,56 @@ def names() -> list[str]:
 
 def load(name_or_path: str | Path) -> Scenario:
     """Load a built-in scenario by name, or any scenario file by path, and validate it."""
+    if not isinstance(name_or_path, str | Path):
+        raise ScenarioError(
+            f"a scenario is a built-in name or a file path, got {type(name_or_path).__name__}"
+        )
+    shown = _show(str(name_or_path))
+    if "\x00" in str(name_or_path):
+        raise ScenarioError(f"{shown}: a scenario name or path cannot contain a NUL character")
     path = Path(name_or_path)
     if str(name_or_path) in names():
         path = builtin_dir() / f"{name_or_path}.toml"
-    elif not path.is_file():
-        raise ScenarioError(
-            f"{name_or_path}: no such scenario file or built-in name "
-            f"(built-in: {', '.join(names())})"
-        )
+    else:
+        try:
+            is_file = path.is_file()
+        except OSError:
+            is_file = False
+        if not is_file:
+            raise ScenarioError(
+                f"{shown}: no such scenario file or built-in name (built-in: {', '.join(names())})"
+            )
     try:
+        size = path.stat().st_size
+        if size > MAX_SCENARIO_BYTES:
+            raise ScenarioError(
+                f"{path}: {size} bytes; a scenario file may have at most {MAX_SCENARIO_BYTES}"
+            )
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{path}: TOML syntax error: {err}") from None
+    except RecursionError:  # tomllib reads nested arrays / inline tables recursively
+        raise ScenarioError(f"{path}: TOML arrays or tables nested too deeply") from None
     except (OSError, UnicodeDecodeError) as err:
         raise ScenarioError(f"{path}: cannot read: {err}") from None
     return _build(data, path)
+
+
+def _show(value: Any, width: int = 60) -> str:
+    """``repr`` of a value from a file, cut to ``width`` characters for messages."""
+    text = repr(value)
+    return text if len(text) <= width else text[: width - 4] + "...'"
+
+
+def check_name(name: Any, what: str = "name", hint: str = "") -> str:
+    """A valid scenario name (see ``NAME_PATTERN``), else :class:`ScenarioError`."""
+    if not isinstance(name, str) or not NAME_PATTERN.match(name):
+        raise ScenarioError(
+            f"{what}: {_show(name)} is not a valid scenario name: 1 to 64 letters, digits, "
+            "'_', '.' or '-', starting with a letter (it becomes part of file and folder "
+            f"names){hint}"
+        )
+    return name
 
 
 class _Table:
@@ -110,31 +177,45 @@ class _Table:
     ) -> float:
         if isinstance(value, str):
             self.fail(
-                f"expected a number in {unit}, got the string {value!r} (write {_UNITS})", key
+                f"expected a number in {unit}, got the string {_show(value)} (write {_UNITS})", key
             )
         if isinstance(value, bool) or not isinstance(value, int | float):
-            self.fail(f"expected a number in {unit}, got {type(value).__name__} {value!r}", key)
+            self.fail(
+                f"expected a number in {unit}, got {type(value).__name__} {_show(value)}", key
+            )
         value = float(value)
         if not math.isfinite(value):
             self.fail(f"must be finite, got {value}", key)
+        limit = MAX_MAGNITUDE.get(unit)
+        if limit is not None and abs(value) > limit:
+            self.fail(f"{value:g} {unit} is out of range: at most {limit:g} in magnitude", key)
         if positive and value <= 0:
             self.fail(f"must be positive, got {value:g} {unit}", key)
         if nonnegative and value < 0:
             self.fail(f"must not be negative, got {value:g} {unit}", key)
         return value
 
-    def integer(self, key: str, default: Any = _MISSING, *, minimum: int = 1) -> int:
+    def integer(
+        self, key: str, default: Any = _MISSING, *, minimum: int = 1, maximum: int = MAX_STEPS
+    ) -> int:
         value = self.raw(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
-            self.fail(f"expected an integer, got {type(value).__name__} {value!r}", key)
+            self.fail(f"expected an integer, got {type(value).__name__} {_show(value)}", key)
         if value < minimum:
             self.fail(f"must be >= {minimum}, got {value}", key)
+        if value > maximum:
+            shown = str(value) if value < 10**15 else f"{value:.3g}"
+            self.fail(f"must be <= {maximum}, got {shown}", key)
         return value
 
-    def string(self, key: str, default: Any = _MISSING) -> str:
+    def string(self, key: str, default: Any = _MISSING, *, longest: int = 1000) -> str:
         value = self.raw(key, default)
         if not isinstance(value, str):
-            self.fail(f"expected a string, got {type(value).__name__} {value!r}", key)
+            self.fail(f"expected a string, got {type(value).__name__} {_show(value)}", key)
+        if len(value) > longest:
+            self.fail(f"a string of {len(value)} characters; at most {longest}", key)
+        if _CONTROL.search(value):
+            self.fail(f"{_show(value)} contains a control character", key)
         return value
 
     def table(self, key: str, default: Any = _MISSING) -> _Table:
@@ -145,12 +226,19 @@ class _Table:
         value = self.raw(key, [])
         if not isinstance(value, list):
             self.fail(f"expected an array of tables ([[{key}]]), got {type(value).__name__}", key)
+        self.count(key, value)
         return [_Table(item, f"{key}[{i}]", self.file) for i, item in enumerate(value)]
+
+    def count(self, key: str, items: Any) -> None:
+        """Refuse more than ``MAX_ITEMS`` entries before reading any of them."""
+        if len(items) > MAX_ITEMS:
+            self.fail(f"{len(items)} entries; at most {MAX_ITEMS}", key)
 
     def numbers(self, key: str, unit: str, length: int | None = None) -> np.ndarray:
         value = self.raw(key)
         if not isinstance(value, list) or not value:
             self.fail(f"expected a non-empty array of numbers in {unit}", key)
+        self.count(key, value)
         out = np.array([self.check_number(v, key, unit) for v in value])
         if length is not None and out.size != length:
             self.fail(f"expected {length} numbers, got {out.size}", key)
@@ -170,6 +258,7 @@ class _Table:
         ok = isinstance(value, list) and all(isinstance(p, list) and len(p) == 2 for p in value)
         if not ok or len(value) < minimum:
             self.fail(f"expected an array of at least {minimum} [x, y] points in m", key)
+        self.count(key, value)
         return np.array([[self.check_number(c, key, "m") for c in p] for p in value])
 
     def pose(self, key: str) -> np.ndarray:
@@ -186,9 +275,10 @@ class _Table:
 
     def identifier(self, key: str) -> str:
         value = self.string(key)
-        if not _IDENT.match(value):
+        if not _IDENT.match(value) or len(value) > 64:
             self.fail(
-                f"{value!r} is not a valid id (letters, digits and '_', starting with a letter), "
+                f"{_show(value)} is not a valid id (letters, digits and '_', starting with a letter, "
+                "at most 64 characters), "
                 "because it becomes part of signal and formula names",
                 key,
             )
@@ -254,9 +344,12 @@ def _ego(tab: _Table) -> Ego:
     start = tab.pose("start")
     goal = tab.pose("goal")
     goal_region = tab.identifier("goal_region")
-    tolerance = math.radians(tab.number("heading_tolerance_deg", "deg", 15.0, positive=True))
+    tolerance_deg = tab.number("heading_tolerance_deg", "deg", 15.0, positive=True)
+    if tolerance_deg > 180:
+        tab.fail(f"must be at most 180 deg, got {tolerance_deg:g}", "heading_tolerance_deg")
+    tolerance = math.radians(tolerance_deg)
     limits = _limits(tab)
-    discs = tab.integer("discs", 3)
+    discs = tab.integer("discs", 3, maximum=MAX_DISCS)
     tab.finish()
     return Ego(length, width, start, goal, goal_region, tolerance, limits, discs)
 
@@ -291,6 +384,7 @@ def _motion(tab: _Table) -> mo.Motion:
                 isinstance(p, list) and len(p) == 2 for p in raw
             ):
                 tab.fail("expected an array of [start, end] intervals in s", "pauses")
+            tab.count("pauses", raw)
             pauses = np.array(
                 [[tab.check_number(v, "pauses", "s") for v in p] for p in raw]
             ).reshape(-1, 2)
@@ -324,10 +418,11 @@ def _light(tab: _Table, regions: dict[str, shapely.Polygon]) -> Light:
     lid = tab.identifier("id")
     region = tab.string("region")
     if region not in regions:
-        tab.fail(f"unknown region {region!r}; known: {', '.join(regions)}", "region")
+        tab.fail(f"unknown region {_show(region)}; known: {', '.join(regions)}", "region")
     raw = tab.raw("red")
     if not isinstance(raw, list) or not all(isinstance(p, list) and len(p) == 2 for p in raw):
         tab.fail("expected an array of [start, end] red intervals in s", "red")
+    tab.count("red", raw)
     red = tuple((tab.check_number(a, "red", "s"), tab.check_number(b, "red", "s")) for a, b in raw)
     if any(b <= a for a, b in red):
         tab.fail("each red interval needs start < end", "red")
@@ -339,6 +434,8 @@ def _demonstrator(tab: _Table) -> Demonstrator:
     raw = tab.raw("starts")
     if not isinstance(raw, list) or not raw:
         tab.fail("expected a non-empty array of start poses {x, y, heading_deg}", "starts")
+    if len(raw) > MAX_DEMONSTRATIONS:
+        tab.fail(f"{len(raw)} demonstrations; at most {MAX_DEMONSTRATIONS}", "starts")
     starts = []
     for i, item in enumerate(raw):
         sub = _Table({"pose": item}, f"{tab.where}.starts[{i}]", tab.file)
@@ -346,7 +443,7 @@ def _demonstrator(tab: _Table) -> Demonstrator:
     via = tab.points("via", 1) if tab.has("via") else np.zeros((0, 2))
     arrival = tab.number("arrival_time", "s", positive=True)
     lookahead = tab.number("lookahead", "m", 2.0, positive=True)
-    seed = tab.integer("seed", 0, minimum=0)
+    seed = tab.integer("seed", 0, minimum=0, maximum=MAX_SEED)
     noise = tab.table("noise", {})
     demo = Demonstrator(
         starts=np.array(starts),
@@ -366,21 +463,49 @@ def _demonstrator(tab: _Table) -> Demonstrator:
     return demo
 
 
-def _randomize(tab: _Table, obstacle_ids: list[str]) -> Randomize:
-    start = tab.table("start", {})
+def _randomize(
+    tab: _Table, obstacle_ids: list[str], bounds: shapely.Polygon, start: np.ndarray
+) -> Randomize:
+    """The ``[randomize]`` ranges: every drawn ego start stays on the map, headings turn by at
+    most 180 deg, obstacle offsets by at most the map's size."""
+    xmin, ymin, xmax, ymax = bounds.bounds
+    extent = {"x": xmax - xmin, "y": ymax - ymin}
+    table = tab.table("start", {})
     start_ranges = {
-        k: start.interval(k, "m" if k != "heading_deg" else "deg")
+        k: table.interval(k, "m" if k != "heading_deg" else "deg")
         for k in ("x", "y", "heading_deg")
-        if start.has(k)
+        if table.has(k)
     }
-    start.finish()
+    table.finish()
+    for key, (low, high), base, lo_map, hi_map in (
+        (k, start_ranges[k], start[i], (xmin, ymin)[i], (xmax, ymax)[i])
+        for i, k in enumerate(("x", "y"))
+        if k in start_ranges
+    ):
+        if base + low < lo_map or base + high > hi_map:
+            table.fail(
+                f"[{low:g}, {high:g}] m moves the ego start ({base:g}) off the map "
+                f"[{lo_map:g}, {hi_map:g}]",
+                key,
+            )
+    if "heading_deg" in start_ranges and max(map(abs, start_ranges["heading_deg"])) > 180:
+        table.fail("heading offsets must lie within [-180, 180] deg", "heading_deg")
     obstacles = tab.table("obstacles", {})
+    obstacles.count("obstacles", obstacles.data)
     per_obstacle = {}
     for oid in list(obstacles.data):
         if oid not in obstacle_ids:
-            obstacles.fail(f"unknown obstacle id {oid!r}; known: {', '.join(obstacle_ids)}", oid)
+            obstacles.fail(
+                f"unknown obstacle id {_show(oid)}; known: {', '.join(obstacle_ids)}", oid
+            )
         sub = obstacles.table(oid)
         ranges = {k: sub.interval(k, "m") for k in ("x", "y") if sub.has(k)}
+        for k, (low, high) in ranges.items():
+            if max(abs(low), abs(high)) > extent[k]:
+                sub.fail(
+                    f"offsets [{low:g}, {high:g}] m exceed the map's size in {k} ({extent[k]:g} m)",
+                    k,
+                )
         if sub.has("speed_scale"):
             ranges["speed_scale"] = sub.interval("speed_scale", "1 (factor)")
             if ranges["speed_scale"][0] <= 0:
@@ -438,15 +563,26 @@ def _check_geometry(
 
 def _build(data: dict, file: Path) -> Scenario:
     top = _Table(data, "", file)
-    name = top.string("name", file.stem)
+    if top.has("name"):
+        name = check_name(top.string("name"), f"{file}: name")
+    else:
+        name = check_name(
+            file.stem,
+            f"{file}: the file name (there is no 'name' key)",
+            '; add name = "..." to the file',
+        )
     description = top.string("description", "")
 
     timing = top.table("timing")
     duration = timing.number("duration", "s", positive=True)
     dt = timing.number("dt", "s", positive=True)
+    steps = duration / dt
+    if steps > MAX_STEPS:
+        timing.fail(
+            f"duration / dt = {duration:g} s / {dt:g} s = {steps:.3g} steps; at most {MAX_STEPS}"
+        )
     cycles = timing.integer("cycles", 1)
     timing.finish()
-    steps = duration / dt
     if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
         timing.fail(
             f"dt = {dt:g} s does not divide duration = {duration:g} s into whole steps", "dt"
@@ -473,8 +609,9 @@ def _build(data: dict, file: Path) -> Scenario:
     region_tab = top.table("regions")
     regions: dict[str, shapely.Polygon] = {}
     kinds: dict[str, str] = {}
+    region_tab.count("regions", region_tab.data)
     for region_name in list(region_tab.data):
-        if not _IDENT.match(region_name):
+        if not _IDENT.match(region_name) or len(region_name) > 64:
             region_tab.fail("not a valid region name (letters, digits, '_')", region_name)
         regions[region_name], kinds[region_name] = _region(region_tab.table(region_name))
     region_tab.finish()
@@ -483,6 +620,14 @@ def _build(data: dict, file: Path) -> Scenario:
     obstacles = tuple(_obstacle(t) for t in top.tables("obstacles"))
     lights = tuple(_light(t, regions) for t in top.tables("lights"))
     demo = _demonstrator(top.table("demonstrator"))
+    n_samples = round(steps) + 1
+    n_signals = 5 + 2 * ego.discs + 4 * len(obstacles) + len(lights)
+    memory = 8 * n_samples * (n_signals + 5 * len(demo.starts))
+    if memory > MAX_SIGNAL_BYTES:
+        raise ScenarioError(
+            f"{file}: {n_samples} samples of {n_signals} signals and {len(demo.starts)} "
+            f"demonstrations need {memory / 2**30:.3g} GiB; at most {MAX_SIGNAL_BYTES / 2**30:g}"
+        )
     _check_ids(
         file,
         {
@@ -492,11 +637,12 @@ def _build(data: dict, file: Path) -> Scenario:
         },
     )
     _check_geometry(file, ego, bounds, obstacles, regions, demo)
-    randomize = _randomize(top.table("randomize", {}), [o.id for o in obstacles])
+    randomize = _randomize(top.table("randomize", {}), [o.id for o in obstacles], bounds, ego.start)
 
     spec = top.table("spec")
-    spec_text = spec.string("formula")
+    spec_text = spec.string("formula", longest=MAX_SPEC_CHARS)
     user_defs = spec.table("definitions", {})
+    user_defs.count("definitions", user_defs.data)
     definitions = automatic_definitions(
         [o.id for o in obstacles], regions, ego.disc_names(), ego.disc_radius
     )
@@ -505,7 +651,7 @@ def _build(data: dict, file: Path) -> Scenario:
             user_defs.fail("this name is defined automatically; pick another", key)
         if not _IDENT.match(key):
             user_defs.fail("not a valid formula name (letters, digits, '_')", key)
-        definitions[key] = user_defs.string(key)
+        definitions[key] = user_defs.string(key, longest=MAX_SPEC_CHARS)
     user_defs.finish()
     spec.finish()
     top.finish()
@@ -537,13 +683,23 @@ def _build(data: dict, file: Path) -> Scenario:
 
 def _check_spec(scenario: Scenario, file: Path, user_names: list[str]) -> None:
     """Parse the spec and each of the file's definitions; every signal must be known."""
+    from mpc_stl.stl.parser import parse_all
+
     known = scenario.signal_names()
+    try:  # everything at once; on an error, each part alone to say which one is wrong
+        root, resolved = parse_all(scenario.spec_text, scenario.definitions)
+        formulas = {None: root} | {name: resolved[name] for name in user_names}
+    except SpecError:
+        formulas = None
     for where, name in [("spec.formula", None)] + [
         (f"spec.definitions.{n}", n) for n in user_names
     ]:
         try:
-            formula = scenario.formula(name)
+            formula = scenario.formula(name) if formulas is None else formulas[name]
         except SpecError as err:
+            inner = re.match(r"definition '(\w+)': ", err.reason)
+            if inner and inner.group(1) in user_names:  # the error is in that definition
+                where = f"spec.definitions.{inner.group(1)}"
             raise ScenarioError(f"{file}: {where}: {err}") from None
         unknown = sorted(formula.signals - set(known))
         if unknown:

@@ -118,6 +118,9 @@ def test_existing_folder_needs_overwrite(stub_run, tmp_path, capsys):
     assert err.count("\n") == 1 and "not empty" in err and "--overwrite" in err
     assert (out / "keep.txt").read_text() == "mine"
     assert stub_run == []  # refused before planning
+    assert main(["run", "valet-a", "--out", str(out), "--quiet", "--overwrite"]) == 2
+    assert "not written by mpc-stl run" in capsys.readouterr().err  # no marker: not a run
+    (out / results.MARKER).write_text("")
     assert main(["run", "valet-a", "--out", str(out), "--quiet", "--overwrite"]) == 0
     assert not (out / "keep.txt").exists() and (out / "summary.json").exists()
 
@@ -132,9 +135,12 @@ def test_animate_writes_a_gif(stub_run, tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (["--cycles", "0"], "cycles must be >= 1"),
-        (["--mode", "periodic", "--period", "-1"], "period must be positive"),
-        (["--mode", "periodic", "--period", "0"], "period must be positive"),
+        (["--cycles", "0"], "argument --cycles: must be >= 1"),
+        (["--mode", "periodic", "--period", "-1"], "argument --period: must be positive"),
+        (["--mode", "periodic", "--period", "0"], "argument --period: must be positive"),
+        (["--mode", "periodic", "--period", "nan"], "argument --period: must be a finite"),
+        (["--seed", "-1"], "argument --seed: must be >= 0"),
+        (["--seed", "99999999999"], "argument --seed: must be <= 4294967295"),
     ],
 )
 def test_bad_options_exit_2_with_one_line(stub_run, extra, message, tmp_path, capsys):
@@ -155,10 +161,9 @@ def test_unwritable_out_exits_2_before_planning(stub_run, tmp_path, capsys):
 
 @pytest.mark.parametrize("option", [["--solver", "cplex"], ["--planner", "magic"]])
 def test_unknown_choices_are_rejected_by_argparse(option, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        main(["run", "valet-a", *option])
-    assert exit_info.value.code == 2
-    assert "invalid choice" in capsys.readouterr().err
+    assert main(["run", "valet-a", *option]) == 2
+    err = capsys.readouterr().err
+    assert "invalid choice" in err and err.count("\n") == 1
 
 
 def test_unknown_scenario_in_a_subprocess_exits_2_with_one_line(tmp_path):

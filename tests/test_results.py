@@ -144,7 +144,9 @@ def test_summary_has_exactly_the_documented_fields(written, result):
     assert summary["result"]["spec_satisfied"] == (result.spec_robustness > 0)
     assert summary["result"]["worst_cycle_share"] == pytest.approx(result.worst_cycle_share)
     assert [row["cycle"] for row in summary["cycles"]] == [1, 2, 3, 4]
-    assert sorted(summary["files"]) == sorted(p.name for p in written.iterdir())
+    on_disk = sorted(p.name for p in written.iterdir() if p.name != results.MARKER)
+    assert sorted(summary["files"]) == on_disk  # and the marker that allows --overwrite
+    assert (written / results.MARKER).is_file()
 
 
 def test_regions_are_wkt_and_goal_is_the_slot(written, result):
@@ -233,10 +235,35 @@ def test_existing_folder_needs_overwrite(result, tmp_path):
     with pytest.raises(DataError, match="not empty"):
         results.write_run(result, folder, solver="ipopt")
     assert (folder / "stale.txt").exists()
+    with pytest.raises(DataError, match="not written by mpc-stl run"):  # no marker: not ours
+        results.write_run(result, folder, solver="ipopt", overwrite=True)
+    assert (folder / "stale.txt").exists()
+    (folder / results.MARKER).write_text("")
     results.write_run(result, folder, solver="ipopt", overwrite=True)
     assert not (folder / "stale.txt").exists()
-    assert (folder / "summary.json").exists()
+    assert (folder / "summary.json").exists() and (folder / results.MARKER).exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # nothing left aside
+
+
+def test_overwrite_refuses_an_old_run_folder_without_marker_and_says_how_to_proceed(
+    result, tmp_path
+):
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "summary.json").write_text("{}")
+    with pytest.raises(DataError, match=r"no \.mpc-stl-run marker.*rm -r.*touch"):
+        results.write_run(result, folder, solver="ipopt", overwrite=True)
+    assert (folder / "summary.json").read_text() == "{}"
+
+
+def test_overwrite_refuses_a_symbolic_link(result, tmp_path):
+    real = tmp_path / "elsewhere"
+    real.mkdir()
+    (real / "precious.txt").write_text("keep")
+    (tmp_path / "run").symlink_to(real)
+    with pytest.raises(DataError, match="symbolic link"):
+        results.write_run(result, tmp_path / "run", solver="ipopt", overwrite=True)
+    assert (real / "precious.txt").read_text() == "keep"
 
 
 def test_empty_existing_folder_is_used(result, tmp_path):
@@ -253,6 +280,7 @@ def test_a_failure_while_writing_leaves_nothing_half_written(
     if existing:
         folder.mkdir()
         (folder / "summary.json").write_text('{"old": true}')
+        (folder / results.MARKER).write_text("")
 
     def crash(_result):
         raise RuntimeError("disk on fire")
@@ -262,7 +290,7 @@ def test_a_failure_while_writing_leaves_nothing_half_written(
         results.write_run(result, folder, solver="ipopt", overwrite=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == (["run"] if existing else [])
     if existing:
-        assert sorted(p.name for p in folder.iterdir()) == ["summary.json"]
+        assert sorted(p.name for p in folder.iterdir()) == [results.MARKER, "summary.json"]
         assert json.loads((folder / "summary.json").read_text()) == {"old": True}
 
 

@@ -1,9 +1,10 @@
-"""``mpc-stl compare``: a comparison study over scenarios x planners x solvers x seeds.
+"""mpc-stl compare: a comparison study over scenarios x planners x solvers x seeds.
 
 Seed 0 is the scenario as written, seed s > 0 its randomized variant s (the scenario file's
-``[randomize]`` ranges). Cells run in parallel (joblib processes, or a Dask cluster with
-``--dask``); each finished cell is saved under OUT/cells, so rerunning the same command with the
-same --out resumes the study. Writes OUT/results.csv, OUT/report.md and OUT/figures/*.png.
+[randomize] ranges). Cells run in parallel (joblib processes, or a Dask cluster with --dask);
+each finished cell is saved under OUT/cells, so rerunning the same command with the same --out
+resumes the study. Writes OUT/results.csv, OUT/report.md and OUT/figures/*.png. SIGINT or
+SIGTERM stops the workers and keeps the finished cells (exit status 130 / 143).
 """
 
 from __future__ import annotations
@@ -11,9 +12,12 @@ from __future__ import annotations
 import argparse
 import os
 
+from mpc_stl.cli import options
 from mpc_stl.errors import ProblemError
+from mpc_stl.receding import MODES
 from mpc_stl.report import write_report
 from mpc_stl.study import NO_SOLVER, SOLVER_FREE, make_grid, run_study
+from mpc_stl.validate import MAX_CELLS, MAX_JOBS, MAX_SEED, MAX_STEPS
 
 
 def _names(text: str) -> list[str]:
@@ -30,17 +34,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenarios", required=True, type=_names, metavar="A,B", help="scenarios")
     p.add_argument("--planners", type=_names, default=["nlp"], metavar="P,Q", help="(nlp)")
     p.add_argument("--solvers", type=_names, default=["ipopt"], metavar="S,T", help="(ipopt)")
-    p.add_argument("--seeds", type=int, required=True, metavar="N", help="seeds per cell")
-    p.add_argument("--seed-offset", type=int, default=0, metavar="S", help="first seed (0)")
-    p.add_argument("--mode", default="cycles", help="cycles (default) or periodic")
-    p.add_argument("--cycles", type=int, metavar="M", help="cycles per run (scenario's)")
+    p.add_argument(
+        "--seeds",
+        type=options.integer(1, MAX_CELLS),
+        required=True,
+        metavar="N",
+        help="seeds per configuration",
+    )
+    p.add_argument(
+        "--seed-offset",
+        type=options.integer(0, MAX_SEED),
+        default=0,
+        metavar="S",
+        help="first seed (0: the scenario as written; 1: its first randomized variant)",
+    )
+    p.add_argument("--mode", choices=MODES, default="cycles", help="(default: %(default)s)")
+    p.add_argument(
+        "--cycles",
+        type=options.integer(1, MAX_STEPS),
+        metavar="M",
+        help="cycles per run (default: the scenario's)",
+    )
     p.add_argument(
         "--untimed",
         action="store_true",
         help="give planners no wall-clock budget, so results do not depend on machine load",
     )
     p.add_argument(
-        "--jobs", type=int, default=os.cpu_count() or 1, metavar="J", help="processes (all cores)"
+        "--jobs",
+        type=options.integer(1, MAX_JOBS),
+        default=os.cpu_count() or 1,
+        metavar="J",
+        help="processes (default: all cores)",
     )
     p.add_argument("--dask", metavar="ADDRESS", help="run the cells on this Dask scheduler")
     p.add_argument(

@@ -1,8 +1,8 @@
-"""``mpc-stl robustness``: the robustness of an STL specification on signals from a CSV file.
+"""mpc-stl robustness: the robustness of an STL specification on signals from a CSV file.
 
-The CSV has a header row of signal names and one row per sample. A ``t`` column, if present,
-gives the sampling (uniform; it is not a signal) and the time axis of ``--at``; otherwise
-``--dt`` is required and the first row is at time 0.
+The CSV has a header row of signal names and one row per sample. A 't' column, if present,
+gives the sampling (uniform; it is not a signal) and the time axis of --at; otherwise --dt is
+required and the first row is at time 0. Example: docs/examples/signals.csv.
 """
 
 from __future__ import annotations
@@ -15,9 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mpc_stl.errors import DataError
+from mpc_stl.cli import options
+from mpc_stl.errors import DataError, SignalError
 from mpc_stl.stl.parser import parse
 from mpc_stl.stl.semantics import SEMANTICS, SMOOTH_MAX, robustness, trace
+from mpc_stl.validate import MAX_FILE_BYTES, MAX_SAMPLES
 
 _T_REL_TOL = 1e-6
 """Relative tolerance on the spacing of the ``t`` column (CSV decimals are rounded)."""
@@ -41,12 +43,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("spec", help="STL specification text, or @FILE to read it from a file")
     p.add_argument("--signal", required=True, metavar="FILE.csv", help="CSV file of signals")
-    p.add_argument("--dt", type=float, help="sampling period in seconds (if no 't' column)")
-    p.add_argument("--semantics", choices=SEMANTICS, default="space")
-    p.add_argument("--at", type=float, metavar="T", help="evaluation time (default: first sample)")
-    p.add_argument("-k", type=float, help="temperature of the smooth semantics (default 10)")
+    p.add_argument(
+        "--dt",
+        type=options.real(positive=True, unit="s"),
+        help="sampling period in seconds (if no 't' column)",
+    )
+    p.add_argument("--semantics", choices=SEMANTICS, default="space", help="(default: %(default)s)")
+    p.add_argument(
+        "--at",
+        type=options.real(unit="s"),
+        metavar="T",
+        help="evaluation time in seconds, on the 't' column's axis (default: first sample)",
+    )
+    p.add_argument(
+        "-k", type=options.real(positive=True), help="temperature of the smooth semantics (10)"
+    )
     p.add_argument("--smooth-max", choices=SMOOTH_MAX, help="soft-max of the smooth semantics")
-    p.add_argument("--nu", type=float, help="nu of the varnai semantics (default 5)")
+    p.add_argument("--nu", type=options.real(positive=True), help="nu of the varnai semantics (5)")
     p.add_argument("--trace", action="store_true", help="print 't,robustness' for every sample")
     p.set_defaults(func=execute)
 
@@ -66,9 +79,28 @@ def execute(args: argparse.Namespace) -> int:
         for i, value in enumerate(values):
             print(f"{table.t0 + i * dt:.12g},{float(value)!r}")
         return 0
-    t = 0.0 if args.at is None else args.at - table.t0
-    print(repr(robustness(formula, table.signals, dt, t, args.semantics, **params)))
+    t = 0.0 if args.at is None else _relative_time(args.at, table, dt)
+    try:
+        value = robustness(formula, table.signals, dt, t, args.semantics, **params)
+    except SignalError as err:
+        if table.t0 == 0:
+            raise
+        raise SignalError(
+            f"{err} (times counted from the first sample, t = {table.t0:g})"
+        ) from None
+    print(repr(value))
     return 0
+
+
+def _relative_time(at: float, table: SignalTable, dt: float) -> float:
+    """--at on the file's time axis, as seconds after the first sample (checked here, so the
+    message speaks of the file's times, not of offsets)."""
+    n = len(next(iter(table.signals.values())))
+    last = table.t0 + (n - 1) * dt
+    if not table.t0 - 1e-9 * max(1.0, abs(table.t0)) <= at <= last + 1e-9 * max(1.0, abs(last)):
+        axis = "the 't' column" if table.dt is not None else "the samples (no 't' column)"
+        raise DataError(f"--at {at:g} lies outside {axis}: t from {table.t0:g} to {last:g} s")
+    return max(at - table.t0, 0.0)
 
 
 def read_spec(spec: str) -> str:
@@ -77,6 +109,7 @@ def read_spec(spec: str) -> str:
         return spec
     path = Path(spec[1:])
     try:
+        _check_file(path, "specification")
         return path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
         raise DataError(f"cannot read the specification file {str(path)!r}: {err}") from None
@@ -85,10 +118,13 @@ def read_spec(spec: str) -> str:
 def read_signals(path: Path) -> SignalTable:
     """Read a CSV of signals; :class:`DataError` names file, line and column of any problem."""
     try:
+        _check_file(path, "signal")
         with path.open(newline="", encoding="utf-8") as handle:
             rows = list(csv.reader(handle))
     except (OSError, UnicodeDecodeError, csv.Error) as err:
         raise DataError(f"cannot read the signal file {str(path)!r}: {err}") from None
+    if len(rows) > MAX_SAMPLES + 1:
+        raise DataError(f"{path}: {len(rows)} rows; at most {MAX_SAMPLES} samples")
     rows = [(line, row) for line, row in enumerate(rows, start=1) if any(c.strip() for c in row)]
     if not rows:
         raise DataError(f"{path}: the file is empty; expected a header row of signal names")
@@ -116,15 +152,34 @@ def read_signals(path: Path) -> SignalTable:
     return SignalTable(columns, _uniform_spacing(t, path), float(t[0]))
 
 
+def _check_file(path: Path, what: str) -> None:
+    """A regular file of at most ``MAX_FILE_BYTES`` (a FIFO or a device would block or never
+    end), else :class:`DataError`."""
+    if "\x00" in str(path):
+        raise DataError(f"the {what} file name contains a NUL character")
+    try:
+        info = path.stat()
+    except OSError as err:
+        raise DataError(
+            f"cannot read the {what} file {str(path)!r}: {err.strerror or err}"
+        ) from None
+    if not path.is_file():
+        raise DataError(f"the {what} file {str(path)!r} is not a regular file")
+    if info.st_size > MAX_FILE_BYTES:
+        raise DataError(
+            f"the {what} file {str(path)!r} has {info.st_size} bytes; at most {MAX_FILE_BYTES}"
+        )
+
+
 def _number(cell: str, path: Path, line: int, column: str) -> float:
     try:
         value = float(cell)
     except ValueError:
         raise DataError(
-            f"{path}, line {line}, column {column!r}: {cell!r} is not a number"
+            f"{path}, line {line}, column {column!r:.40}: {cell!r:.40} is not a number"
         ) from None
     if not math.isfinite(value):
-        raise DataError(f"{path}, line {line}, column {column!r}: {cell!r} is not finite")
+        raise DataError(f"{path}, line {line}, column {column!r:.40}: {cell!r:.40} is not finite")
     return value
 
 
@@ -138,9 +193,11 @@ def _uniform_spacing(t: np.ndarray, path: Path) -> float:
     if dt <= 0 or bad.any():
         i = int(np.argmax(bad)) if bad.any() else 0
         raise DataError(
-            f"{path}: the 't' column is not uniformly increasing: step {steps[i]!r} between "
-            f"data rows {i + 1} and {i + 2}, mean step {dt!r}"
+            f"{path}: the 't' column is not uniformly increasing: step {float(steps[i]):g} "
+            f"between data rows {i + 1} and {i + 2}, mean step {float(dt):g}"
         )
+    if dt < 1e-300:  # a denormal step: every time / dt would overflow
+        raise DataError(f"{path}: the 't' column's step {float(dt):g} s is too small to use")
     return float(dt)
 
 

@@ -1,8 +1,9 @@
-"""``mpc-stl run``: simulate a scenario in receding horizon, print the paper's Table 1 and the
+"""mpc-stl run: simulate a scenario in receding horizon, print the paper's Table 1 and the
 verdict, and write summary.json, trajectory.csv, obstacles.csv and figures to --out.
 
 Exit status 0 when the run completed (also when the spec was violated: the numbers say so),
-2 on bad input (unknown scenario, options out of range, output folder not usable).
+2 on bad input (unknown scenario, options out of range, output folder not usable), 130 / 143
+when stopped by SIGINT / SIGTERM (nothing is left half written).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from mpc_stl.cli import options
 from mpc_stl.errors import DataError
 from mpc_stl.pipeline import run_scenario
 from mpc_stl.planners import PLANNERS
@@ -18,6 +20,10 @@ from mpc_stl.problem import SOLVERS
 from mpc_stl.receding import MODES, RunSettings
 from mpc_stl.results import check_output, write_run
 from mpc_stl.table import cycle_table, result_block
+from mpc_stl.validate import MAX_SEED, MAX_STEPS
+
+RUNS = Path("runs")
+"""Where runs go by default: RUNS/SCENARIO-PLANNER-seedN."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -28,29 +34,74 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("scenario", help="built-in scenario name or path to a scenario TOML file")
-    p.add_argument("--planner", choices=PLANNERS, default="nlp")
-    p.add_argument("--solver", choices=SOLVERS, default="ipopt", help="NLP solver (nlp planner)")
-    p.add_argument("--mode", choices=MODES, default="cycles")
-    p.add_argument("--cycles", type=int, metavar="M", help="cycles (default: the scenario's)")
     p.add_argument(
-        "--period", type=float, default=0.5, metavar="S", help="replanning period, periodic mode"
+        "--planner",
+        choices=PLANNERS,
+        default="nlp",
+        help="nlp: this project's NLP planner; paper: the paper's baseline (default: %(default)s)",
+    )
+    p.add_argument(
+        "--solver",
+        choices=SOLVERS,
+        default="ipopt",
+        help="NLP solver of the nlp planner (default: %(default)s)",
+    )
+    p.add_argument(
+        "--mode",
+        choices=MODES,
+        default="cycles",
+        help="cycles: the task cut into --cycles planning cycles; periodic: replan every "
+        "--period seconds (default: %(default)s)",
+    )
+    p.add_argument(
+        "--cycles",
+        type=options.integer(1, MAX_STEPS),
+        metavar="M",
+        help="planning cycles (default: the scenario's)",
+    )
+    p.add_argument(
+        "--period",
+        type=options.real(positive=True, unit="s"),
+        default=0.5,
+        metavar="S",
+        help="replanning period in seconds, periodic mode (default: %(default)s)",
     )
     p.add_argument(
         "--seed",
-        type=int,
+        type=options.integer(0, MAX_SEED),
         default=0,
-        help="0: the scenario as written; N > 0: its randomized variant N (as in compare)",
+        help="0: the scenario as written; N > 0: its randomized variant N, as in compare "
+        "(default: %(default)s)",
+    )
+    p.add_argument(
+        "--untimed",
+        action="store_true",
+        help="give planners no wall-clock budget, so results do not depend on machine load",
     )
     p.add_argument(
         "--out",
         type=Path,
         metavar="DIR",
-        help="output folder (default runs/SCENARIO-PLANNER-seedN)",
+        help=f"output folder (default: {RUNS}/SCENARIO-PLANNER-seedN)",
     )
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing output folder (only one that mpc-stl run wrote)",
+    )
     p.add_argument("--animate", action="store_true", help="also write run.gif")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=execute)
+
+
+def default_out(scenario: str, planner: str, seed: int) -> Path:
+    """``runs/SCENARIO-PLANNER-seedN``; :class:`DataError` if it would resolve outside
+    ``runs/`` (scenario names are checked when loaded; this is the second line of defence)."""
+    out = RUNS / f"{scenario}-{planner}-seed{seed}"
+    root = RUNS.resolve()
+    if out.resolve().parent != root:
+        raise DataError(f"the default output folder {out} would lie outside {root}; give --out")
+    return out
 
 
 def _progress(quiet: bool):
@@ -64,11 +115,15 @@ def _progress(quiet: bool):
 def execute(args: argparse.Namespace) -> int:
     import scenarios
 
-    settings = RunSettings(mode=args.mode, cycles=args.cycles, period=args.period, seed=args.seed)
+    settings = RunSettings(
+        mode=args.mode,
+        cycles=args.cycles,
+        period=args.period,
+        seed=args.seed,
+        timed=not args.untimed,
+    )
     scenario = scenarios.load(args.scenario)
-    if args.seed < 0:
-        raise DataError(f"--seed must be >= 0, got {args.seed}")
-    out = args.out or Path("runs") / f"{scenario.name}-{args.planner}-seed{args.seed}"
+    out = args.out or default_out(scenario.name, args.planner, args.seed)
     if args.seed:
         scenario = scenario.variant(args.seed)
     check_output(out, overwrite=args.overwrite)
@@ -84,9 +139,10 @@ def execute(args: argparse.Namespace) -> int:
     files = write_run(
         result, out, solver=args.solver, overwrite=args.overwrite, animate=args.animate
     )
+    timing = "" if settings.timed else ", untimed"
     print(
         f"{scenario.name}, planner {args.planner}, solver {args.solver}, mode {args.mode}, "
-        f"seed {args.seed}: {len(result.cycles)} planning steps"
+        f"seed {args.seed}{timing}: {len(result.cycles)} planning steps"
     )
     print(cycle_table(result.cycles))
     print()

@@ -18,11 +18,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="list the built-in scenarios, or validate and draw one",
         description="Without arguments: list the built-in scenarios. 'show NAME|FILE': validate "
         "the scenario, print a summary and write scenario_NAME.png (map, regions, obstacles, "
-        "start, goal, demonstrations) to --out.",
+        "start, goal, demonstrations) to --out (default: runs, the folder of run outputs).",
     )
     p.add_argument("action", nargs="?", choices=["show"], help="show one scenario")
     p.add_argument("scenario", nargs="?", metavar="NAME|FILE", help="built-in name or TOML file")
-    p.add_argument("--out", type=Path, default=Path("."), help="directory for the figure")
+    p.add_argument(
+        "--out", type=Path, default=Path("runs"), help="folder for the figure (default: runs)"
+    )
     p.set_defaults(func=execute)
 
 
@@ -81,14 +83,19 @@ def execute(args: argparse.Namespace) -> int:
     except OSError as err:
         raise ScenarioError(f"--out {args.out}: cannot create the directory: {err}") from None
     target = args.out / f"scenario_{scenario.name}.png"
+    if target.resolve().parent != args.out.resolve():  # names are checked on load; twice is safe
+        raise ScenarioError(f"the figure {target} would lie outside --out {args.out}")
     fig = scenario_figure(scenario, demos)
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=args.out)
-    os.close(fd)
+    tmp = None
     try:
+        fd, tmp = tempfile.mkstemp(prefix=".scenario-", suffix=".png", dir=args.out)
+        os.close(fd)
         fig.savefig(tmp, dpi=130)
         os.replace(tmp, target)
+    except OSError as err:
+        raise ScenarioError(f"--out {args.out}: cannot write the figure: {err}") from None
     finally:
-        if os.path.exists(tmp):
+        if tmp is not None and os.path.exists(tmp):
             os.remove(tmp)
     print(f"  figure    {target}")
     return 0

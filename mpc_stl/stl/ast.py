@@ -13,6 +13,36 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+from mpc_stl.errors import SpecError
+from mpc_stl.validate import MAX_FORMULA_DEPTH, MAX_FORMULA_NODES, is_real
+
+
+def _word(node: object) -> str:
+    name = type(node).__name__
+    word = {"BinOp": "arithmetic", "Neg": "unary minus", "Predicate": "comparison"}.get(name)
+    return word or repr(name.lower())
+
+
+def _measure(node: object, parts: tuple) -> None:
+    """Store the nesting depth and tree size of a new node (its parts are measured already), and
+    refuse a node beyond the limits: then no walk over any formula can run into Python's
+    recursion limit or take exponential time on shared sub-formulas."""
+    depth = 1 + max((p._depth for p in parts), default=0)
+    size = 1 + sum(p._size for p in parts)
+    if depth > MAX_FORMULA_DEPTH:
+        raise SpecError(
+            f"formula nested too deeply: {_word(node)} at depth {depth} (levels of operators "
+            f"and arithmetic, definitions expanded); the limit is {MAX_FORMULA_DEPTH}"
+        )
+    if size > MAX_FORMULA_NODES:
+        raise SpecError(
+            f"formula too large: {size} nodes (every use of a definition counted); the limit "
+            f"is {MAX_FORMULA_NODES}"
+        )
+    object.__setattr__(node, "_depth", depth)
+    object.__setattr__(node, "_size", size)
+
+
 # --------------------------------------------------------------------------- expressions
 
 
@@ -20,6 +50,18 @@ class Expr:
     """An arithmetic expression over signals; ``apply`` evaluates it with any array type."""
 
     precedence: ClassVar[int] = 100
+    _depth: ClassVar[int] = 1
+    _size: ClassVar[int] = 1
+
+    @property
+    def depth(self) -> int:
+        """Nesting depth of the expression tree (a leaf is 1)."""
+        return self._depth
+
+    @property
+    def size(self) -> int:
+        """Number of nodes of the expression tree."""
+        return self._size
 
     def signals(self) -> frozenset[str]:
         raise NotImplementedError
@@ -84,6 +126,10 @@ def as_expr(value: Expr | float | int) -> Expr:
 class Var(Expr):
     name: str
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise SpecError(f"a signal name must be a non-empty string, got {self.name!r:.60}")
+
     def signals(self) -> frozenset[str]:
         return frozenset({self.name})
 
@@ -120,6 +166,7 @@ class BinOp(Expr):
     def __post_init__(self) -> None:
         if self.op not in _BINOP_PRECEDENCE:
             raise ValueError(f"unknown arithmetic operator {self.op!r}")
+        _measure(self, (_expr(self.left), _expr(self.right)))
 
     @property
     def precedence(self) -> int:  # type: ignore[override]
@@ -150,6 +197,9 @@ class Neg(Expr):
     operand: Expr
     precedence: ClassVar[int] = 3
 
+    def __post_init__(self) -> None:
+        _measure(self, (_expr(self.operand),))
+
     def signals(self) -> frozenset[str]:
         return self.operand.signals()
 
@@ -164,6 +214,9 @@ class Neg(Expr):
 class Abs(Expr):
     operand: Expr
 
+    def __post_init__(self) -> None:
+        _measure(self, (_expr(self.operand),))
+
     def signals(self) -> frozenset[str]:
         return self.operand.signals()
 
@@ -172,6 +225,18 @@ class Abs(Expr):
 
     def __str__(self) -> str:
         return f"abs({self.operand})"
+
+
+def _expr(value: object) -> Expr:
+    if not isinstance(value, Expr):
+        raise SpecError(f"expected an arithmetic expression, got {type(value).__name__}")
+    return value
+
+
+def _formula(value: object) -> Formula:
+    if not isinstance(value, Formula):
+        raise SpecError(f"expected an STL formula, got {type(value).__name__}")
+    return value
 
 
 def _wrap(expr: Expr, parent: int, strict: bool) -> str:
@@ -198,6 +263,19 @@ def _fmt_interval(a: float, b: float | None) -> str:
 
 class Formula:
     """Base of all STL nodes: combinators, metadata, and evaluation entry points."""
+
+    _depth: ClassVar[int] = 1
+    _size: ClassVar[int] = 1
+
+    @property
+    def depth(self) -> int:
+        """Nesting depth of the tree, arithmetic included (at most ``MAX_FORMULA_DEPTH``)."""
+        return self._depth
+
+    @property
+    def size(self) -> int:
+        """Nodes of the tree, arithmetic included, shared sub-formulas counted at every use."""
+        return self._size
 
     # --- combinators
     def __and__(self, other: Formula) -> Formula:
@@ -277,6 +355,7 @@ class Predicate(Formula):
     def __post_init__(self) -> None:
         if self.op not in _FLIP:
             raise ValueError(f"unknown comparison {self.op!r}")
+        _measure(self, (_expr(self.lhs), _expr(self.rhs)))
 
     @property
     def signals(self) -> frozenset[str]:
@@ -302,6 +381,9 @@ class Predicate(Formula):
 class Not(Formula):
     child: Formula
 
+    def __post_init__(self) -> None:
+        _measure(self, (_formula(self.child),))
+
     def children(self) -> tuple[Formula, ...]:
         return (self.child,)
 
@@ -320,8 +402,11 @@ class And(Formula):
     operands: tuple[Formula, ...]
 
     def __post_init__(self) -> None:
-        if len(self.operands) < 1:
-            raise ValueError("'and' needs at least one operand")
+        if isinstance(self.operands, list):
+            object.__setattr__(self, "operands", tuple(self.operands))
+        if not isinstance(self.operands, tuple) or len(self.operands) < 1:
+            raise SpecError("'and' needs a tuple of at least one operand")
+        _measure(self, tuple(_formula(c) for c in self.operands))
 
     def children(self) -> tuple[Formula, ...]:
         return self.operands
@@ -341,8 +426,11 @@ class Or(Formula):
     operands: tuple[Formula, ...]
 
     def __post_init__(self) -> None:
-        if len(self.operands) < 1:
-            raise ValueError("'or' needs at least one operand")
+        if isinstance(self.operands, list):
+            object.__setattr__(self, "operands", tuple(self.operands))
+        if not isinstance(self.operands, tuple) or len(self.operands) < 1:
+            raise SpecError("'or' needs a tuple of at least one operand")
+        _measure(self, tuple(_formula(c) for c in self.operands))
 
     def children(self) -> tuple[Formula, ...]:
         return self.operands
@@ -362,6 +450,9 @@ class Implies(Formula):
     left: Formula
     right: Formula
 
+    def __post_init__(self) -> None:
+        _measure(self, (_formula(self.left), _formula(self.right)))
+
     def children(self) -> tuple[Formula, ...]:
         return (self.left, self.right)
 
@@ -376,10 +467,10 @@ class Implies(Formula):
 
 
 def _check_interval(a: float, b: float | None) -> None:
-    if not (math.isfinite(a) and a >= 0):
-        raise ValueError(f"interval lower bound must be a finite number >= 0, got {a}")
-    if b is not None and not (math.isfinite(b) and b >= a):
-        raise ValueError(f"interval [{a}, {b}] must have upper bound >= lower bound")
+    if not (is_real(a) and math.isfinite(a) and a >= 0):
+        raise SpecError(f"interval lower bound must be a finite number >= 0, got {a!r:.40}")
+    if b is not None and not (is_real(b) and math.isfinite(b) and b >= a):
+        raise SpecError(f"interval [{a!r:.40}, {b!r:.40}] must have upper bound >= lower bound")
 
 
 @dataclass(frozen=True)
@@ -392,6 +483,7 @@ class _Temporal(Formula):
 
     def __post_init__(self) -> None:
         _check_interval(self.a, self.b)
+        _measure(self, (_formula(self.child),))
 
     def children(self) -> tuple[Formula, ...]:
         return (self.child,)
@@ -439,6 +531,7 @@ class _Binary(Formula):
 
     def __post_init__(self) -> None:
         _check_interval(self.a, self.b)
+        _measure(self, (_formula(self.left), _formula(self.right)))
 
     def children(self) -> tuple[Formula, ...]:
         return (self.left, self.right)

@@ -45,6 +45,7 @@ from mpc_stl.stl.ast import (
 from mpc_stl.stl.indexing import SampleTree, short
 from mpc_stl.stl.parser import parse
 from mpc_stl.stl.semantics import to_steps
+from mpc_stl.validate import MAX_ENCODING_TERMS
 
 MIN_ENCODINGS = ("epigraph", "smooth")
 MAX_ENCODINGS = ("smooth", "bilinear")
@@ -121,6 +122,11 @@ def encode(
     if not (_is_real(t) and math.isfinite(t) and t >= 0):
         raise SignalError(f"t must be a finite number >= 0, got {t!r}")
     columns, n = _columns(root, signals)
+    if root.size * (n or 1) > MAX_ENCODING_TERMS:
+        raise SignalError(
+            f"encoding too large: a formula of {root.size} nodes on {n} samples; the limit is "
+            f"{MAX_ENCODING_TERMS:.3g} node-samples (shorten the horizon or the formula)"
+        )
     start = to_steps(t, dt, "evaluation time t")
     builder = _Builder(
         root, columns, n, start, dt, min_encoding, max_encoding, float(k), smooth_max

@@ -21,7 +21,6 @@ max over the offsets ``j``.
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -43,6 +42,7 @@ from mpc_stl.stl.ast import (
     _Temporal,
 )
 from mpc_stl.stl.windows import Reducer
+from mpc_stl.validate import MAX_SAMPLES, MAX_TRACE_VALUES, is_real
 
 SEMANTICS = ("space", "smooth", "varnai")
 SMOOTH_MAX = ("boltzmann", "lse")
@@ -107,9 +107,9 @@ def varnai_and(values: np.ndarray, valid: np.ndarray | None, nu: float) -> np.nd
     """
     r_min = space_min(values, valid)
     safe = np.where(r_min == 0, 1.0, r_min)[..., None]
-    with np.errstate(over="ignore"):
+    with np.errstate(over="ignore"):  # huge ratios: rho = inf, exp(-nu inf) = 0, exactly right
         rho = np.abs((values - r_min[..., None]) / safe)
-    w = np.exp(-nu * rho)
+        w = np.exp(-nu * rho)
     if valid is not None:
         w = np.where(valid, w, 0.0)
     term = np.where(r_min[..., None] < 0, r_min[..., None] * np.exp(-rho), values)
@@ -158,13 +158,18 @@ def _ops(semantics: str, params: dict[str, Any]) -> _Ops:
 
 def _positive(value: Any, name: str, error: type = SpecError, unit: str = "") -> float:
     """``value`` as a positive finite float, else ``error`` naming ``name``."""
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise error(f"{name} must be a positive number{unit}, got {value!r}") from None
+    if not is_real(value):
+        raise error(f"{name} must be a positive number{unit}, got {_plain(value)}")
+    out = float(value)
     if not (math.isfinite(out) and out > 0):
-        raise error(f"{name} must be a positive finite number{unit}, got {value!r}")
+        raise error(f"{name} must be a positive finite number{unit}, got {_plain(value)}")
     return out
+
+
+def _plain(value: Any) -> str:
+    from mpc_stl.validate import describe
+
+    return describe(value)
 
 
 # --------------------------------------------------------------------------- validation
@@ -175,8 +180,15 @@ def _check_dt(dt: Any) -> float:
 
 
 def to_steps(seconds: float, dt: float, what: str) -> int:
-    """``seconds / dt`` as an integer; :class:`SignalError` unless it is (nearly) one."""
-    ratio = seconds / dt
+    """``seconds / dt`` as an integer; :class:`SignalError` unless it is (nearly) one and at most
+    ``MAX_SAMPLES`` (a bound of 1e300 s, or a denormal dt, is refused here, not overflowed)."""
+    with np.errstate(over="ignore"):
+        ratio = float(seconds) / float(dt)
+    if not math.isfinite(ratio) or abs(ratio) > MAX_SAMPLES:
+        raise SignalError(
+            f"{what} = {seconds:g} s is {ratio:.3g} samples of dt = {dt:g} s; "
+            f"the limit is {MAX_SAMPLES} samples"
+        )
     steps = round(ratio)
     if abs(ratio - steps) > _REL_TOL * max(1.0, abs(ratio)):
         raise SignalError(f"{what} = {seconds:g} s is not a multiple of dt = {dt:g} s")
@@ -319,10 +331,20 @@ def _prepare(formula: Formula | str, signals: Any, dt: Any, semantics: str, para
     return nnf, ev, ev.horizon(nnf)
 
 
+def _check_size(nnf: Formula, n: int) -> None:
+    """Estimate before allocating: one trace of ``n`` values per sub-formula, at most."""
+    if nnf.size * n > MAX_TRACE_VALUES:
+        raise SignalError(
+            f"too much to evaluate: a formula of {nnf.size} nodes on {n} samples needs up to "
+            f"{nnf.size * n:.3g} values; the limit is {MAX_TRACE_VALUES:.3g} (shorten the "
+            "signals or the formula)"
+        )
+
+
 def _too_short(needed: int, n: int, dt: float, t: float = 0.0) -> SignalError:
     return SignalError(
         f"signal too short: the formula needs {needed * dt:g} s after t = {t:g} s "
-        f"({needed + 1 + round(t / dt)} samples), the signals cover {(n - 1) * dt:g} s "
+        f"({needed + 1 + round(t / dt):.6g} samples), the signals cover {(n - 1) * dt:g} s "
         f"({n} samples)"
     )
 
@@ -342,6 +364,7 @@ def trace(
     nnf, ev, h = _prepare(formula, signals, dt, semantics, params)
     if ev.n <= h:
         raise _too_short(h, ev.n, ev.dt)
+    _check_size(nnf, ev.n)
     return np.array(ev.trace(nnf))
 
 
@@ -359,12 +382,13 @@ def robustness(
     ``[t, end]`` otherwise.
     """
     nnf, ev, h = _prepare(formula, signals, dt, semantics, params)
-    if not (isinstance(t, numbers.Real) and math.isfinite(t) and t >= 0):
-        raise SignalError(f"t must be a finite time >= 0 in seconds, got {t!r}")
+    if not (is_real(t) and math.isfinite(t) and t >= 0):
+        raise SignalError(f"t must be a finite time >= 0 in seconds, got {_plain(t)}")
     start = to_steps(float(t), ev.dt, "t")
     if start + h >= ev.n:
         raise _too_short(h, ev.n, ev.dt, float(t))
     stop = start + h + 1 if nnf.bounded else ev.n
+    _check_size(nnf, stop - start)
     window = {name: a[start:stop] for name, a in ev.arrays.items()}
     sliced = _Evaluator(window, stop - start, ev.dt, ev.ops)
     return float(sliced.trace(nnf)[0])

@@ -18,6 +18,9 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
+from mpc_stl.errors import SignalError
+from mpc_stl.validate import MAX_WINDOW_WORK
+
 Reducer = Callable[[np.ndarray, np.ndarray | None], np.ndarray]
 """Reduces the last axis of ``values``; ``valid`` (same shape, bool) masks out padding."""
 
@@ -108,10 +111,21 @@ def _suffix_compose(step: tuple) -> tuple:
 # --------------------------------------------------------------------------- generic kernels
 
 
+def _check_work(work: float, what: str) -> None:
+    """Refuse, before any allocation, a generic window reduction that would take too long."""
+    if work > MAX_WINDOW_WORK:
+        raise SignalError(
+            f"too much to evaluate: {what} reduces {work:.3g} window values; the limit is "
+            f"{MAX_WINDOW_WORK:.3g} (use the space semantics, or shorter windows or signals)"
+        )
+
+
 def window_reduce(x: np.ndarray, lo: int, hi: int | None, reduce: Reducer) -> np.ndarray:
     """``reduce`` over ``x[t + lo .. t + hi]`` (``hi=None``: to the end) for every ``t``."""
     x = x[lo:]
     n = len(x)
+    width = n if hi is None else hi - lo + 1
+    _check_work(float(max(n, 0)) * width / (2 if hi is None else 1), "a temporal operator")
     if hi is not None:
         view = sliding_window_view(x, hi - lo + 1)
         rows = max(1, CHUNK // view.shape[1])
@@ -142,6 +156,7 @@ def until_reduce(
     n = len(p)
     last = n - 1 if hi is None else hi
     n_out = n - (lo if hi is None else hi)
+    _check_work(float(max(n_out, 0)) * (last - lo + 1) * (last + 2) / 2, "an until")
     terms = np.empty((n_out, last - lo + 1))
     valid = np.zeros(terms.shape, dtype=bool) if hi is None else None
     for j in range(lo, last + 1):

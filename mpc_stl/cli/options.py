@@ -1,0 +1,51 @@
+"""Option types of the command line: every number is checked where argparse reads it, so a bad
+value is one line naming the option (``argument --period: must be ...``) and exit status 2."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+
+
+def integer(minimum: int, maximum: int) -> Callable[[str], int]:
+    """An integer in ``[minimum, maximum]``."""
+
+    def convert(text: str) -> int:
+        try:
+            value = int(text.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {_show(text)}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {_show(text)}")
+        if value > maximum:
+            raise argparse.ArgumentTypeError(f"must be <= {maximum}, got {_show(text)}")
+        return value
+
+    convert.__name__ = "integer"
+    return convert
+
+
+def real(*, positive: bool = False, unit: str = "") -> Callable[[str], float]:
+    """A finite float (``positive``: > 0); NaN, inf and overflowing text are refused."""
+    suffix = f" {unit}" if unit else ""
+
+    def convert(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected a number{suffix}, got {_show(text)}"
+            ) from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be a finite number{suffix}, got {_show(text)}")
+        if positive and value <= 0:
+            raise argparse.ArgumentTypeError(f"must be positive, got {_show(text)}")
+        return value
+
+    convert.__name__ = "number"
+    return convert
+
+
+def _show(text: str, width: int = 40) -> str:
+    return repr(text if len(text) <= width else text[: width - 3] + "...")
