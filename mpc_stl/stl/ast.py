@@ -250,7 +250,8 @@ def _wrap(expr: Expr, parent: int, strict: bool) -> str:
 
 
 def _fmt_time(value: float) -> str:
-    return repr(int(value)) if float(value).is_integer() else repr(float(value))
+    whole = float(value).is_integer() and abs(value) < 1e15  # no 300-digit integers
+    return repr(int(value)) if whole else repr(float(value))
 
 
 def _fmt_interval(a: float, b: float | None) -> str:
