@@ -7,6 +7,7 @@ matplotlib ``Figure`` built without pyplot. One panel per scenario, one box / ba
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -147,6 +148,11 @@ def save_study_figures(records: Sequence[dict], directory: Path) -> dict[str, Pa
     paths = {}
     for name in FIGURES:
         path = directory / f"{name}.png"
-        makers[name](records).savefig(path, dpi=120)
+        partial = directory / f".{name}.png.partial"
+        try:  # into place by a rename: an interrupted study leaves no half-written figure
+            makers[name](records).savefig(partial, dpi=120, format="png")
+            os.replace(partial, path)
+        finally:
+            partial.unlink(missing_ok=True)
         paths[name] = path
     return paths
