@@ -50,6 +50,7 @@ from mpc_stl.stl.ast import Always, And, Eventually, Or, Predicate, Release, Unt
 from mpc_stl.stl.indexing import SampleTree
 from mpc_stl.stl.rewrite import split_abs
 from mpc_stl.stl.semantics import robustness as exact_robustness
+from mpc_stl.validate import MAX_STEPS, integer
 
 ENCODINGS = ("two-sided", "one-sided")
 MIP_REL_GAP = 1e-6  # HiGHS's default 1e-4 would stop short of the optimum
@@ -122,6 +123,8 @@ class MILPProblem:
         encoding: str = "one-sided",
         input_cost: float = 0.0,
     ) -> None:
+        if not isinstance(dynamics, Dynamics):
+            raise ProblemError(f"dynamics must be a Dynamics, got {type(dynamics).__name__}")
         if dynamics.A is None or dynamics.B is None:
             raise ProblemError(
                 "the MILP baseline needs linear dynamics (a Dynamics with A and B, e.g. "
@@ -130,8 +133,7 @@ class MILPProblem:
         self.formula = parse(spec) if isinstance(spec, str) else spec
         if not isinstance(self.formula, Formula):
             raise ProblemError(f"spec must be STL text or a Formula, got {type(spec).__name__}")
-        if not (isinstance(horizon, int | np.integer) and horizon >= 1):
-            raise ProblemError(f"horizon must be a positive number of steps, got {horizon!r}")
+        integer(horizon, "horizon (steps)", minimum=1, maximum=MAX_STEPS)
         if encoding not in ENCODINGS:
             raise ProblemError(f"unknown MILP encoding {encoding!r}; choose one of {ENCODINGS}")
         for name, value in (("big_m", big_m), ("time_limit", time_limit)):

@@ -11,6 +11,7 @@ import inspect
 import io
 import math
 import pickle
+import re
 import subprocess
 import sys
 import warnings
@@ -21,7 +22,7 @@ import numpy as np
 import pytest
 
 import scenarios
-from mpc_stl import DoubleIntegrator, Problem, Unicycle
+from mpc_stl import DoubleIntegrator, MILPProblem, Problem, Unicycle
 from mpc_stl.cli import main
 from mpc_stl.cli import run as run_command
 from mpc_stl.errors import MpcStlError, ProblemError, SignalError, SpecError
@@ -360,10 +361,14 @@ def test_a_valid_problem_still_builds():
         (lambda: RunSettings(cycles=True), "cycles must be an integer"),
         (lambda: RunSettings(seed=-1), "seed must be >= 0"),
         (lambda: RunSettings(timed="no"), "timed must be True or False"),
+        (
+            lambda: MILPProblem(DoubleIntegrator(), "x > 0", np.zeros(4), True, u_bounds=(-1, 1)),
+            "horizon (steps) must be an integer, got the boolean True",
+        ),
     ],
 )
 def test_other_parameters_raise_typed_errors(make, fragment):
-    with pytest.raises(MpcStlError, match=fragment.replace("(", r"\(")):
+    with pytest.raises(MpcStlError, match=re.escape(fragment)):
         make()
 
 
