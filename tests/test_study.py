@@ -132,9 +132,9 @@ def test_a_changed_scenario_file_is_not_mixed_with_old_cells(tmp_path, monkeypat
         (["--planners", "nlp,magic"], "unknown planner 'magic'"),
         (["--solvers", "knitro"], "unknown solver 'knitro'"),
         (["--scenarios", "no-such-place"], "no-such-place"),
-        (["--seeds", "0"], "--seeds must be >= 1"),
-        (["--mode", "sometimes"], "unknown mode"),
-        (["--jobs", "0"], "--jobs must be >= 1"),
+        (["--seeds", "0"], "argument --seeds: must be >= 1"),
+        (["--mode", "sometimes"], "argument --mode: invalid choice: 'sometimes'"),
+        (["--jobs", "0"], "argument --jobs: must be >= 1"),
         (["--baseline", "nlp:fatrop"], "--baseline nlp:fatrop: not in the grid"),
     ],
 )
