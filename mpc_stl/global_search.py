@@ -25,13 +25,13 @@ and raw sampled rollouts compete too (they are dynamically exact by construction
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from mpc_stl.errors import ProblemError
+from mpc_stl.validate import integer, number
 
 STRATEGIES = ("auto", "local", "sampling", "continuation")
 
@@ -58,22 +58,20 @@ class SearchSettings:
     continuation: tuple[float, ...] = (1.0, 3.0)
 
     def __post_init__(self) -> None:
-        for name in ("samples", "iterations", "knots", "patience", "rounds"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-                raise ProblemError(f"search setting {name} must be an integer >= 1, got {value!r}")
-        if self.knots < 2:
-            raise ProblemError(f"search setting knots must be >= 2, got {self.knots}")
-        if not 0 < self.elite < 1 or self.elite * self.samples < 2:
+        for name, low in (("samples", 2), ("iterations", 1), ("knots", 2), ("patience", 1)):
+            integer(getattr(self, name), f"search setting {name}", minimum=low, maximum=100_000)
+        integer(self.rounds, "search setting rounds", minimum=1, maximum=1000)
+        number(self.elite, "search setting elite", positive=True, maximum=0.5)
+        if self.elite * self.samples < 2:
             raise ProblemError(
-                f"search setting elite must be in (0, 1) with at least 2 elites among "
-                f"{self.samples} samples, got {self.elite!r}"
+                f"search setting elite = {self.elite:g} leaves fewer than 2 elites among "
+                f"{self.samples} samples"
             )
-        if not 0 < self.smoothing <= 1:
-            raise ProblemError(f"search setting smoothing must be in (0, 1], got {self.smoothing}")
-        ks = tuple(self.continuation)
-        if not all(isinstance(k, int | float) and math.isfinite(k) and k > 0 for k in ks):
-            raise ProblemError(f"continuation temperatures must be positive, got {ks!r}")
+        number(self.smoothing, "search setting smoothing", positive=True, maximum=1.0)
+        if not isinstance(self.continuation, tuple | list):
+            raise ProblemError("search setting continuation must be a tuple of temperatures")
+        for k in self.continuation:
+            number(k, "search setting continuation temperature", positive=True)
 
 
 def check_strategy(strategy: str) -> None:

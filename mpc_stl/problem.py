@@ -504,8 +504,8 @@ class Problem:
             raise ProblemError(f"search must be a SearchSettings, got {type(search).__name__}")
         deadline = _deadline(time_limit)
         check_solver(solver, timed=time_limit is not None)
-        if isinstance(restarts, bool) or not isinstance(restarts, int | np.integer) or restarts < 0:
-            raise ProblemError(f"restarts must be an integer >= 0, got {restarts!r}")
+        integer(restarts, "restarts", minimum=0, maximum=1000)
+        integer(seed, "seed", minimum=0)
         start = time.perf_counter()
         built = self._build(encoding)
         dyn, n = self.dynamics, self.N
@@ -865,11 +865,7 @@ def _deadline(time_limit: float | None) -> float:
     """The wall-clock deadline of a solve with ``time_limit`` seconds (None: no limit)."""
     if time_limit is None:
         return np.inf
-    if isinstance(time_limit, bool) or not isinstance(time_limit, int | float | np.number):
-        raise ProblemError(f"time_limit must be a number of seconds, got {time_limit!r}")
-    if not (time_limit > 0):  # also NaN
-        raise ProblemError(f"time_limit must be > 0 seconds (or None), got {time_limit!r}")
-    return time.perf_counter() + float(time_limit)
+    return time.perf_counter() + number(time_limit, "time_limit", positive=True, unit="seconds")
 
 
 # ---------------------------------------------------------------------- argument helpers

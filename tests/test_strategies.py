@@ -133,13 +133,14 @@ def test_continuation_counts_the_iterations_of_every_stage() -> None:
     ("kwargs", "match"),
     [
         ({"strategy": "nope"}, "unknown strategy"),
-        ({"time_limit": 0}, "time_limit must be > 0"),
-        ({"time_limit": -1.0}, "time_limit must be > 0"),
-        ({"time_limit": float("nan")}, "time_limit must be > 0"),
+        ({"time_limit": 0}, "time_limit must be positive"),
+        ({"time_limit": -1.0}, "time_limit must be positive"),
+        ({"time_limit": float("nan")}, "time_limit must be a finite number"),
         ({"time_limit": "1"}, "time_limit must be a number"),
         ({"time_limit": True}, "time_limit must be a number"),
         ({"search": {"samples": 3}}, "search must be a SearchSettings"),
-        ({"restarts": -1}, "restarts must be an integer"),
+        ({"restarts": -1}, "restarts must be >= 0"),
+        ({"seed": 1.5}, "seed must be an integer"),
         ({"solver": "fatrop", "time_limit": 1.0}, "cannot be interrupted"),
     ],
 )
@@ -151,15 +152,16 @@ def test_bad_solve_options(kwargs: dict, match: str) -> None:
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"samples": 0}, "samples must be an integer"),
+        ({"samples": 0}, "samples must be >= 2"),
         ({"iterations": 2.5}, "iterations must be an integer"),
         ({"knots": 1}, "knots must be >= 2"),
-        ({"elite": 1.5}, "elite must be in"),
-        ({"elite": 0.01, "samples": 50}, "at least 2 elites"),
-        ({"smoothing": 0.0}, "smoothing must be in"),
-        ({"continuation": (0.0,)}, "continuation temperatures"),
+        ({"elite": 1.5}, "elite must be at most 0.5"),
+        ({"elite": 0.01, "samples": 50}, "fewer than 2 elites"),
+        ({"smoothing": 0.0}, "smoothing must be positive"),
+        ({"continuation": (0.0,)}, "continuation temperature must be positive"),
+        ({"continuation": 3.0}, "continuation must be a tuple"),
         ({"rounds": True}, "rounds must be an integer"),
-        ({"patience": 0}, "patience must be an integer"),
+        ({"patience": 0}, "patience must be >= 1"),
     ],
 )
 def test_bad_search_settings(kwargs: dict, match: str) -> None:
