@@ -122,6 +122,17 @@ def test_time_limit_stops_the_solve_with_a_verified_trajectory() -> None:
     assert short.robustness == pytest.approx(_exact(prob, short), abs=1e-12)
 
 
+@pytest.mark.parametrize("solver", ["ipopt", "sqpmethod"])
+def test_time_limit_interrupts_the_nlp_solver(solver: str) -> None:
+    prob = either_or()
+    prob.prepare(solver)
+    full = prob.solve(solver=solver, strategy="local")
+    cut = prob.solve(solver=solver, strategy="local", time_limit=1e-4)
+    assert cut.status.startswith("time limit reached")
+    assert cut.iterations < full.iterations
+    np.testing.assert_allclose(prob.dynamics.simulate(cut.x[0], cut.u), cut.x, atol=1e-6)
+
+
 def test_continuation_counts_the_iterations_of_every_stage() -> None:
     prob = either_or()
     sol = prob.solve(strategy="continuation", search=SearchSettings(continuation=(1.0,)))
