@@ -7,9 +7,18 @@ Modes
 - ``periodic``: replan every ``period`` seconds with the latest perception (budget = period).
 
 Planning is simulated as instantaneous in world time; its measured wall time is what the table
-reports against the budget. A planner never leaves the vehicle without controls: when a new
-plan failed and is worse than the previous plan (re-evaluated on the new perception), the
-previous plan is kept if it still satisfies the spec, else the vehicle brakes to a stop.
+reports against the budget (the step's actual duration).
+
+Fallback policy. A planner never leaves the vehicle without controls, and a plan is executed
+only when the loop has verified it itself (``verify``): its inputs, passed through the ego's
+limits from the last executed input and rolled out by the world's model, stay within
+``RunSettings.feasibility_tol_m`` of the planned positions (dynamically feasible), and the exact
+whole-task robustness of executed history + that rollout under this step's perception exceeds
+``RunSettings.accept_threshold``. Otherwise the plan being executed is kept when it still passes
+the same robustness check on the new perception, else the vehicle brakes to a stop as fast as
+the limits allow. Each row records what was executed (``fallback``: ``None``, ``"kept
+previous plan"`` or ``"brake"``) with its robustness, and the rejected plan separately (``rejected``:
+why, its verification and trajectory).
 """
 
 from __future__ import annotations
@@ -34,7 +43,9 @@ MODES = ("cycles", "periodic")
 @dataclass(frozen=True)
 class RunSettings:
     """How a scenario is run. ``inject_failures`` (plan indices) is a test hook that replaces
-    those plans' results with a failed solve, to exercise the fallback policy."""
+    those plans' results with a failed solve, to exercise the fallback policy.
+    ``accept_threshold`` and ``feasibility_tol_m`` are the verification's bounds (see the
+    module docstring)."""
 
     mode: str = "cycles"
     cycles: int | None = None  # default: the scenario's
@@ -42,6 +53,8 @@ class RunSettings:
     seed: int = 0
     inject_failures: frozenset[int] = frozenset()
     timed: bool = True  # False: planners get no wall-clock budget (reproducible studies)
+    accept_threshold: float = 0.0  # executed plans need exact robustness above this
+    feasibility_tol_m: float = 0.05  # planned positions vs the rollout of the planned inputs
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -50,11 +63,73 @@ class RunSettings:
             raise ProblemError(f"cycles must be >= 1, got {self.cycles}")
         if not self.period > 0:
             raise ProblemError(f"period must be positive, got {self.period}")
+        if not np.isfinite(self.accept_threshold):
+            raise ProblemError(f"accept_threshold must be finite, got {self.accept_threshold}")
+        if not self.feasibility_tol_m > 0:
+            raise ProblemError(f"feasibility_tol_m must be positive, got {self.feasibility_tol_m}")
+
+
+@dataclass(frozen=True)
+class Verification:
+    """The loop's own check of a plan (see the module docstring); never the planner's word."""
+
+    robustness: float  # exact whole-task robustness of history + rollout, this step's signals
+    deviation_m: float  # largest planned-vs-rollout position gap (inf: no finite plan)
+    threshold: float
+    tolerance_m: float
+
+    @property
+    def feasible(self) -> bool:
+        return self.deviation_m <= self.tolerance_m
+
+    @property
+    def verified(self) -> bool:
+        return self.feasible and self.robustness > self.threshold
+
+    def reason(self) -> str | None:
+        """Why the plan may not be executed, or ``None``."""
+        if not np.isfinite(self.deviation_m):
+            return "no finite plan"
+        if not self.feasible:
+            return f"not dynamically feasible ({self.deviation_m:.3g} m from its rollout)"
+        if not self.robustness > self.threshold:
+            return f"robustness {self.robustness:+.3f} <= {self.threshold:g}"
+        return None
+
+    def to_dict(self) -> dict:
+        return {
+            "robustness": self.robustness,
+            "deviation_m": self.deviation_m,
+            "feasible": self.feasible,
+            "verified": self.verified,
+        }
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """A plan the loop did not execute: why, its verification and its trajectory."""
+
+    reason: str
+    solver_status: str
+    solver_success: bool
+    verification: Verification
+    planned: np.ndarray = field(repr=False)  # (n_samples, 3) as the planner returned it
+
+    def to_dict(self) -> dict:
+        return {
+            "reason": self.reason,
+            "solver_status": self.solver_status,
+            "solver_success": self.solver_success,
+        } | self.verification.to_dict()
 
 
 @dataclass(frozen=True)
 class CycleLog:
-    """One planning step: the row of the paper's Table 1 plus what the loop did with it."""
+    """One planning step: the row of the paper's Table 1 plus what the loop did with it.
+
+    ``optimized_robustness`` and ``planned`` are those of the executed plan (the new plan, the
+    kept previous one, or the brake), verified on this step's perception; ``rejected`` is the
+    new plan when it was not executed."""
 
     cycle: int
     t_start: float
@@ -64,9 +139,11 @@ class CycleLog:
     optimization_time_s: float
     cycle_duration_s: float
     solver_status: str
-    fallback: str | None
+    solver_success: bool
+    fallback: str | None  # None (the new plan ran), "kept previous plan" or "brake"
     evaluations: int
-    planned: np.ndarray = field(repr=False)  # (n_samples, 3) the plan made at t_start
+    planned: np.ndarray = field(repr=False)  # (n_samples, 3) the executed plan
+    rejected: Rejected | None = None
 
     def row(self) -> dict:
         """The JSON row of ``summary.json``."""
@@ -79,7 +156,9 @@ class CycleLog:
             "optimization_time_s": self.optimization_time_s,
             "cycle_duration_s": self.cycle_duration_s,
             "solver_status": self.solver_status,
+            "solver_success": self.solver_success,
             "fallback": self.fallback,
+            "rejected": None if self.rejected is None else self.rejected.to_dict(),
         }
 
 
@@ -152,19 +231,16 @@ def run(
         raise ProblemError(f"{cycles} cycles do not fit in {n_steps} steps")
     edges = _boundaries(n_steps, settings.mode, cycles, period_steps)
     formula = scenario.formula()
-    limits = scenario.ego.limits
-    model = Unicycle(dt)  # the world's ego model: a braking plan is its rollout
     world = World(scenario, seed=settings.seed)
-    plan_u: np.ndarray | None = None
-    plan_x: np.ndarray | None = None
+    executing: tuple[np.ndarray, np.ndarray] | None = None  # (x, u) of the plan being driven
     logs: list[CycleLog] = []
     reference = None
     segments = list(itertools.pairwise(edges))
     for index, (k0, k1) in enumerate(progress(segments) if progress else segments):
-        budget = (k1 - k0) * dt if settings.mode == "periodic" else (n_steps / cycles) * dt
+        duration = (k1 - k0) * dt
         signals = world.perceive().signals(n)
         request = PlanRequest(
-            k0, world.states, world.inputs, signals, budget_s=budget if settings.timed else None
+            k0, world.states, world.inputs, signals, budget_s=duration if settings.timed else None
         )
         started = time.perf_counter()
         plan = planner.plan(request)
@@ -173,35 +249,47 @@ def run(
         elapsed = time.perf_counter() - started
         if reference is None:
             reference = _reference_of(planner, plan)
-        fallback = None
-        if not _usable(plan):
-            previous_ok = plan_u is not None and _still_valid(
-                formula, world, plan_x, plan_u, signals, dt
+        check = verify(formula, world, plan.x, plan.u, signals, settings)
+        fallback, rejected = None, None
+        if check.verified:
+            executing = (plan.x, plan.u)
+        else:
+            rejected = Rejected(
+                reason=check.reason() or "",
+                solver_status=plan.status,
+                solver_success=plan.success,
+                verification=check,
+                planned=plan.x[:, :3].copy(),
             )
-            if previous_ok:
-                fallback = "kept previous plan"
+            previous = (
+                None if executing is None else verify(formula, world, *executing, signals, settings)
+            )
+            if previous is not None and previous.verified:
+                fallback, check = "kept previous plan", previous
             else:
                 fallback = "brake"
-                braking = _brake(request.u_prev, n_steps - k0, limits, dt)
-                plan_u = np.vstack([world.inputs, braking])
-                plan_x = np.vstack([world.states[:-1], model.simulate(world.ego_state, braking)])
-        else:
-            plan_u, plan_x = plan.u, plan.x
+                braking = _brake(request.u_prev, n_steps - k0, scenario.ego.limits, dt)
+                u = np.vstack([world.inputs, braking])
+                x = np.vstack([world.states[:-1], _rollout(world, braking)])
+                executing = (x, u)
+                check = verify(formula, world, x, u, signals, settings)
         for k in range(k0, k1):
-            world.step(plan_u[k])
+            world.step(executing[1][k])
         logs.append(
             CycleLog(
                 cycle=index + 1,
                 t_start=k0 * dt,
                 t_end=k1 * dt,
                 initial_robustness=plan.initial_robustness,
-                optimized_robustness=plan.robustness,
+                optimized_robustness=check.robustness,
                 optimization_time_s=elapsed,
-                cycle_duration_s=budget,
+                cycle_duration_s=duration,
                 solver_status=plan.status,
+                solver_success=plan.success,
                 fallback=fallback,
                 evaluations=plan.evaluations,
-                planned=plan.x[:, :3].copy(),
+                planned=executing[0][:, :3].copy(),
+                rejected=rejected,
             )
         )
     trajectory = world.trajectory()
@@ -221,34 +309,50 @@ def run(
     )
 
 
-def _usable(plan: Plan) -> bool:
-    """A plan is executed when its solve worked or it is at least verified to satisfy the spec."""
-    failed = "fail" in plan.status.lower() or "error" in plan.status.lower()
-    return plan.robustness > 0 or not failed
+def _rollout(world: World, inputs: np.ndarray) -> np.ndarray:
+    """States from the current one on as the world drives ``inputs`` (limits applied)."""
+    limits, dt = world.scenario.ego.limits, world.scenario.dt
+    model = Unicycle(dt)  # the world's ego model
+    states = [world.ego_state]
+    u = world.inputs[-1] if world.k else np.zeros(2)
+    for command in inputs:
+        u = limits.apply(command, u, dt)
+        states.append(model.next_state(states[-1], u))
+    return np.array(states)
+
+
+def verify(
+    formula, world: World, plan_x: np.ndarray, plan_u: np.ndarray, signals, settings: RunSettings
+) -> Verification:
+    """The loop's check of a whole-task plan at the world's current step: the rollout of its
+    remaining inputs against its positions, and the exact robustness of history + rollout."""
+    k = world.k
+    future_u = np.asarray(plan_u, dtype=float)[k:]
+    if not (np.all(np.isfinite(future_u)) and np.all(np.isfinite(plan_x))):
+        return Verification(-np.inf, np.inf, settings.accept_threshold, settings.feasibility_tol_m)
+    driven = _rollout(world, future_u)
+    deviation = float(np.max(np.hypot(*(driven[:, :2] - plan_x[k:, :2]).T), initial=0.0))
+    u = np.vstack([world.inputs, future_u])
+    trajectory = np.hstack([np.vstack([world.states[:-1], driven]), np.vstack([u, u[-1:]])])
+    value = whole_task_robustness(
+        formula, trajectory, signals, world.scenario.dt, world.scenario.ego
+    )
+    return Verification(value, deviation, settings.accept_threshold, settings.feasibility_tol_m)
 
 
 def _failed(plan: Plan) -> Plan:
+    """A failed solve with no plan to offer (the ``inject_failures`` hook)."""
     return Plan(
-        x=plan.x,
-        u=plan.u,
+        x=np.full_like(plan.x, np.nan),
+        u=np.full_like(plan.u, np.nan),
         initial_robustness=plan.initial_robustness,
         robustness=-np.inf,
         planning_time=plan.planning_time,
         status="injected failure",
+        success=False,
         evaluations=plan.evaluations,
         info=plan.info,
     )
-
-
-def _still_valid(formula, world: World, plan_x, plan_u, signals, dt: float) -> bool:
-    """The previous plan, with the executed history, still satisfies the spec on the new
-    perception."""
-    x = plan_x.copy()
-    x[: world.k + 1] = world.states
-    u = plan_u.copy()
-    u[: world.k] = world.inputs
-    traj = np.hstack([x[:, :3], np.vstack([u, u[-1:]])])
-    return whole_task_robustness(formula, traj, signals, dt, world.scenario.ego) > 0
 
 
 def _reference_of(planner: Planner, plan: Plan) -> np.ndarray:

@@ -8,7 +8,9 @@ Files:
   [rad]; ``goal_region``), ``regions`` (WKT of every map region by name, plus ``goal`` = the
   target slot and ``junction`` = the junction-kind region when there is one), ``region_kinds``,
   ``lights`` (``id``, ``region``, ``red`` = [[start, end], ...] in s), ``obstacles`` (``id``,
-  ``length``, ``width``, ``motion``), ``cycles`` (``CycleLog.row()`` per planning step),
+  ``length``, ``width``, ``motion``), ``cycles`` (``CycleLog.row()`` per planning step:
+  the executed plan's robustness, ``fallback`` = what ran instead of a rejected plan, and the
+  rejected plan's reason and verification under ``rejected``),
   ``result`` (``reached_goal``, ``collision``, ``min_clearance_m``, ``spec_robustness``,
   ``spec_satisfied``, ``worst_cycle_share``), ``verification`` (``GeometryReport.to_dict()``:
   collision time / obstacle, clearance per obstacle, forbidden and red-light entries) and

@@ -4,8 +4,9 @@ the verdict of a run, as plain text for the terminal.
 Every planning step is a row: its time span, the exact robustness before and after this step's
 optimisation, the planning wall time, the step's duration (the paper's "simulation time", the
 budget the planning must fit in), the share of that budget used, and what the solver said /
-what the loop did with the plan. Nothing is rounded away silently: non-finite robustness
-prints as ``-inf`` and over-budget steps are flagged.
+what the loop did with the plan (why it was rejected and what ran instead). The robustness
+after optimisation is that of the executed plan. Nothing is rounded away silently: non-finite
+robustness prints as ``-inf`` and over-budget steps are flagged.
 """
 
 from __future__ import annotations
@@ -29,7 +30,9 @@ _RIGHT = 7  # the first seven columns are right-aligned numbers
 
 def _cells(cycle: CycleLog) -> tuple[str, ...]:
     share = cycle.optimization_time_s / cycle.cycle_duration_s
-    status = cycle.solver_status + (f"; fallback: {cycle.fallback}" if cycle.fallback else "")
+    status = cycle.solver_status
+    if cycle.rejected is not None:
+        status += f"; rejected: {cycle.rejected.reason}; fallback: {cycle.fallback}"
     return (
         str(cycle.cycle),
         f"{cycle.t_start:g}-{cycle.t_end:g}",

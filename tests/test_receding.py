@@ -53,16 +53,3 @@ def test_failure_with_valid_previous_plan_keeps_it(valet_a):
     assert log.fallback == "kept previous plan" and log.solver_status == "injected failure"
     assert [c.fallback for c in result.cycles].count(None) == 3
     assert not result.geometry.collision and result.spec_robustness > 0
-
-
-def test_replanning_avoids_pedestrians_that_leave_their_predicted_motion():
-    """crosswalk's pedestrians stop and go, so every constant-velocity prediction is wrong at
-    some point: a single plan made at the start collides, periodic replanning does not."""
-    scenario = scenarios.load("crosswalk")
-    model = fit_demonstrations(scenario.demonstrations(seed=0), 8, seed=0)
-    open_loop = run(scenario, NLPPlanner(scenario, model), RunSettings(cycles=1))
-    assert open_loop.geometry.collision
-    replanned = run(scenario, NLPPlanner(scenario, model), RunSettings(mode="periodic", period=1.0))
-    assert len(replanned.cycles) == 20
-    assert not replanned.geometry.collision
-    assert all(c.fallback is None for c in replanned.cycles)

@@ -63,7 +63,9 @@ CYCLE_KEYS = {
     "optimization_time_s",
     "cycle_duration_s",
     "solver_status",
+    "solver_success",
     "fallback",
+    "rejected",
 }
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -44,7 +44,8 @@ class Plan:
     initial_robustness: float  # exact robustness of the candidate before this step's optimisation
     robustness: float  # exact robustness of the returned plan (under the request's signals)
     planning_time: float  # seconds of wall time spent in plan()
-    status: str
+    status: str  # the planner's words, for people; decisions use ``success`` and verification
+    success: bool  # the planner's method completed (nlp: the solver converged)
     evaluations: int = 1  # inner solves / reproductions performed
     info: dict = field(default_factory=dict)
 

@@ -218,6 +218,7 @@ class NLPPlanner:
             robustness=best.robustness,
             planning_time=time.perf_counter() - start,
             status=best.status,
+            success=best.success,
             evaluations=solves,
             info={
                 "encoding": best.encoding,

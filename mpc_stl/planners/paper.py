@@ -163,6 +163,7 @@ class PaperPlanner:
             robustness=best.robustness,
             planning_time=time.perf_counter() - started,
             status=status,
+            success=True,  # every reproduction is a plan the vehicle can drive
             evaluations=evaluations,
             info={
                 "reward": best.reward,

@@ -1,0 +1,221 @@
+"""The receding loop's fallback policy with scripted planners on a small road: a plan runs only
+when the loop verifies it itself, else the still-valid previous plan, else the brake."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+import scenarios
+from mpc_stl.dynamics import Unicycle
+from mpc_stl.errors import ProblemError
+from mpc_stl.planners.base import Plan, PlanRequest
+from mpc_stl.receding import RunSettings, _brake, run
+from mpc_stl.results import summary
+
+ROAD = """
+name = "road"
+description = "A straight road with a box that the sensor sees only from 12 m"
+
+[timing]
+duration = 8.0
+dt = 0.1
+cycles = 2
+
+[sensor]
+range = 12.0
+
+[map]
+bounds = {{ xmin = -5.0, xmax = 40.0, ymin = -6.0, ymax = 6.0 }}
+
+[regions.road]
+kind = "lane"
+box = {{ xmin = -5.0, xmax = 40.0, ymin = -2.0, ymax = 2.0 }}
+
+[regions.end]
+kind = "slot"
+box = {{ xmin = 30.0, xmax = 40.0, ymin = -2.0, ymax = 2.0 }}
+
+[ego]
+length = 4.2
+width = 1.8
+start = {{ x = 0.0, y = 0.0, heading_deg = 0.0 }}
+goal = {{ x = 35.0, y = 0.0, heading_deg = 0.0 }}
+goal_region = "end"
+v = [0.0, 4.0]
+omega = [-1.0, 1.0]
+accel = [-3.0, 2.0]
+omega_rate = [-2.0, 2.0]
+
+[[obstacles]]
+id = "box"
+length = 2.0
+width = 2.0
+motion = "static"
+known = false
+pose = {{ x = 20.0, y = {box_y}, heading_deg = 0.0 }}
+
+[spec]
+formula = "always[0,8](not in_box) and eventually[0,8](x > 5)"
+
+[demonstrator]
+starts = [{{ x = 0.0, y = 0.0, heading_deg = 0.0 }}]
+via = [[20.0, 0.0], [35.0, 0.0]]
+arrival_time = 7.5
+"""
+
+
+def _road(tmp_path_factory, box_y: float):
+    path = tmp_path_factory.mktemp("road") / "road.toml"
+    path.write_text(ROAD.format(box_y=box_y), encoding="utf-8")
+    return scenarios.load(path)
+
+
+@pytest.fixture(scope="module")
+def blocked(tmp_path_factory):
+    """The box stands on the road, unseen from the start (20 m away, range 12 m)."""
+    return _road(tmp_path_factory, 0.0)
+
+
+@pytest.fixture(scope="module")
+def clear(tmp_path_factory):
+    """The box stands beside the road."""
+    return _road(tmp_path_factory, 4.5)
+
+
+@dataclass
+class Scripted:
+    """Drives a constant command from the current pose; claims robustness +1 whatever the truth,
+    so only the loop's own verification can reject its plans. ``offset_m`` shifts the planned
+    positions away from what the inputs drive (a dynamically infeasible plan)."""
+
+    scenario: object
+    command: tuple[float, float] = (4.0, 0.0)
+    offset_m: float = 0.0
+    name: str = "scripted"
+    budgets: list = field(default_factory=list)
+
+    def plan(self, request: PlanRequest) -> Plan:
+        self.budgets.append(request.budget_s)
+        sc = self.scenario
+        n_future = sc.n_samples - 1 - request.step
+        u, inputs, states = request.u_prev, [], [request.x_now]
+        model = Unicycle(sc.dt)
+        for _ in range(n_future):
+            u = sc.ego.limits.apply(np.array(self.command), u, sc.dt)
+            inputs.append(u)
+            states.append(model.next_state(states[-1], u))
+        x = np.vstack([request.x_history[:-1], states])
+        x[request.step + 1 :, 0] += self.offset_m
+        return Plan(
+            x=x,
+            u=np.vstack([request.u_history, inputs]),
+            initial_robustness=0.0,
+            robustness=1.0,
+            planning_time=0.0,
+            status="scripted",
+            success=True,
+        )
+
+
+def test_a_verified_plan_runs_and_the_row_records_it(clear):
+    result = run(clear, Scripted(clear))
+    assert [c.fallback for c in result.cycles] == [None, None]
+    assert all(c.rejected is None and c.optimized_robustness > 0 for c in result.cycles)
+    assert result.spec_robustness > 0 and not result.geometry.collision
+
+
+def test_a_plan_claiming_satisfaction_that_violates_the_spec_is_not_executed(blocked):
+    """Cycle 2 sees the box: the same driving plan now hits it (its claim of +1 is ignored);
+    the previous plan hits it too, so the vehicle brakes, and stops before the box."""
+    result = run(blocked, Scripted(blocked))
+    first, second = result.cycles
+    assert first.fallback is None and first.optimized_robustness > 0
+    assert second.fallback == "brake"
+    assert second.rejected.reason.startswith("robustness") and second.rejected.solver_success
+    assert second.rejected.verification.robustness <= 0
+    assert second.rejected.verification.feasible
+    # the row's robustness and trajectory are the executed brake's, not the rejected plan's
+    assert second.optimized_robustness != second.rejected.verification.robustness
+    assert not np.allclose(second.planned, second.rejected.planned)
+    k = round(second.t_start / blocked.dt)
+    np.testing.assert_allclose(second.planned, result.trajectory[:, :3], atol=1e-9)
+    v = result.trajectory[k:, 3]
+    assert v[0] > 3.5 and np.all((np.diff(v) < 0.0) | (v[1:] == 0.0)) and v[-1] == 0.0
+    assert not result.geometry.collision
+
+
+def test_a_failed_solve_keeps_the_previous_plan_while_it_stays_valid(clear):
+    result = run(clear, Scripted(clear), RunSettings(inject_failures=frozenset({1})))
+    second = result.cycles[1]
+    assert second.fallback == "kept previous plan" and second.rejected.reason == "no finite plan"
+    assert not second.solver_success and second.optimized_robustness > 0
+    assert result.spec_robustness > 0
+
+
+def test_a_previous_plan_invalidated_by_new_perception_is_not_kept(blocked):
+    result = run(blocked, Scripted(blocked), RunSettings(inject_failures=frozenset({1})))
+    second = result.cycles[1]
+    assert second.fallback == "brake" and not result.geometry.collision
+    assert result.trajectory[-1, 3] == 0.0
+
+
+def test_a_dynamically_infeasible_plan_is_rejected(clear):
+    result = run(clear, Scripted(clear, offset_m=0.5))
+    first = result.cycles[0]
+    assert first.fallback == "brake"
+    assert first.rejected.reason.startswith("not dynamically feasible")
+    assert first.rejected.verification.deviation_m == pytest.approx(0.5)
+    assert np.all(result.trajectory[:, 3] == 0.0)  # braking from rest: it never moves
+    within = run(clear, Scripted(clear, offset_m=0.01))
+    assert within.cycles[0].fallback is None
+
+
+def test_the_acceptance_threshold_is_the_bar(clear):
+    result = run(clear, Scripted(clear), RunSettings(cycles=1))
+    margin = result.cycles[0].optimized_robustness
+    strict = run(clear, Scripted(clear), RunSettings(cycles=1, accept_threshold=margin))
+    assert strict.cycles[0].fallback == "brake"
+    assert strict.cycles[0].rejected.reason == f"robustness {margin:+.3f} <= {margin:g}"
+    with pytest.raises(ProblemError, match="accept_threshold"):
+        RunSettings(accept_threshold=float("nan"))
+    with pytest.raises(ProblemError, match="feasibility_tol_m"):
+        RunSettings(feasibility_tol_m=0.0)
+
+
+def test_cycle_duration_and_budget_are_the_actual_segment_lengths(clear):
+    """80 steps in 3 cycles are 27 + 26 + 27 steps, not 3 x 26.67."""
+    planner = Scripted(clear)
+    result = run(clear, planner, RunSettings(cycles=3))
+    durations = [c.cycle_duration_s for c in result.cycles]
+    np.testing.assert_allclose(durations, [2.7, 2.6, 2.7])
+    np.testing.assert_allclose([c.t_end - c.t_start for c in result.cycles], durations)
+    np.testing.assert_allclose(planner.budgets, durations)
+
+
+def test_summary_rows_record_the_executed_and_the_rejected_plan(blocked):
+    result = run(blocked, Scripted(blocked))
+    rows = json.loads(json.dumps(summary(result, solver="none"), allow_nan=False))["cycles"]
+    assert rows[0]["fallback"] is None and rows[0]["rejected"] is None
+    assert rows[0]["solver_success"] is True
+    executed, rejected = rows[1]["optimized_robustness"], rows[1]["rejected"]
+    assert rows[1]["fallback"] == "brake"
+    assert executed == pytest.approx(result.cycles[1].optimized_robustness)
+    assert rejected["robustness"] == pytest.approx(
+        result.cycles[1].rejected.verification.robustness
+    )
+    assert rejected["verified"] is False and rejected["feasible"] is True
+    assert rejected["reason"].startswith("robustness") and rejected["solver_status"] == "scripted"
+
+
+@pytest.mark.parametrize("v0", [4.0, 1.3])
+def test_brake_stops_as_fast_as_the_limits_allow(blocked, v0):
+    limits = blocked.ego.limits
+    u = _brake(np.array([v0, 0.6]), 30, limits, blocked.dt)
+    decel = -limits.accel[0] * blocked.dt
+    expected_v = np.maximum(v0 - decel * np.arange(1, 31), 0.0)
+    np.testing.assert_allclose(u[:, 0], expected_v, atol=1e-12)
+    assert u[-1, 1] == 0.0 and np.all(np.diff(np.abs(u[:, 1])) <= 0)
