@@ -457,3 +457,24 @@ def test_bilinear_finds_the_hand_computed_optimum():
     )
     assert encoded == pytest.approx(0.2, abs=1e-6)
     assert exact == pytest.approx(0.2, abs=1e-6)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=_cases(), combo=st.sampled_from([c for c in COMBOS if c != ("smooth", "smooth")]))
+def test_the_most_robust_point_the_constraints_allow_is_sound(case, combo):
+    """Soundness read from the constraints themselves: IPOPT maximises the encoded robustness
+    over every ``w`` that ``lbw <= w <= ubw``, ``lbg <= g <= ubg`` admit (signals fixed), and
+    even that point stays <= the exact robustness. A missing or loosened constraint row
+    lets the maximum exceed it."""
+    formula, dt, start, values = case
+    symbols = _symbols(len(values["a"]))
+    enc = encode(formula, symbols, dt, start * dt, min_encoding=combo[0], max_encoding=combo[1])
+    exact = robustness(formula, values, dt, start * dt)
+    sig = ca.vertcat(*symbols.values())
+    nlp = {"x": enc.w, "p": sig, "f": -enc.robustness, "g": enc.g}
+    solver = ca.nlpsol("adversary", "ipopt", nlp, QUIET)
+    w0 = _functions(enc, symbols)(_stack(values), np.zeros(enc.w.numel()))[2]
+    res = solver(x0=w0, p=_stack(values), lbx=enc.lbw, ubx=enc.ubw, lbg=enc.lbg, ubg=enc.ubg)
+    w, g = np.asarray(res["x"]).ravel(), np.asarray(res["g"]).ravel()
+    _check_feasible(enc, g, w, tol=1e-6)
+    assert -float(res["f"]) <= exact + 1e-6

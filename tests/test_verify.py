@@ -25,6 +25,24 @@ def test_standing_at_the_goal_is_clean():
     assert rep.times.size == 4 * (sc.n_samples - 1) + 1
 
 
+@pytest.mark.parametrize(
+    ("shift", "heading_deg", "reached"),
+    [
+        ((0.0, 0.0), 3.0, True),  # inside, heading within the 15 deg tolerance
+        ((0.0, 0.0), 180.0, False),  # inside, facing the wrong way
+        ((1.8, 0.0), 0.0, True),  # front bumper at 40.0, the slot ends at 40.1
+        ((2.0, 0.0), 0.0, False),  # 0.1 m out of the slot: overlapping is not parked
+        ((0.0, 1.5), 0.0, False),  # half in the aisle
+    ],
+)
+def test_reaching_the_goal_means_the_footprint_inside_the_slot(shift, heading_deg, reached):
+    sc = scenarios.load("valet-a")
+    traj = _parked_trajectory(sc, sc.n_samples)
+    traj[:, :2] += shift
+    traj[:, 2] = np.radians(heading_deg)
+    assert check_trajectory(sc, sc.times, traj).reached_goal is reached
+
+
 def test_collision_time_obstacle_and_clearance():
     sc = scenarios.load("valet-a")
     # stand in the crossing car's path at x = 20: it comes up from y = -14 at 2.5 m/s

@@ -1,0 +1,11 @@
+"""Hypothesis profiles: ``ci`` (the default) is derandomized with a fixed number of examples,
+so a run finds the same examples every time and the same test catches the same bug;
+``dev`` explores (random seeds, more examples): ``HYPOTHESIS_PROFILE=dev python -m pytest``."""
+
+import os
+
+from hypothesis import settings
+
+settings.register_profile("ci", derandomize=True, max_examples=50, deadline=None, print_blob=True)
+settings.register_profile("dev", max_examples=200, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

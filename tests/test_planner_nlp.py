@@ -1,0 +1,39 @@
+"""The nlp planner's timing search: screened candidates best first, the best one solved first."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import scenarios
+from mpc_stl.planners import NLPPlanner, NLPSettings
+from mpc_stl.planners.base import PlanRequest
+from mpc_stl.references import fit_demonstrations
+from mpc_stl.world import World
+
+
+@pytest.fixture(scope="module")
+def setting():
+    scenario = scenarios.load("valet-a")
+    model = fit_demonstrations(scenario.demonstrations(seed=0), 8, seed=0)
+    world = World(scenario, seed=0)
+    signals = world.perceive().signals(scenario.n_samples)
+    request = PlanRequest(0, world.states, world.inputs, signals)
+    return scenario, model, request
+
+
+def test_screened_timings_are_ranked_best_first(setting):
+    scenario, model, request = setting
+    planner = NLPPlanner(scenario, model, NLPSettings(screen_budget=12, solve_budget=1))
+    signals = planner._signals(request)
+    candidates = planner._screen(request, signals)
+    scores = [score for score, *_ in candidates]
+    assert len(scores) >= 10 and scores[0] > scores[-1]
+    assert scores == sorted(scores, reverse=True)
+    for score, _, _, (x, u) in candidates[:3]:
+        assert score == pytest.approx(planner._exact(x, u, signals))
+    # with one solve allowed, the plan follows the best screened timing
+    plan = planner.plan(request)
+    best_shifts = candidates[0][1].duration_means_ - model.duration_means_
+    np.testing.assert_allclose(plan.info["duration_shifts"], best_shifts)
+    assert plan.evaluations == 1 and plan.info["timing_candidates_screened"] == len(candidates)
