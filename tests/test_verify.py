@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -43,6 +45,62 @@ def test_reaching_the_goal_means_the_footprint_inside_the_slot(shift, heading_de
     assert check_trajectory(sc, sc.times, traj).reached_goal is reached
 
 
+def test_the_final_sample_decides_the_goal():
+    sc = scenarios.load("valet-a")
+    traj = _parked_trajectory(sc, sc.n_samples)
+    traj[:-1, 0] -= 10.0  # in the aisle until the last sample
+    arrived = check_trajectory(sc, sc.times, traj)
+    assert arrived.reached_goal and arrived.times[-1] == sc.times[-1]
+    traj = _parked_trajectory(sc, sc.n_samples)
+    traj[-1, 2] = np.radians(90.0)  # parked, then turned in place at the last sample
+    assert not check_trajectory(sc, sc.times, traj).reached_goal
+
+
+def test_heading_error_is_measured_against_the_goal_heading():
+    """Goal heading 0.1 rad with a 0.15 rad tolerance; the speed column plays no part."""
+    sc = scenarios.load("valet-a")
+    goal = np.array([36.1, 1.25, 0.1])
+    sc = replace(sc, ego=replace(sc.ego, goal=goal, heading_tolerance=0.15))
+    traj = _parked_trajectory(sc, sc.n_samples)
+    traj[:, 3] = 1.0
+    assert check_trajectory(sc, sc.times, traj).reached_goal
+    traj[:, 2] = 0.1 + 2 * np.pi  # a full turn is no error
+    assert check_trajectory(sc, sc.times, traj).reached_goal
+    traj[:, 2] = -0.05  # an error of exactly the tolerance is accepted
+    boundary = abs(np.angle(np.exp(1j * (-0.05 - 0.1))))
+    sc = replace(sc, ego=replace(sc.ego, heading_tolerance=boundary))
+    assert check_trajectory(sc, sc.times, traj).reached_goal
+    traj[:, 2] -= 1e-6
+    assert not check_trajectory(sc, sc.times, traj).reached_goal
+
+
+def test_report_without_collision_and_without_obstacles():
+    sc = scenarios.load("valet-a")
+    rep = check_trajectory(sc, sc.times[:2], _parked_trajectory(sc, 2))  # two samples suffice
+    assert rep.collision_time is None and rep.collision_obstacle is None
+    data = rep.to_dict()
+    assert data["ok"] and data["reached_goal"] and not data["collision"]
+    assert data["collision_time"] is None and data["collision_obstacle"] is None
+    assert data["min_clearance_m"] == rep.min_clearance_m
+    assert data["min_clearance_per_obstacle_m"] == {
+        k: float(v.min()) for k, v in rep.clearance.items()
+    }
+    assert set(data["min_clearance_per_obstacle_m"]) == {o.id for o in sc.obstacles}
+    assert data["forbidden_entries"] == {"opposite_lane": []} and data["red_entries"] == {}
+    empty = check_trajectory(
+        replace(sc, obstacles=()), sc.times, _parked_trajectory(sc, sc.n_samples)
+    )
+    assert empty.min_clearance_m == np.inf and not empty.collision and empty.ok
+
+
+def test_only_poses_are_checked():
+    """Columns after x, y, theta (speed, turn rate) are not the geometry's business."""
+    sc = scenarios.load("valet-a")
+    traj = _parked_trajectory(sc, sc.n_samples)
+    traj[:, 3:] = np.nan
+    assert check_trajectory(sc, sc.times, traj).ok
+
+
 def test_collision_time_obstacle_and_clearance():
     sc = scenarios.load("valet-a")
     # stand in the crossing car's path at x = 20: it comes up from y = -14 at 2.5 m/s
@@ -74,6 +132,12 @@ def test_bad_input():
         check_trajectory(sc, sc.times, np.zeros((3, 3)))
     with pytest.raises(SignalError, match="increasing"):
         check_trajectory(sc, np.zeros(4), np.zeros((4, 3)))
+    with pytest.raises(SignalError, match="needs times"):
+        check_trajectory(sc, sc.times[:, None], _parked_trajectory(sc, sc.n_samples))
+    with pytest.raises(SignalError, match="increasing"):
+        check_trajectory(sc, sc.times[:1], _parked_trajectory(sc, 1))
+    with pytest.raises(SignalError, match="substeps must be >= 1"):
+        check_trajectory(sc, sc.times, _parked_trajectory(sc, sc.n_samples), substeps=0)
 
 
 def _warped(demo, rng, dt):

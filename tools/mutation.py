@@ -1,0 +1,130 @@
+"""Mutation testing of the core modules with mutmut, one module at a time.
+
+Each module is mutated against the test files that own it (``MODULES`` below), in a scratch
+copy of the repository, so a mutant runs seconds of tests instead of the whole suite and the
+working tree is never touched. Prints, per module, the mutants killed / tested and the kill
+rate, and lists the surviving mutants (``--show`` prints their diffs). Long (minutes to hours
+per module on 2 cores), so it is not part of the test suite or CI; see docs/testing.md.
+
+    python tools/mutation.py mpc_stl/verify.py mpc_stl/receding.py --show
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# module -> the test files that are meant to catch its bugs
+MODULES: dict[str, list[str]] = {
+    "mpc_stl/verify.py": ["tests/test_verify.py"],
+    # the loop's policy is tested with scripted planners; test_receding's NLP runs take minutes
+    "mpc_stl/receding.py": [
+        "tests/test_fallback.py",
+        "tests/test_receding.py::test_boundaries_cover_the_task",
+        "tests/test_receding.py::test_bad_settings",
+    ],
+    "mpc_stl/stl/semantics.py": ["tests/test_stl_semantics.py", "tests/test_stl_rtamt.py"],
+    "mpc_stl/stl/encoding.py": ["tests/test_stl_encoding.py"],
+    "mpc_stl/stl/parser.py": ["tests/test_stl_parser.py"],
+    "mpc_stl/milp.py": ["tests/test_milp.py"],
+    "mpc_stl/problem.py": ["tests/test_problem.py"],
+    "hsmm/*": ["tests/test_hsmm.py", "tests/test_hsmm_durations.py"],
+}
+
+
+def _copy_repository(target: Path) -> None:
+    """The tracked files plus the working-tree changes, without build or run artefacts."""
+    listed = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.split()
+    for name in listed:
+        source = ROOT / name
+        if source.is_file():
+            (target / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, target / name)
+
+
+def _configure(copy: Path, module: str, tests: list[str]) -> None:
+    """Append the ``[tool.mutmut]`` table for ``module`` to the copy's pyproject.toml."""
+    table = (
+        "\n[tool.mutmut]\n"
+        'source_paths = ["mpc_stl", "hsmm", "scenarios"]\n'
+        f"only_mutate = {json.dumps([module])}\n"
+        f"pytest_add_cli_args_test_selection = {json.dumps(tests)}\n"
+        'pytest_add_cli_args = ["-p", "no:cacheprovider", "-m", "not slow"]\n'
+        'also_copy = ["hsmm", "scenarios"]\n'
+    )
+    with (copy / "pyproject.toml").open("a", encoding="utf-8") as handle:
+        handle.write(table)
+
+
+def _results(copy: Path) -> dict[str, str]:
+    """``mutant name -> status`` from ``mutmut results --all true``."""
+    out = subprocess.run(
+        [sys.executable, "-m", "mutmut", "results", "--all", "true"],
+        cwd=copy,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    pairs = (line.strip().rsplit(": ", 1) for line in out.splitlines() if ": " in line)
+    return {name: status for name, status in pairs}
+
+
+def mutate(module: str, max_children: int, show: bool, keep: Path | None) -> dict[str, str]:
+    """Run mutmut on ``module`` in a scratch copy; returns its mutants' statuses."""
+    tests = [t for t in MODULES[module] if (ROOT / t.split("::")[0]).exists()]
+    copy = Path(tempfile.mkdtemp(prefix="mutation-", dir=keep))
+    _copy_repository(copy)
+    _configure(copy, module, tests)
+    subprocess.run(
+        [sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children)],
+        cwd=copy,
+        check=False,
+    )
+    statuses = _results(copy)
+    survivors = [name for name, status in statuses.items() if status != "killed"]
+    if show:
+        for name in survivors:
+            subprocess.run([sys.executable, "-m", "mutmut", "show", name], cwd=copy, check=False)
+    if keep is None:
+        shutil.rmtree(copy, ignore_errors=True)
+    else:
+        print(f"{module}: scratch copy kept in {copy} (mutmut show NAME there)")
+    return statuses
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("modules", nargs="*", default=list(MODULES), choices=list(MODULES))
+    parser.add_argument("--max-children", type=int, default=2, help="parallel mutant workers")
+    parser.add_argument("--show", action="store_true", help="print the surviving mutants' diffs")
+    parser.add_argument("--keep", type=Path, help="keep the scratch copies under this folder")
+    args = parser.parse_args()
+    summary = {}
+    for module in args.modules:
+        statuses = mutate(module, args.max_children, args.show, args.keep)
+        killed = sum(status == "killed" for status in statuses.values())
+        summary[module] = (killed, len(statuses))
+        for name, status in statuses.items():
+            if status != "killed":
+                print(f"  {status:10} {name}")
+    print("\nmodule                      killed / mutants   kill rate")
+    for module, (killed, total) in summary.items():
+        rate = f"{100 * killed / total:.0f} %" if total else "-"
+        print(f"{module:28}{killed:>7} / {total:<10}{rate:>8}")
+
+
+if __name__ == "__main__":
+    main()
