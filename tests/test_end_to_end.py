@@ -1,0 +1,127 @@
+"""End to end: the built-in scenarios with default settings reach the goal without collision and
+satisfy the spec; the paper baseline runs in the loop; fatrop and sqpmethod solve.
+
+Runs are untimed (``RunSettings(timed=False)``): with a wall-clock budget the planner's search
+depends on the machine's load, and a test's verdict must not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import scenarios
+from mpc_stl import DoubleIntegrator, Problem
+from mpc_stl.planners import NLPPlanner
+from mpc_stl.planners.paper import PaperPlanner, PaperSettings
+from mpc_stl.receding import RunResult, RunSettings, run
+from mpc_stl.references import fit_demonstrations
+
+_MODELS: dict[str, tuple] = {}
+
+
+def _scenario(name: str) -> tuple:
+    """The scenario and its HSMM (fitted once per test session)."""
+    if name not in _MODELS:
+        scenario = scenarios.load(name)
+        _MODELS[name] = scenario, fit_demonstrations(scenario.demonstrations(seed=0), 8, seed=0)
+    return _MODELS[name]
+
+
+def _nlp_run(name: str, **settings) -> RunResult:
+    scenario, model = _scenario(name)
+    return run(scenario, NLPPlanner(scenario, model), RunSettings(timed=False, **settings))
+
+
+def _assert_clean(result: RunResult) -> None:
+    geometry = result.geometry
+    assert geometry.reached_goal, "goal not reached"
+    assert not geometry.collision, f"collision with {geometry.collision_obstacle}"
+    assert not any(geometry.forbidden_entries.values()) and not any(geometry.red_entries.values())
+    assert result.spec_robustness > 0
+
+
+def _assert_rows_honest(result: RunResult) -> None:
+    """Executed rows are verified; rejected plans say why."""
+    for cycle in result.cycles:
+        if cycle.fallback is None:
+            assert cycle.rejected is None and cycle.optimized_robustness > 0
+        else:
+            assert cycle.rejected is not None and not cycle.rejected.verification.verified
+
+
+@pytest.fixture(scope="module", params=["valet-a", "valet-b"])
+def default_run(request) -> RunResult:
+    return _nlp_run(request.param)
+
+
+def test_valet_scenarios_with_defaults_are_clean(default_run):
+    _assert_clean(default_run)
+    _assert_rows_honest(default_run)
+    assert len(default_run.cycles) == default_run.scenario.cycles
+
+
+@pytest.fixture(scope="module")
+def crosswalk_periodic() -> RunResult:
+    return _nlp_run("crosswalk", mode="periodic", period=1.0)
+
+
+def test_crosswalk_replanned_every_second_is_clean(crosswalk_periodic):
+    """crosswalk's pedestrians stop and go, so every constant-velocity prediction is wrong at
+    some point; replanning every second copes."""
+    assert len(crosswalk_periodic.cycles) == 20
+    _assert_clean(crosswalk_periodic)
+    _assert_rows_honest(crosswalk_periodic)
+
+
+def test_a_single_plan_made_at_the_start_collides_on_the_crosswalk():
+    """The contrast for the test above: the same planner, open loop."""
+    result = _nlp_run("crosswalk", cycles=1)
+    assert result.geometry.collision
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="crosswalk in default cycles mode drives a stale plan into ped2: "
+    "the runtime monitor and event-triggered replanning of the safety work (issue 12)",
+)
+def test_crosswalk_with_defaults_is_clean():
+    _assert_clean(_nlp_run("crosswalk"))
+
+
+def test_paper_planner_in_the_receding_loop():
+    """The baseline's plans are rollouts of its inputs, so the loop's verification agrees with
+    the planner's own robustness; each row's decision follows from that number."""
+    scenario, model = _scenario("valet-a")
+    settings = PaperSettings(budget=6, initial_points=2)
+    planner = PaperPlanner(scenario, model, settings)
+    result = run(scenario, planner, RunSettings(cycles=2, timed=False))
+    assert len(result.cycles) == 2 and result.trajectory.shape == (scenario.n_samples, 5)
+    _assert_rows_honest(result)
+    for cycle in result.cycles:
+        assert cycle.solver_success
+        if cycle.rejected is not None:
+            assert cycle.rejected.verification.deviation_m < 1e-9
+            assert cycle.rejected.reason.startswith("robustness")
+    assert np.isfinite(result.spec_robustness)
+
+
+AVOID = "not (x > 2 and x < 3 and y > 1.5 and y < 3.5)"
+REACH = "x > 4 and x < 5 and y > 4 and y < 5"
+
+
+@pytest.mark.parametrize("solver", ["fatrop", "sqpmethod"])
+def test_other_solvers_solve_a_small_reach_avoid_problem(solver):
+    problem = Problem(
+        DoubleIntegrator(2, dt=0.4),
+        f"always[0,6]({AVOID}) and eventually[4,6]({REACH})",
+        np.zeros(4),
+        15,
+        u_bounds=([-2, -2], [2, 2]),
+    )
+    solution = problem.solve(solver=solver)
+    assert solution.success and solution.solver == solver
+    assert solution.robustness > 0
+    assert solution.encoded_robustness <= solution.robustness + 1e-6
+    np.testing.assert_allclose(
+        problem.dynamics.simulate(solution.x[0], solution.u), solution.x, atol=1e-6
+    )
