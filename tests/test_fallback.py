@@ -4,6 +4,7 @@ when the loop verifies it itself, else the still-valid previous plan, else the b
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,8 +14,9 @@ import scenarios
 from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, PlanRequest
-from mpc_stl.receding import RunSettings, _brake, run
+from mpc_stl.receding import RunSettings, _brake, run, verify
 from mpc_stl.results import summary
+from mpc_stl.world import World
 
 ROAD = """
 name = "road"
@@ -27,6 +29,7 @@ cycles = 2
 
 [sensor]
 range = 12.0
+position_noise = {noise}
 
 [map]
 bounds = {{ xmin = -5.0, xmax = 40.0, ymin = -6.0, ymax = 6.0 }}
@@ -68,9 +71,9 @@ arrival_time = 7.5
 """
 
 
-def _road(tmp_path_factory, box_y: float):
+def _road(tmp_path_factory, box_y: float, noise: float = 0.0):
     path = tmp_path_factory.mktemp("road") / "road.toml"
-    path.write_text(ROAD.format(box_y=box_y), encoding="utf-8")
+    path.write_text(ROAD.format(box_y=box_y, noise=noise), encoding="utf-8")
     return scenarios.load(path)
 
 
@@ -97,6 +100,8 @@ class Scripted:
     offset_m: float = 0.0
     name: str = "scripted"
     budgets: list = field(default_factory=list)
+    initial_robustness: float = 0.25  # distinct values, to see them in the rows
+    evaluations: int = 3
 
     def plan(self, request: PlanRequest) -> Plan:
         self.budgets.append(request.budget_s)
@@ -113,11 +118,12 @@ class Scripted:
         return Plan(
             x=x,
             u=np.vstack([request.u_history, inputs]),
-            initial_robustness=0.0,
+            initial_robustness=self.initial_robustness,
             robustness=1.0,
             planning_time=0.0,
             status="scripted",
             success=True,
+            evaluations=self.evaluations,
         )
 
 
@@ -219,3 +225,108 @@ def test_brake_stops_as_fast_as_the_limits_allow(blocked, v0):
     expected_v = np.maximum(v0 - decel * np.arange(1, 31), 0.0)
     np.testing.assert_allclose(u[:, 0], expected_v, atol=1e-12)
     assert u[-1, 1] == 0.0 and np.all(np.diff(np.abs(u[:, 1])) <= 0)
+
+
+def test_rows_and_result_carry_the_run(clear):
+    calls = []
+
+    def progress(segments):
+        calls.append(list(segments))
+        return segments
+
+    started = time.perf_counter()
+    result = run(clear, Scripted(clear), RunSettings(cycles=2), progress=progress)
+    wall = time.perf_counter() - started
+    assert calls == [[(0, 40), (40, 80)]]
+    rows = [c.row() for c in result.cycles]
+    first = result.cycles[0]
+    assert rows[0] == {
+        "cycle": 1,
+        "t_start": 0.0,
+        "t_end": 4.0,
+        "initial_robustness": 0.25,
+        "optimized_robustness": first.optimized_robustness,
+        "optimization_time_s": first.optimization_time_s,
+        "cycle_duration_s": 4.0,
+        "solver_status": "scripted",
+        "solver_success": True,
+        "fallback": None,
+        "rejected": None,
+    }
+    assert [c.cycle for c in result.cycles] == [1, 2] and first.evaluations == 3
+    assert 0.0 <= first.optimization_time_s <= wall and first.planned.shape == (clear.n_samples, 3)
+    assert result.planner == "scripted" and result.settings == RunSettings(cycles=2)
+    np.testing.assert_allclose(result.times, np.arange(clear.n_samples) * clear.dt)
+    np.testing.assert_allclose(result.obstacles["box"], clear.obstacles[0].poses(result.times))
+    # without unoptimised_trajectory() the "before" trajectory is the first plan
+    np.testing.assert_allclose(result.reference_trajectory, first.planned)
+
+
+def test_the_reference_trajectory_comes_from_the_planner_when_it_has_one(clear):
+    before = np.zeros((clear.n_samples, 3))
+
+    @dataclass
+    class WithReference(Scripted):
+        def unoptimised_trajectory(self) -> np.ndarray:
+            return before
+
+    result = run(clear, WithReference(clear), RunSettings(cycles=2))
+    assert result.reference_trajectory is before
+
+
+def test_injected_failure_row(clear):
+    result = run(clear, Scripted(clear), RunSettings(cycles=2, inject_failures=frozenset({1})))
+    row = result.cycles[1].row()
+    assert row["solver_status"] == "injected failure" and row["solver_success"] is False
+    assert row["initial_robustness"] == 0.25 and result.cycles[1].evaluations == 3
+    assert row["rejected"] == {
+        "reason": "no finite plan",
+        "solver_status": "injected failure",
+        "solver_success": False,
+        "robustness": -np.inf,
+        "deviation_m": np.inf,
+        "feasible": False,
+        "verified": False,
+    }
+    assert row["optimized_robustness"] == result.cycles[1].optimized_robustness > 0
+
+
+def test_periodic_mode_and_untimed_runs(clear):
+    planner = Scripted(clear)
+    result = run(clear, planner, RunSettings(mode="periodic", period=1.0, timed=False))
+    assert [(c.t_start, c.t_end) for c in result.cycles] == [(t, t + 1.0) for t in range(8)]
+    assert planner.budgets == [None] * 8
+    assert all(c.fallback is None for c in result.cycles)
+    with pytest.raises(ProblemError, match="not a multiple of dt"):
+        run(clear, planner, RunSettings(mode="periodic", period=0.25))
+    assert len(run(clear, planner, RunSettings(cycles=80)).cycles) == 80  # one step each
+    with pytest.raises(ProblemError, match="81 cycles do not fit in 80 steps"):
+        run(clear, planner, RunSettings(cycles=81))
+
+
+def test_verify_rolls_out_from_the_last_executed_input(clear):
+    """Mid-acceleration the rate limit starts from the last input: an exact rollout of the
+    planned inputs deviates by nothing."""
+    world = World(clear)
+    for _ in range(5):
+        world.step([4.0, 0.0])  # speeds 0.2 ... 1.0 m/s
+    planner = Scripted(clear)
+    request = PlanRequest(world.k, world.states, world.inputs, world.perceive().signals(81))
+    plan = planner.plan(request)
+    settings = RunSettings()
+    check = verify(clear.formula(), world, plan.x, plan.u, request.signals, settings)
+    assert check.deviation_m < 1e-12 and check.verified
+    assert check.threshold == settings.accept_threshold
+    assert check.tolerance_m == settings.feasibility_tol_m
+    broken = plan.x.copy()
+    broken[-1, 1] = np.nan  # finite inputs, a state that is not
+    assert verify(clear.formula(), world, broken, plan.u, request.signals, settings).reason() == (
+        "no finite plan"
+    )
+
+
+def test_the_seed_fixes_the_sensor_noise(tmp_path_factory):
+    noisy = _road(tmp_path_factory, 0.0, noise=0.3)
+    runs = [run(noisy, Scripted(noisy), RunSettings(seed=seed)) for seed in (5, 5, 6)]
+    values = [r.cycles[1].rejected.verification.robustness for r in runs]
+    assert values[0] == values[1] != values[2]
