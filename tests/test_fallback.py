@@ -100,11 +100,13 @@ class Scripted:
     offset_m: float = 0.0
     name: str = "scripted"
     budgets: list = field(default_factory=list)
+    requests: list = field(default_factory=list)
     initial_robustness: float = 0.25  # distinct values, to see them in the rows
     evaluations: int = 3
 
     def plan(self, request: PlanRequest) -> Plan:
         self.budgets.append(request.budget_s)
+        self.requests.append(request)
         sc = self.scenario
         n_future = sc.n_samples - 1 - request.step
         u, inputs, states = request.u_prev, [], [request.x_now]
@@ -235,7 +237,8 @@ def test_rows_and_result_carry_the_run(clear):
         return segments
 
     started = time.perf_counter()
-    result = run(clear, Scripted(clear), RunSettings(cycles=2), progress=progress)
+    planner = Scripted(clear)
+    result = run(clear, planner, RunSettings(cycles=2), progress=progress)
     wall = time.perf_counter() - started
     assert calls == [[(0, 40), (40, 80)]]
     rows = [c.row() for c in result.cycles]
@@ -254,6 +257,8 @@ def test_rows_and_result_carry_the_run(clear):
         "rejected": None,
     }
     assert [c.cycle for c in result.cycles] == [1, 2] and first.evaluations == 3
+    seen = planner.requests[1].signals["box_xlb"]  # the perception reaches the planner
+    assert seen.shape == (clear.n_samples,) and seen[-1] < 100.0  # seen: no longer far away
     assert 0.0 <= first.optimization_time_s <= wall and first.planned.shape == (clear.n_samples, 3)
     assert result.planner == "scripted" and result.settings == RunSettings(cycles=2)
     np.testing.assert_allclose(result.times, np.arange(clear.n_samples) * clear.dt)
@@ -288,6 +293,7 @@ def test_injected_failure_row(clear):
         "feasible": False,
         "verified": False,
     }
+    assert result.cycles[1].rejected.verification.threshold == 0.0
     assert row["optimized_robustness"] == result.cycles[1].optimized_robustness > 0
 
 
@@ -300,6 +306,8 @@ def test_periodic_mode_and_untimed_runs(clear):
     with pytest.raises(ProblemError, match="not a multiple of dt"):
         run(clear, planner, RunSettings(mode="periodic", period=0.25))
     assert len(run(clear, planner, RunSettings(cycles=80)).cycles) == 80  # one step each
+    every_step = run(clear, planner, RunSettings(mode="periodic", period=0.1))
+    assert len(every_step.cycles) == 80
     with pytest.raises(ProblemError, match="81 cycles do not fit in 80 steps"):
         run(clear, planner, RunSettings(cycles=81))
 
