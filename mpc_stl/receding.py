@@ -17,8 +17,9 @@ whole-task robustness of executed history + that rollout under this step's perce
 ``RunSettings.accept_threshold``. Otherwise the plan being executed is kept when it still passes
 the same robustness check on the new perception, else the vehicle brakes to a stop as fast as
 the limits allow. Each row records what was executed (``fallback``: ``None``, ``"kept
-previous plan"`` or ``"brake"``) with its robustness, and the rejected plan separately (``rejected``:
-why, its verification and trajectory).
+previous plan"`` or ``"brake"``) with its robustness, and the rejected plan separately
+(``rejected``: why, its verification and trajectory). Decisions rest on this verification
+only, never on the planner's status text or its own robustness claim.
 """
 
 from __future__ import annotations
