@@ -79,6 +79,7 @@ def test_a_single_plan_made_at_the_start_collides_on_the_crosswalk():
     assert result.geometry.collision
 
 
+@pytest.mark.slow  # four untimed cycles of full search for an expected failure: minutes
 @pytest.mark.xfail(
     strict=True,
     reason="crosswalk in default cycles mode drives a stale plan into ped2: "

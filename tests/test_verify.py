@@ -54,6 +54,8 @@ def test_the_final_sample_decides_the_goal():
     traj = _parked_trajectory(sc, sc.n_samples)
     traj[-1, 2] = np.radians(90.0)  # parked, then turned in place at the last sample
     assert not check_trajectory(sc, sc.times, traj).reached_goal
+    traj[-1, 2] = np.pi  # still inside the slot, but facing the wrong way at the end
+    assert not check_trajectory(sc, sc.times, traj).reached_goal
 
 
 def test_heading_error_is_measured_against_the_goal_heading():
