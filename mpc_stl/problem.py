@@ -700,7 +700,7 @@ class Problem:
         xs, us = self._full_trajectory(run, u_free[None])
         z = self._point(run.built, run.p, xs[0], us[0])
         lay = run.built.layout
-        info = {"status": "sampled rollout (no NLP refinement)", "success": False}
+        info = {"status": "sampled rollout (ranked above its NLP refinements)", "success": False}
         info |= {"iterations": 0, "solve_time": 0.0, "solver": run.solver}
         info |= {"encoding": run.built.description}
         n_g = run.built.lbg.shape[0]

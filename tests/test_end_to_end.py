@@ -119,10 +119,14 @@ def test_other_solvers_solve_a_small_reach_avoid_problem(solver):
         15,
         u_bounds=([-2, -2], [2, 2]),
     )
-    solution = problem.solve(solver=solver)
+    solution = problem.solve(solver=solver, strategy="local")
     assert solution.success and solution.solver == solver
     assert solution.robustness > 0
     assert solution.encoded_robustness <= solution.robustness + 1e-6
     np.testing.assert_allclose(
         problem.dynamics.simulate(solution.x[0], solution.u), solution.x, atol=1e-6
     )
+    # the default global solve with this solver: satisfied and verified, converged or not
+    best = problem.solve(solver=solver)
+    assert best.robustness > 0 and best.solver == solver
+    np.testing.assert_allclose(problem.dynamics.simulate(best.x[0], best.u), best.x, atol=1e-6)
