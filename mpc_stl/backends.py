@@ -3,7 +3,8 @@ options and a wall-clock deadline that every interruptible solver honours.
 
 IPOPT and ``sqpmethod`` call CasADi's ``iteration_callback`` once per iteration; a callback that
 returns 1 stops them (status ``User_Requested_Stop``). The callback reads a deadline that each
-solve sets, so one built solver serves solves with different time limits. ``fatrop`` never
+solve sets, so one built solver serves solves with different time limits; it also stops the
+solver when a SIGINT / SIGTERM was requested (:mod:`mpc_stl.interrupts`), re-raised after. ``fatrop`` never
 calls it (measured with CasADi 3.6-3.8), so a time limit cannot be honoured there and is
 refused up front.
 """
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from mpc_stl import interrupts
 from mpc_stl.errors import ProblemError
 
 SOLVERS = ("ipopt", "fatrop", "sqpmethod")
@@ -98,7 +100,7 @@ class _Deadline(ca.Callback):
         return ca.Sparsity.dense(self._sizes.get(ca.nlpsol_out(i), 0), 1)
 
     def eval(self, arg: list) -> list:
-        return [1 if time.perf_counter() > self.deadline else 0]
+        return [1 if time.perf_counter() > self.deadline or interrupts.pending() else 0]
 
 
 @dataclass
@@ -151,6 +153,7 @@ class Backend:
         try:
             res = self._fn(**args)
         except RuntimeError as err:  # evaluation errors inside the solver
+            interrupts.check()
             return RawResult(
                 np.asarray(args["x0"], dtype=float),
                 np.asarray(args.get("lam_x0", np.zeros(0)), dtype=float),
@@ -160,6 +163,7 @@ class Backend:
                 -1,
                 False,
             )
+        interrupts.check()
         stats = self._fn.stats()
         status = stats.get("return_status", "unknown")
         if not isinstance(status, str):  # fatrop reports a bare return code

@@ -461,7 +461,7 @@ def test_goal_verdict_says_which_condition_failed():
 
 def test_the_first_plan_is_pre_start_not_over():
     rows = [
-        CycleLog(i + 1, t0, t0 + 0.5, 0.1, 0.2, 0.9, 0.5, "ok", None, 1, np.zeros((2, 3)))
+        CycleLog(i + 1, t0, t0 + 0.5, 0.1, 0.2, 0.9, 0.5, "ok", True, None, 1, np.zeros((2, 3)))
         for i, t0 in enumerate([0.0, 0.5])
     ]
     lines = cycle_table(rows).splitlines()

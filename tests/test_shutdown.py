@@ -102,7 +102,8 @@ def test_compare_stops_its_workers_and_leaves_only_complete_cells(tmp_path, sign
 
 def test_run_stopped_while_planning_writes_nothing(tmp_path):
     out = tmp_path / "run"
-    process = _start(["run", "valet-a", "--out", str(out)])
+    # replanning every 0.1 s makes 200 plans: still planning when the signal comes
+    process = _start(["run", "valet-a", "--mode", "periodic", "--period", "0.1", "--out", str(out)])
     try:
         first = process.stderr.readline()  # "valet-a: learning from demonstrations ..."
         assert "learning from demonstrations" in first

@@ -15,6 +15,7 @@ import threading
 from collections.abc import Iterator, Sequence
 
 from hsmm import HSMMError
+from mpc_stl import interrupts
 from mpc_stl.errors import MpcStlError, SpecError
 
 from . import compare, robustness, run, scenarios
@@ -69,12 +70,15 @@ def _signals_raise() -> Iterator[None]:
     def handler(signum: int, frame: object) -> None:
         for sig in previous:  # the first signal stops the command; the clean-up runs in peace
             signal.signal(sig, signal.SIG_IGN)
-        raise Interrupted(signum)
+        stop = Interrupted(signum)
+        interrupts.request(stop)  # re-raised by code that had to swallow it (solver callbacks)
+        raise stop
 
     previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
+        interrupts.clear()
         for sig, old in previous.items():
             signal.signal(sig, old)
 
