@@ -6,7 +6,7 @@ simulator (``simulate``), so every part of the pipeline uses the same model.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -94,27 +94,33 @@ class Dynamics:
         return np.asarray(a, dtype=float), np.asarray(b, dtype=float)
 
 
-def _unicycle_rhs(state: ca.SX, control: ca.SX) -> ca.SX:
+def unicycle_rhs(state: ca.SX, control: ca.SX) -> ca.SX:
+    """``d/dt (x, y, theta)`` of a differential-drive vehicle under ``(v, omega)``."""
     theta = state[2]
     v, omega = control[0], control[1]
     return ca.vertcat(v * ca.cos(theta), v * ca.sin(theta), omega)
+
+
+def rk4(
+    rhs: Callable[[ca.SX, ca.SX], ca.SX], nx: int, nu: int, dt: float, substeps: int, name: str
+) -> ca.Function:
+    """``(x, u) -> x_next``: ``substeps`` classical Runge-Kutta steps of ``rhs`` over ``dt``."""
+    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+    h, s = dt / substeps, x
+    for _ in range(substeps):
+        k1 = rhs(s, u)
+        k2 = rhs(s + h / 2 * k1, u)
+        k3 = rhs(s + h / 2 * k2, u)
+        k4 = rhs(s + h * k3, u)
+        s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(name, [x, u], [s], ["x", "u"], ["x_next"])
 
 
 def Unicycle(dt: float, substeps: int = 1) -> Dynamics:
     """Differential-drive vehicle: states ``x, y, theta``; inputs ``v, omega``; RK4 integration."""
     dt = number(dt, "dt", positive=True, unit="s")
     substeps = integer(substeps, "substeps", minimum=1, maximum=1000)
-    x = ca.SX.sym("x", 3)
-    u = ca.SX.sym("u", 2)
-    h = dt / substeps
-    s = x
-    for _ in range(substeps):
-        k1 = _unicycle_rhs(s, u)
-        k2 = _unicycle_rhs(s + h / 2 * k1, u)
-        k3 = _unicycle_rhs(s + h / 2 * k2, u)
-        k4 = _unicycle_rhs(s + h * k3, u)
-        s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    step = ca.Function("unicycle", [x, u], [s], ["x", "u"], ["x_next"])
+    step = rk4(unicycle_rhs, 3, 2, dt, substeps, "unicycle")
     return Dynamics(("x", "y", "theta"), ("v", "omega"), float(dt), step)
 
 

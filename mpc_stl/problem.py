@@ -48,6 +48,7 @@ from mpc_stl.validate import (
     number,
     psd,
 )
+from mpc_stl.vehicles.base import pose_features_casadi
 
 ENCODINGS = ("smooth", "bilinear")
 
@@ -107,10 +108,6 @@ class _Built:
     k: float
 
 
-def _unicycle_features(x: ca.SX) -> ca.SX:
-    return ca.vertcat(x[0], x[1], ca.cos(x[2]), ca.sin(x[2]))
-
-
 class Problem:
     """Maximise STL robustness of a dynamics' trajectory, softly tracking a reference.
 
@@ -124,8 +121,8 @@ class Problem:
     du_bounds: per-step input change bounds (e.g. acceleration * dt), ``(lower, upper)``.
     Q, R, S: running state, input and input-rate weights (matrices or vectors of diagonals).
     reference: ``(means (N+1, D), precisions (N+1, D, D))`` Mahalanobis soft reference in the
-        feature space ``features(x)`` (default: identity when D = nx, (x, y, cos, sin) for a
-        unicycle when D = 4, (x, y) when D = 2).
+        feature space ``features(x)`` (default: identity when D = nx, the pose features
+        (x, y, cos, sin) when D = 4, (x, y) when D = 2).
     signals: known time series the spec reads, each N + 1 samples (values may change per solve).
     robustness_weight, margin: the robustness reward and where it saturates (see module doc).
     k: temperature of the smooth max / min encodings.
@@ -314,7 +311,7 @@ class Problem:
         if d == dyn.nx:
             return lambda x: x
         if dyn.state_names[:3] == ("x", "y", "theta") and d == 4:
-            return _unicycle_features
+            return pose_features_casadi
         if dyn.state_names[:2] == ("x", "y") and d == 2:
             return lambda x: x[:2]
         raise ProblemError(

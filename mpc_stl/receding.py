@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, Planner, PlanRequest
 from mpc_stl.stl.semantics import robustness as exact_robustness
@@ -95,7 +94,7 @@ class RunResult:
     settings: RunSettings
     cycles: list[CycleLog]
     times: np.ndarray
-    trajectory: np.ndarray  # (n_samples, 5) x, y, theta, v, omega as executed
+    trajectory: np.ndarray  # (n_samples, nx + nu) states, then inputs, as executed
     obstacles: dict[str, np.ndarray]  # id -> (n_samples, 3) true poses
     spec_robustness: float  # whole-task spec on the executed trajectory and true signals
     geometry: GeometryReport
@@ -120,19 +119,9 @@ def _boundaries(n_steps: int, mode: str, cycles: int, period_steps: int) -> list
     return sorted(set(edges.tolist()))
 
 
-def _brake(u_prev: np.ndarray, n: int, limits, dt: float) -> np.ndarray:
-    """Inputs that bring the vehicle to a stop as fast as the limits allow, wheels straight."""
-    out = np.zeros((n, 2))
-    u = np.array(u_prev, dtype=float)
-    for i in range(n):
-        u = limits.apply(np.zeros(2), u, dt)
-        out[i] = u
-    return out
-
-
 def whole_task_robustness(formula, trajectory: np.ndarray, signals: dict, dt: float, ego) -> float:
-    """Exact space robustness of the spec on an ``(n, >=5)`` ego trajectory and signals."""
-    values = dict(signals) | ego_signals(trajectory[:, :5], ego)
+    """Exact space robustness of the spec on an ``(n, nx + nu)`` ego trajectory and signals."""
+    values = dict(signals) | ego_signals(trajectory, ego)
     return float(exact_robustness(formula, values, dt=dt))
 
 
@@ -155,8 +144,7 @@ def run(
         raise ProblemError(f"{cycles} cycles do not fit in {n_steps} steps")
     edges = _boundaries(n_steps, settings.mode, cycles, period_steps)
     formula = scenario.formula()
-    limits = scenario.ego.limits
-    model = Unicycle(dt)  # the world's ego model: a braking plan is its rollout
+    vehicle = scenario.ego.vehicle  # the world's ego model: a braking plan is its rollout
     world = World(scenario, seed=settings.seed)
     plan_u: np.ndarray | None = None
     plan_x: np.ndarray | None = None
@@ -185,9 +173,11 @@ def run(
                 fallback = "kept previous plan"
             else:
                 fallback = "brake"
-                braking = _brake(request.u_prev, n_steps - k0, limits, dt)
+                braking = vehicle.brake(request.u_prev, n_steps - k0)
                 plan_u = np.vstack([world.inputs, braking])
-                plan_x = np.vstack([world.states[:-1], model.simulate(world.ego_state, braking)])
+                plan_x = np.vstack(
+                    [world.states[:-1], vehicle.dynamics.simulate(world.ego_state, braking)]
+                )
         else:
             plan_u, plan_x = plan.u, plan.x
         for k in range(k0, k1):
@@ -204,7 +194,7 @@ def run(
                 solver_status=plan.status,
                 fallback=fallback,
                 evaluations=plan.evaluations,
-                planned=plan.x[:, :3].copy(),
+                planned=plan.x[:, : vehicle.nx].copy(),
             )
         )
     trajectory = world.trajectory()
@@ -250,11 +240,11 @@ def _still_valid(formula, world: World, plan_x, plan_u, signals, dt: float) -> b
     x[: world.k + 1] = world.states
     u = plan_u.copy()
     u[: world.k] = world.inputs
-    traj = np.hstack([x[:, :3], np.vstack([u, u[-1:]])])
+    traj = np.hstack([x, np.vstack([u, u[-1:]])])
     return whole_task_robustness(formula, traj, signals, dt, world.scenario.ego) > 0
 
 
 def _reference_of(planner: Planner, plan: Plan) -> np.ndarray:
     """The trajectory before optimisation, for the before / after figures."""
     before = getattr(planner, "unoptimised_trajectory", None)
-    return before() if callable(before) else plan.x[:, :3]
+    return before() if callable(before) else plan.x

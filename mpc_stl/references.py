@@ -1,6 +1,8 @@
 """From demonstrations to soft references: HSMM fitting on pose features, precisions, guesses.
 
-The HSMM is fitted on ``(x, y, cos theta, sin theta)`` so headings never jump at +-pi. Its
+The HSMM is fitted in the vehicle models' feature space (``VehicleModel.features``:
+``(x, y, cos theta, sin theta)`` of the pose, shared by every model) so headings never jump
+at +-pi. Its
 per-step Gaussians become the NLP's soft reference: means and precisions (inverse
 covariances, with a floor on the standard deviation so that no direction is tracked with an
 unbounded weight).
@@ -12,8 +14,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hsmm import HSMM, features_to_pose, pose_to_features
+from hsmm import HSMM
 from mpc_stl.tracking import track
+from mpc_stl.vehicles import VehicleModel
 
 
 def fit_demonstrations(demos: Sequence[np.ndarray], n_states: int, *, seed: int | None = 0) -> HSMM:
@@ -22,7 +25,8 @@ def fit_demonstrations(demos: Sequence[np.ndarray], n_states: int, *, seed: int 
     ``reg_covar = 1e-3``: cos / sin lie on the unit circle, so without it the covariances are
     nearly singular and the precisions explode (trackers then fail to converge).
     """
-    feats = [pose_to_features(np.asarray(d, dtype=float)[:, :3]) for d in demos]
+    nx = len(VehicleModel.state_names)
+    feats = [VehicleModel.features(np.asarray(d, dtype=float)[:, :nx]) for d in demos]
     return HSMM(n_states, left_to_right=True, reg_covar=1e-3, random_state=seed).fit(feats)
 
 
@@ -33,7 +37,7 @@ def soft_reference(
 
     ``start_pose`` conditions the first step on the current pose (re-timing mid-task).
     """
-    start = None if start_pose is None else pose_to_features(np.asarray(start_pose)[:3])
+    start = None if start_pose is None else VehicleModel.features(np.asarray(start_pose)[:3])
     means, covs = model.reference(n_steps, start=start)
     d = means.shape[1]
     precisions = np.linalg.inv(covs + (min_std**2) * np.eye(d))
@@ -51,11 +55,11 @@ def smooth_path(means: np.ndarray, start_pose: np.ndarray | None = None) -> np.n
     if start_pose is not None:
         knots_t = np.concatenate([[0.0], knots_t[knots_t > 0]])
         knots = np.vstack(
-            [pose_to_features(np.asarray(start_pose)[:3]), knots[-len(knots_t) + 1 :]]
+            [VehicleModel.features(np.asarray(start_pose)[:3]), knots[-len(knots_t) + 1 :]]
         )
     grid = np.arange(n)
     path = np.column_stack([np.interp(grid, knots_t, knots[:, j]) for j in range(knots.shape[1])])
-    poses = features_to_pose(path)
+    poses = VehicleModel.pose(path)
     # heading along the path where it moves, so the guess is nearly dynamically consistent
     delta = np.gradient(poses[:, :2], axis=0)
     moving = np.hypot(delta[:, 0], delta[:, 1]) > 1e-6
@@ -64,21 +68,11 @@ def smooth_path(means: np.ndarray, start_pose: np.ndarray | None = None) -> np.n
     return poses
 
 
-def inputs_along(poses: np.ndarray, dt: float, u_low: np.ndarray, u_high: np.ndarray) -> np.ndarray:
-    """Unicycle inputs ``(n - 1, 2)`` that move along ``poses`` (clipped to the bounds)."""
-    delta = np.diff(poses[:, :2], axis=0)
-    heading = poses[:-1, 2]
-    v = delta[:, 0] * np.cos(heading) + delta[:, 1] * np.sin(heading)
-    omega = np.diff(poses[:, 2])
-    return np.clip(np.column_stack([v, omega]) / dt, u_low, u_high)
-
-
 def reproduce(
     model: HSMM,
-    dynamics,
+    vehicle: VehicleModel,
     x_now: np.ndarray,
     n_steps: int,
-    limits,
     *,
     u_prev: np.ndarray | None = None,
     min_std: float = 0.1,
@@ -89,18 +83,29 @@ def reproduce(
     """The HSMM reproduction (paper Sec. 2.1) as the vehicle would execute it.
 
     The model's reference over ``n_steps`` samples, conditioned on the current pose, is tracked
-    by iLQR from ``x_now`` within the input bounds; iLQR knows no rate limits, so its inputs are
-    passed through ``limits`` (from ``u_prev``) and rolled out. Returns states ``(n_steps, nx)``
-    and inputs ``(n_steps - 1, nu)`` that the world reproduces exactly.
+    by iLQR from ``x_now`` within the vehicle's input bounds, starting from the inputs along the
+    reference's poses; iLQR knows no rate limits, so its inputs are passed through the vehicle's
+    limits (from ``u_prev``) and rolled out. Returns states ``(n_steps, nx)`` and inputs
+    ``(n_steps - 1, nu)`` that the world reproduces exactly.
     """
     means, precisions = soft_reference(model, n_steps, x_now, min_std)
-    bounds = (np.array([limits.v[0], limits.omega[0]]), np.array([limits.v[1], limits.omega[1]]))
     x_now = np.asarray(x_now, dtype=float)
+    poses = vehicle.pose(means)
+    poses[:, 2] = np.unwrap(poses[:, 2])
     tracked = track(
-        dynamics, x_now, means, precisions, R=input_weight, u_bounds=bounds, n_iter=n_iter, tol=tol
+        vehicle.dynamics,
+        x_now,
+        means,
+        precisions,
+        R=input_weight,
+        u_bounds=vehicle.u_bounds,
+        features=vehicle.features_casadi,
+        u_init=vehicle.inputs_along(poses),
+        n_iter=n_iter,
+        tol=tol,
     ).u
     u = np.empty_like(tracked)
-    previous = np.zeros(tracked.shape[1]) if u_prev is None else np.asarray(u_prev, dtype=float)
+    previous = vehicle.rest() if u_prev is None else np.asarray(u_prev, dtype=float)
     for k, u_k in enumerate(tracked):
-        previous = u[k] = limits.apply(u_k, previous, dynamics.dt)
-    return dynamics.simulate(x_now, u), u
+        previous = u[k] = vehicle.limit(u_k, previous)
+    return vehicle.dynamics.simulate(x_now, u), u

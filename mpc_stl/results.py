@@ -14,7 +14,8 @@ Files:
   collision time / obstacle, clearance per obstacle, forbidden and red-light entries) and
   ``files``. Non-finite numbers (a failed solve's -inf robustness, the clearance without
   obstacles) are written as ``null`` so that the file is strict JSON.
-- ``trajectory.csv``: ``t,x,y,theta,v,omega``, one row per sample (executed).
+- ``trajectory.csv``: ``t,x,y,theta,v`` and the vehicle model's other inputs (``omega`` for the
+  unicycle, ``steer`` for the bicycle), one row per sample (executed).
 - ``obstacles.csv``: ``t,id,x,y,theta,length,width``, the true simulated poses, one row per
   sample and obstacle (sample-major, obstacles in scenario order).
 - ``map.png``, ``distances.png``, ``robustness.png``, ``light.png`` (scenarios with lights) and,
@@ -50,7 +51,6 @@ from mpc_stl.plots.run import (
 )
 from mpc_stl.receding import RunResult
 
-TRAJECTORY_COLUMNS = ("t", "x", "y", "theta", "v", "omega")
 OBSTACLE_COLUMNS = ("t", "id", "x", "y", "theta", "length", "width")
 FIGURES: dict[str, Callable[[RunResult], Figure | None]] = {
     "map.png": map_figure,
@@ -142,8 +142,9 @@ def _write_csv(path: Path, header: tuple[str, ...], columns: list[np.ndarray]) -
 
 
 def write_trajectory(result: RunResult, path: Path) -> None:
-    """``trajectory.csv``: the executed samples."""
-    _write_csv(path, TRAJECTORY_COLUMNS, [result.times, *result.trajectory[:, :5].T])
+    """``trajectory.csv``: the executed samples, ``t`` then the vehicle's states and inputs."""
+    columns = ("t", *result.scenario.ego.vehicle.signal_names)
+    _write_csv(path, columns, [result.times, *result.trajectory.T])
 
 
 def write_obstacles(result: RunResult, path: Path) -> None:

@@ -2,7 +2,7 @@
 
 Cost ``sum_{k=0..N} (phi(x_k) - mu_k)^T P_k (phi(x_k) - mu_k) + sum_{k<N} u_k^T R u_k`` for any
 ``Dynamics``, where ``phi`` maps a state to the reference's feature space (default for a
-unicycle: ``(x, y, cos theta, sin theta)``, the space the HSMM is fitted in). Reference row ``k``
+pose: ``(x, y, cos theta, sin theta)``, the space the HSMM is fitted in). Reference row ``k``
 belongs to state ``x_k`` (sample ``k`` at time ``k dt``), so ``N = len(means) - 1``.
 
 The method is iLQR (Li & Todorov 2004; Tassa et al. 2012) with the Gauss-Newton cost Hessian
@@ -28,6 +28,7 @@ import numpy as np
 
 from mpc_stl.dynamics import Dynamics
 from mpc_stl.errors import ProblemError
+from mpc_stl.vehicles.base import pose_features_casadi
 
 Features = Callable[[ca.SX], ca.SX] | Sequence[str | int] | None
 
@@ -46,33 +47,12 @@ class TrackingResult:
     converged: bool
 
 
-def unicycle_features(state: ca.SX) -> ca.SX:
-    """``(x, y, cos theta, sin theta)`` of a state ``(x, y, theta, ...)``."""
-    return ca.vertcat(state[0], state[1], ca.cos(state[2]), ca.sin(state[2]))
-
-
-def _is_unicycle(dynamics: Dynamics) -> bool:
-    return {"x", "y", "theta"} <= set(dynamics.state_names) and dynamics.input_names == (
-        "v",
-        "omega",
-    )
-
-
-def unicycle_warm_start(means: np.ndarray, dt: float) -> np.ndarray:
-    """Inputs ``(N, 2)`` = ``(v, omega)`` that follow a reference of unicycle features
-    ``(x, y, cos, sin)`` by finite differences (speed signed along the reference heading)."""
-    heading = np.unwrap(np.arctan2(means[:, 3], means[:, 2]))
-    step = np.diff(means[:, :2], axis=0)
-    v = (step[:, 0] * np.cos(heading[:-1]) + step[:, 1] * np.sin(heading[:-1])) / dt
-    return np.column_stack([v, np.diff(heading) / dt])
-
-
 def _feature_map(dynamics: Dynamics, features: Features, x: ca.SX) -> ca.SX:
     names = dynamics.state_names
     if features is None:
         if {"x", "y", "theta"} <= set(names):
             sel = ca.vertcat(*(x[names.index(n)] for n in ("x", "y", "theta")))
-            return unicycle_features(sel)
+            return pose_features_casadi(sel)
         return x
     if callable(features):
         out = ca.SX(features(x))
@@ -185,21 +165,21 @@ def track(
 ) -> TrackingResult:
     """Track ``means`` (N+1, D) weighted by ``precisions`` (N+1, D, D) from ``x0``.
 
-    ``features``: ``None`` (unicycle features when the states include ``x, y, theta``, else the
+    ``features``: ``None`` (pose features ``(x, y, cos theta, sin theta)`` when the states
+    include ``x, y, theta``, else the
     whole state), a sequence of state names / indices, or a CasADi-traceable callable
     ``SX state -> SX features``; the callable must be the same object across calls to reuse the
     compiled functions. ``R``: input weight (scalar, diagonal or matrix). ``u_bounds``:
     ``(lower, upper)``, scalars or per input. ``u_init``: initial inputs (N, nu); by default
-    zeros, or ``unicycle_warm_start`` for a unicycle with the default features (iLQR is a
-    local method: from standstill it can stall in a poor local minimum). Converged means the relative cost decrease (or
+    zeros (iLQR is a local method: from standstill it can stall in a poor local minimum, so
+    vehicles start it from ``VehicleModel.inputs_along`` the reference). Converged means the
+    relative cost decrease (or
     the predicted one) fell below ``tol``.
     """
     x0, means, prec, r, lb, ub, u = _check_inputs(
         dynamics, x0, means, precisions, R, u_bounds, u_init
     )
     n, nx, nu = means.shape[0] - 1, dynamics.nx, dynamics.nu
-    if u_init is None and features is None and _is_unicycle(dynamics) and means.shape[1] == 4:
-        u = np.clip(unicycle_warm_start(means, dynamics.dt), lb, ub)
     key = features if features is None or callable(features) else tuple(features)
     fns = _compile(dynamics, key, n)
     if fns.n_features != means.shape[1]:

@@ -1,8 +1,9 @@
-"""The simulated world: ego (unicycle), obstacles on their true motion, traffic lights, and a
+"""The simulated world: ego (its vehicle model), obstacles on their true motion, traffic lights, and a
 range-limited sensor whose constant-velocity predictions become the STL signals.
 
 Signal conventions follow ``docs/architecture.md``: sample ``i`` is time ``i * dt`` from the task
-start; the ego exports ``x, y, theta, v, omega`` and its cover-disc centres ``x_discj, y_discj``;
+start; the ego exports its states and inputs (``x, y, theta, v`` and the model's own, e.g.
+``omega`` or ``steer``) and its cover-disc centres ``x_discj, y_discj``;
 each obstacle exports its footprint's AABB inflated by the ego's disc radius as
 ``ID_xlb, ID_xub, ID_ylb, ID_yub``: map-known obstacles at their true pose from the start,
 the others once perceived (before that they sit ``FAR_AWAY``, 1e3 m off in x and y); each light
@@ -16,11 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import SignalError
 from scenarios.model import (
     BOUND_SUFFIXES,
-    EGO_SIGNALS,
     FAR_AWAY,
     Ego,
     Light,
@@ -58,15 +57,16 @@ def true_signals(scenario: Scenario, n_samples: int | None = None) -> dict[str, 
 
 
 def ego_signals(trajectory: np.ndarray, ego: Ego) -> dict[str, np.ndarray]:
-    """``(n, 5)`` rows ``x, y, theta, v, omega`` -> the ego's named signals, with the centres
+    """``(n, nx + nu)`` rows of states then inputs -> the ego's named signals, with the centres
     ``x_discj, y_discj`` of the discs that cover its footprint."""
     traj = np.asarray(trajectory, dtype=float)
-    if traj.ndim != 2 or traj.shape[1] != len(EGO_SIGNALS):
+    names = ego.vehicle.signal_names
+    if traj.ndim != 2 or traj.shape[1] != len(names):
         raise SignalError(
-            f"an ego trajectory must be (n, 5) x, y, theta, v, omega; got {traj.shape}"
+            f"an ego trajectory must be (n, {len(names)}) {', '.join(names)}; got {traj.shape}"
         )
-    out = {name: traj[:, i] for i, name in enumerate(EGO_SIGNALS)}
-    centres = ego.disc_centres(traj)
+    out = {name: traj[:, i] for i, name in enumerate(names)}
+    centres = ego.vehicle.disc_centres(traj)
     for j, (x_name, y_name) in enumerate(ego.disc_names()):
         out[x_name], out[y_name] = centres[:, j, 0], centres[:, j, 1]
     return out
@@ -153,7 +153,7 @@ class World:
 
     def __init__(self, scenario: Scenario, *, seed: int | None = None) -> None:
         self.scenario = scenario
-        self._model = Unicycle(scenario.dt)
+        self._vehicle = scenario.ego.vehicle
         self._rng = np.random.default_rng(seed)
         self._ids = tuple(o.id for o in scenario.obstacles)
         n_obs = len(self._ids)
@@ -167,7 +167,7 @@ class World:
         self._visible = np.zeros(n_obs, bool)
         self._k = 0
         self._state = np.array(scenario.ego.start, dtype=float)
-        self._u = np.zeros(2)
+        self._u = self._vehicle.rest()
         self._states = [self._state.copy()]
         self._inputs: list[np.ndarray] = []
         self._grow(scenario.n_samples)
@@ -217,32 +217,35 @@ class World:
 
     @property
     def ego_state(self) -> np.ndarray:
-        """Current ``(x, y, theta)``."""
+        """Current state (the pose ``x, y, theta``)."""
         return self._state.copy()
 
     @property
     def states(self) -> np.ndarray:
-        """Executed states ``(k + 1, 3)``."""
+        """Executed states ``(k + 1, nx)``."""
         return np.array(self._states)
 
     @property
     def inputs(self) -> np.ndarray:
-        """Applied (limited) inputs ``(k, 2)``: ``v, omega``."""
-        return np.array(self._inputs).reshape(-1, 2)
+        """Applied (limited) inputs ``(k, nu)``."""
+        return np.array(self._inputs).reshape(-1, self._vehicle.nu)
 
     def trajectory(self) -> np.ndarray:
-        """Executed ``(k + 1, 5)`` rows ``x, y, theta, v, omega`` (last input repeated)."""
+        """Executed ``(k + 1, nx + nu)`` rows of states then inputs (last input repeated)."""
         inputs = self.inputs
-        last = inputs[-1:] if len(inputs) else np.zeros((1, 2))
+        last = inputs[-1:] if len(inputs) else self._vehicle.rest()[None, :]
         return np.hstack([self.states, np.vstack([inputs, last])])
 
     def step(self, u: np.ndarray) -> np.ndarray:
-        """Apply ``u = (v, omega)`` for one ``dt`` (clipped to the limits and rate limits)."""
+        """Apply ``u`` (the model's inputs) for one ``dt``, clipped to the limits and rate limits."""
         u = np.asarray(u, dtype=float).reshape(-1)
-        if u.shape != (2,) or not np.all(np.isfinite(u)):
-            raise SignalError(f"World.step needs a finite input (v, omega), got {u!r}")
-        self._u = self.scenario.ego.limits.apply(u, self._u, self.scenario.dt)
-        self._state = self._model.next_state(self._state, self._u)
+        vehicle = self._vehicle
+        if u.shape != (vehicle.nu,) or not np.all(np.isfinite(u)):
+            raise SignalError(
+                f"World.step needs a finite input ({', '.join(vehicle.input_names)}), got {u!r}"
+            )
+        self._u = vehicle.limit(u, self._u)
+        self._state = vehicle.dynamics.next_state(self._state, self._u)
         self._inputs.append(self._u.copy())
         self._states.append(self._state.copy())
         self._k += 1

@@ -5,6 +5,6 @@
 """
 
 from scenarios.loader import load, names
-from scenarios.model import Ego, Light, Limits, Obstacle, Scenario
+from scenarios.model import Ego, Light, Obstacle, Scenario
 
-__all__ = ["Ego", "Light", "Limits", "Obstacle", "Scenario", "load", "names"]
+__all__ = ["Ego", "Light", "Obstacle", "Scenario", "load", "names"]

@@ -1,11 +1,12 @@
-"""The scripted demonstrator: a pure-pursuit unicycle driver with human-like variation.
+"""The scripted demonstrator: a pure-pursuit driver of the ego's vehicle model, human-like.
 
 Each demonstration drives from one declared start through the (jittered) via-points to the
 goal, with a speed profile that reaches the goal around ``arrival_time``: it slows down in
 curves (so the pure-pursuit turn rate stays within limits) and brakes into the goal, and its
 speed wobbles slowly around the plan. Moving obstacles are ignored, as the paper recorded its
-demonstrations without them. Inputs pass through the ego's limits (``Limits.apply``) and the
-state is integrated with ``mpc_stl.dynamics.Unicycle`` (RK4), exactly as the world does.
+demonstrations without them. The pure-pursuit curvature and the speed become the model's inputs
+(``VehicleModel.command``), pass through its limits (``VehicleModel.limit``) and are integrated
+by its ``dynamics``, exactly as the world does.
 """
 
 from __future__ import annotations
@@ -13,8 +14,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-
-from mpc_stl.dynamics import Unicycle
 
 if TYPE_CHECKING:
     from scenarios.model import Scenario
@@ -43,23 +42,24 @@ def _drive(
     beyond = ego.goal[:2] + 2.0 * demo.lookahead * heading
     path, arc = _resample(np.vstack([start[:2], via, ego.goal[:2], beyond]))
     s_goal = arc[np.argmin(np.hypot(*(path - ego.goal[:2]).T))]
-    lim = ego.limits
-    brake = 0.5 * abs(lim.accel[0])
+    vehicle = ego.vehicle
+    accel = vehicle.limits.rate_low[0] * dt, vehicle.limits.rate_high[0] * dt
+    brake = 0.5 * abs(vehicle.limits.rate_low[0])
+    v_max = vehicle.limits.high[0]
     amplitude, period, phase = wobble
-    model = Unicycle(dt)
 
-    n = scenario.n_samples
-    out = np.zeros((n, 5))
-    state, u = start.astype(float), np.zeros(2)
+    n, nx = scenario.n_samples, vehicle.nx
+    out = np.zeros((n, nx + vehicle.nu))
+    state, u = start.astype(float), vehicle.rest()
     index = 0
     for k in range(n):
-        out[k, :3] = state
+        out[k, :nx] = state
         t = k * dt
         window = slice(index, min(index + 200, len(path)))
         index += int(np.argmin(np.hypot(*(path[window] - state[:2]).T)))
         remaining = s_goal - arc[index]
         if remaining < _STOP_DISTANCE:
-            target_v, alpha = 0.0, 0.0
+            target_v, curvature = 0.0, 0.0
         else:
             ahead = min(np.searchsorted(arc, arc[index] + demo.lookahead), len(path) - 1)
             dx, dy = path[ahead] - state[:2]
@@ -68,19 +68,20 @@ def _drive(
             )
             planned = 1.2 * remaining / max(arrival - t, 1.0)
             planned *= 1.0 + amplitude * np.sin(2 * np.pi * t / period + phase)
-            curve = lim.omega[1] * demo.lookahead / max(2 * abs(np.sin(alpha)), 1e-6)
-            target_v = min(planned, curve, np.sqrt(2 * brake * remaining), lim.v[1])
-        v = np.clip(target_v, u[0] + lim.accel[0] * dt, u[0] + lim.accel[1] * dt)
-        u = lim.apply(np.array([target_v, 2 * v * np.sin(alpha) / demo.lookahead]), u, dt)
-        out[k, 3:] = u
+            curvature = 2 * np.sin(alpha) / demo.lookahead
+            curve = vehicle.curve_speed(curvature)
+            target_v = min(planned, curve, np.sqrt(2 * brake * remaining), v_max)
+        v = np.clip(target_v, u[0] + accel[0], u[0] + accel[1])  # the speed it will have
+        u = vehicle.limit(vehicle.command(v, curvature), u)
+        out[k, nx:] = u
         if k + 1 < n:
-            state = model.next_state(state, u)
-    out[-1, 3:] = out[-2, 3:]
+            state = vehicle.dynamics.next_state(state, u)
+    out[-1, nx:] = out[-2, nx:]
     return out
 
 
 def demonstrate(scenario: Scenario, seed: int) -> list[np.ndarray]:
-    """One demonstration per declared start, ``(n_samples, 5)``: ``x, y, theta, v, omega``."""
+    """One demonstration per declared start, ``(n_samples, nx + nu)``: states, then inputs."""
     demo = scenario.demonstrator
     rng = np.random.default_rng(seed)
     out = []

@@ -24,13 +24,13 @@ from mpc_stl.validate import (
     MAX_SPEC_CHARS,
     MAX_STEPS,
 )
+from mpc_stl.vehicles import DEFAULT_MODEL, MODELS, InputLimits, VehicleModel
 from scenarios import motion as mo
 from scenarios.model import (
     REGION_KINDS,
     Demonstrator,
     Ego,
     Light,
-    Limits,
     Obstacle,
     Randomize,
     Scenario,
@@ -319,26 +319,48 @@ def _region(tab: _Table) -> tuple[shapely.Polygon, str]:
     return polygon, kind
 
 
-def _limits(tab: _Table) -> Limits:
-    v = tab.interval("v", "m/s")
-    omega = tab.interval("omega", "rad/s")
-    accel = tab.interval("accel", "m/s^2")
-    omega_rate = tab.interval("omega_rate", "rad/s^2")
-    for key, (low, high) in {
-        "v": v,
-        "omega": omega,
-        "accel": accel,
-        "omega_rate": omega_rate,
-    }.items():
+def _vehicle_keys() -> set[str]:
+    """Every ``[ego]`` key some vehicle model reads."""
+    return {p.key for model in MODELS.values() for p in model.parameters}
+
+
+def _vehicle(tab: _Table, dt: float, length: float, width: float, discs: int) -> VehicleModel:
+    """The ``[ego] model = ...`` and its own keys (see ``mpc_stl.vehicles``). A key of another
+    model is an error that names the model, so a unicycle file with ``steer`` says so."""
+    name = tab.string("model", DEFAULT_MODEL)
+    if name not in MODELS:
+        tab.fail(f"unknown vehicle model {_show(name)}; known: {', '.join(MODELS)}", "model")
+    model = MODELS[name]
+    own = {p.key for p in model.parameters}
+    for key in sorted(_vehicle_keys() - own):
+        if tab.has(key):
+            tab.fail(
+                f"not a key of the {name} model (its keys: {', '.join(p.key for p in model.parameters)})",
+                key,
+            )
+    values: dict[str, Any] = {}
+    for p in model.parameters:
+        if not p.interval:
+            values[p.key] = tab.number(p.key, p.unit, positive=True)
+            continue
+        low, high = tab.interval(p.key, p.unit)
         if not low <= 0 <= high or low == high:
             tab.fail(
                 f"the range must contain 0 (the ego starts at rest) and be wide, got [{low:g}, {high:g}]",
-                key,
+                p.key,
             )
-    return Limits(v, omega, accel, omega_rate)
+        if p.largest is not None and max(-low, high) > p.largest:
+            tab.fail(f"must lie within +-{p.largest:g} {p.unit}, got [{low:g}, {high:g}]", p.key)
+        values[p.key] = (low, high)
+    limits = InputLimits(
+        *(np.array([values[k][i] for k in model.input_keys]) for i in (0, 1)),
+        *(np.array([values[k][i] for k in model.rate_keys]) for i in (0, 1)),
+    )
+    scalars = {p.key: values[p.key] for p in model.parameters if not p.interval}
+    return model(dt, length, width, limits, discs, **scalars)
 
 
-def _ego(tab: _Table) -> Ego:
+def _ego(tab: _Table, dt: float) -> Ego:
     length = tab.number("length", "m", positive=True)
     width = tab.number("width", "m", positive=True)
     start = tab.pose("start")
@@ -348,10 +370,10 @@ def _ego(tab: _Table) -> Ego:
     if tolerance_deg > 180:
         tab.fail(f"must be at most 180 deg, got {tolerance_deg:g}", "heading_tolerance_deg")
     tolerance = math.radians(tolerance_deg)
-    limits = _limits(tab)
     discs = tab.integer("discs", 3, maximum=MAX_DISCS)
+    vehicle = _vehicle(tab, dt, length, width, discs)
     tab.finish()
-    return Ego(length, width, start, goal, goal_region, tolerance, limits, discs)
+    return Ego(vehicle, start, goal, goal_region, tolerance)
 
 
 def _motion(tab: _Table) -> mo.Motion:
@@ -616,13 +638,14 @@ def _build(data: dict, file: Path) -> Scenario:
         regions[region_name], kinds[region_name] = _region(region_tab.table(region_name))
     region_tab.finish()
 
-    ego = _ego(top.table("ego"))
+    ego = _ego(top.table("ego"), dt)
     obstacles = tuple(_obstacle(t) for t in top.tables("obstacles"))
     lights = tuple(_light(t, regions) for t in top.tables("lights"))
     demo = _demonstrator(top.table("demonstrator"))
     n_samples = round(steps) + 1
-    n_signals = 5 + 2 * ego.discs + 4 * len(obstacles) + len(lights)
-    memory = 8 * n_samples * (n_signals + 5 * len(demo.starts))
+    n_ego = len(ego.vehicle.signal_names)
+    n_signals = n_ego + 2 * ego.discs + 4 * len(obstacles) + len(lights)
+    memory = 8 * n_samples * (n_signals + n_ego * len(demo.starts))
     if memory > MAX_SIGNAL_BYTES:
         raise ScenarioError(
             f"{file}: {n_samples} samples of {n_signals} signals and {len(demo.starts)} "

@@ -14,13 +14,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 import shapely
 
+from mpc_stl.vehicles import VehicleModel
 from scenarios.motion import Motion
 
 if TYPE_CHECKING:
     from mpc_stl.stl.ast import Formula
 
-EGO_SIGNALS = ("x", "y", "theta", "v", "omega")  # states, then inputs
-DISC_SIGNALS = ("x_disc{}", "y_disc{}")  # centre of cover disc j (see ``Ego``)
 BOUND_SUFFIXES = ("xlb", "xub", "ylb", "yub")
 REGION_KINDS = ("lane", "forbidden", "junction", "waiting", "slot", "crosswalk")
 FAR_AWAY = 1e3  # metres: where obstacles that were never perceived are exported
@@ -57,79 +56,43 @@ def rectangles(poses: np.ndarray, length: float, width: float) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class Limits:
-    """Box limits ``(low, high)`` on the inputs and on their rates of change."""
-
-    v: tuple[float, float]
-    omega: tuple[float, float]
-    accel: tuple[float, float]
-    omega_rate: tuple[float, float]
-
-    def apply(self, u: np.ndarray, u_prev: np.ndarray, dt: float) -> np.ndarray:
-        """Clip ``u = (v, omega)`` to the rate limits from ``u_prev``, then to the input bounds.
-
-        With ``u_prev`` inside the bounds and 0 inside the rate ranges, the result satisfies
-        both limits.
-        """
-        low = np.array([self.v[0], self.omega[0]])
-        high = np.array([self.v[1], self.omega[1]])
-        rate_low = np.array([self.accel[0], self.omega_rate[0]]) * dt
-        rate_high = np.array([self.accel[1], self.omega_rate[1]]) * dt
-        step = np.clip(np.asarray(u, dtype=float) - u_prev, rate_low, rate_high)
-        return np.clip(u_prev + step, low, high)
-
-
-@dataclass(frozen=True)
 class Ego:
-    """The controlled vehicle: footprint, start and goal poses ``(x, y, theta)``, limits.
+    """The controlled vehicle: its model (kinematics, limits, footprint and its disc cover, see
+    ``mpc_stl.vehicles``), start and goal poses ``(x, y, theta)`` and the goal's tolerances."""
 
-    The footprint ``length`` x ``width`` is covered by ``discs`` equal discs centred on its
-    long axis (the standard disc cover): disc ``j`` sits ``disc_offsets[j]`` ahead of the
-    centre along the heading, all have radius ``disc_radius``, and every point of the
-    rectangle lies in at least one of them. Keeping each disc centre out of an obstacle box
-    grown by ``disc_radius`` therefore keeps the whole rectangle out of the obstacle.
-    """
-
-    length: float
-    width: float
+    vehicle: VehicleModel
     start: np.ndarray
     goal: np.ndarray
     goal_region: str
     heading_tolerance: float
-    limits: Limits
-    discs: int = 3
+
+    @property
+    def length(self) -> float:
+        return self.vehicle.length
+
+    @property
+    def width(self) -> float:
+        return self.vehicle.width
+
+    @property
+    def discs(self) -> int:
+        return self.vehicle.discs
 
     @property
     def radius(self) -> float:
-        """Circumscribed radius: every point of the footprint lies within it of the centre."""
-        return float(np.hypot(self.length, self.width) / 2)
-
-    @property
-    def disc_offsets(self) -> np.ndarray:
-        """``(discs,)``: ``d_j = -L/2 + L/(2n) + j L/n``, the disc centres along the heading."""
-        n = self.discs
-        return self.length * (2 * np.arange(n) + 1 - n) / (2 * n)  # the same, exact 0 mid-car
+        return self.vehicle.radius
 
     @property
     def disc_radius(self) -> float:
-        """``sqrt((L/(2n))^2 + (W/2)^2)``: each disc covers its ``L/n`` slice of the footprint."""
-        return float(np.hypot(self.length / (2 * self.discs), self.width / 2))
+        return self.vehicle.disc_radius
 
     def disc_names(self) -> tuple[tuple[str, str], ...]:
-        """Signal names ``(x_discj, y_discj)`` of each disc centre."""
-        return tuple(
-            (DISC_SIGNALS[0].format(j), DISC_SIGNALS[1].format(j)) for j in range(self.discs)
-        )
+        return self.vehicle.disc_names()
 
     def signal_names(self) -> tuple[str, ...]:
-        """The ego's signals: ``x, y, theta, v, omega``, then ``x_disc0, y_disc0, ...``."""
-        return EGO_SIGNALS + tuple(name for pair in self.disc_names() for name in pair)
-
-    def disc_centres(self, states: np.ndarray) -> np.ndarray:
-        """Disc centres ``(n, discs, 2)`` of poses ``states (n, >=3)`` (``x, y, theta`` first)."""
-        states = np.asarray(states, dtype=float)
-        heading = np.stack([np.cos(states[:, 2]), np.sin(states[:, 2])], axis=-1)
-        return states[:, None, :2] + self.disc_offsets[None, :, None] * heading[:, None, :]
+        """The ego's signals: states, inputs, then ``x_disc0, y_disc0, ...``."""
+        discs = tuple(name for pair in self.disc_names() for name in pair)
+        return self.vehicle.signal_names + discs
 
 
 @dataclass(frozen=True)
@@ -278,7 +241,7 @@ class Scenario:
         return parse(self.definitions[name], self.definitions)
 
     def demonstrations(self, seed: int | None = None) -> list[np.ndarray]:
-        """N scripted demonstrations ``(n_samples, 5)``: columns ``x, y, theta, v, omega``."""
+        """N scripted demonstrations ``(n_samples, nx + nu)``: the vehicle's states, inputs."""
         from scenarios.demonstrator import demonstrate
 
         return demonstrate(self, self.demonstrator.seed if seed is None else seed)

@@ -58,9 +58,9 @@ def assert_rollout(scenario, x, u):
 
 def assert_executable(scenario, u, u_prev):
     """The world would apply the inputs unchanged (bounds and rate limits hold)."""
-    limits = scenario.ego.limits
+    vehicle = scenario.ego.vehicle
     previous = np.vstack([u_prev, u[:-1]])
-    limited = np.array([limits.apply(a, b, scenario.dt) for a, b in zip(u, previous, strict=True)])
+    limited = np.array([vehicle.limit(a, b) for a, b in zip(u, previous, strict=True)])
     np.testing.assert_allclose(limited, u, atol=1e-12)
 
 

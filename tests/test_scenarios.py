@@ -49,7 +49,7 @@ def test_load_by_path_equals_by_name():
 
 def test_disc_cover_contains_the_footprint_and_is_tight():
     """Every point of the rectangle lies in some disc; the corners lie on the disc boundary."""
-    ego = scenarios.load("valet-a").ego
+    ego = scenarios.load("valet-a").ego.vehicle
     rng = np.random.default_rng(0)
     for n in (1, 2, 3, 5):
         e = replace(ego, discs=n)
@@ -182,11 +182,10 @@ def test_demonstrations_shape_limits_and_seeding(name):
     sc = scenarios.load(name)
     demos = sc.demonstrations()
     assert len(demos) == len(sc.demonstrator.starts) == 4
-    lim = sc.ego.limits
+    lim = sc.ego.vehicle.limits
     for d in demos:
         assert d.shape == (sc.n_samples, 5) and np.all(np.isfinite(d))
-        assert lim.v[0] - 1e-9 <= d[:, 3].min() and d[:, 3].max() <= lim.v[1] + 1e-9
-        assert np.abs(d[:, 4]).max() <= lim.omega[1] + 1e-9
+        assert np.all(lim.low - 1e-9 <= d[:, 3:]) and np.all(d[:, 3:] <= lim.high + 1e-9)
         assert np.abs(np.diff(d[:-1, 3])).max() <= 3.0 * sc.dt + 1e-9
         assert np.hypot(*(d[-1, :2] - sc.ego.goal[:2])) < 0.6  # reaches the goal
     again = sc.demonstrations()

@@ -5,7 +5,8 @@ import pytest
 from hsmm import HSMM, pose_to_features
 from hsmm.plot import plot_model
 from mpc_stl import DoubleIntegrator, ProblemError, Unicycle
-from mpc_stl.tracking import track, unicycle_features
+from mpc_stl.tracking import track
+from mpc_stl.vehicles.base import pose_features_casadi
 
 
 def _batch_lqr_cost(dyn, x0, means, prec, r, select):
@@ -58,7 +59,7 @@ def _ipopt_cost(dyn, x0, means, prec, r, lb, ub):
     us = ca.SX.sym("u", 2, n)
     cost, g = 0, [xs[:, 0] - x0]
     for k in range(n + 1):
-        e = unicycle_features(xs[:, k]) - means[k]
+        e = pose_features_casadi(xs[:, k]) - means[k]
         cost += ca.mtimes([e.T, prec[k], e])
         if k < n:
             cost += ca.mtimes([us[:, k].T, r, us[:, k]])

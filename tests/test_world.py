@@ -121,7 +121,7 @@ def test_known_static_obstacles_are_map_knowledge(valet_a):
         np.testing.assert_array_equal(sig[name], truth[name])
     gap = parse("car_front_xlb - x_disc2 > 0")
     ego = ego_signals(np.tile([*start, 0.0, 0.0], (valet_a.n_samples, 1)), valet_a.ego)
-    expected = truth["car_front_xlb"][0] - (start[0] + valet_a.ego.disc_offsets[2])
+    expected = truth["car_front_xlb"][0] - (start[0] + valet_a.ego.vehicle.disc_offsets[2])
     assert gap.robustness({**sig, **ego}, valet_a.dt) == pytest.approx(expected)
     assert expected < 100  # not the 1e3 m placeholder of an unseen obstacle
     # the same obstacle off the map is far away until perceived

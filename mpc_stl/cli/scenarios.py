@@ -38,7 +38,7 @@ def _summary(scenario, demos) -> str:
         f"  timing    T = {scenario.duration:g} s, dt = {scenario.dt:g} s, "
         f"{scenario.n_samples} samples, {scenario.cycles} cycles; sensor range {scenario.sensor_range:g} m",
         f"  ego       {ego.length:g} x {ego.width:g} m (covered by {ego.discs} discs of radius {ego.disc_radius:.3f} m), "
-        f"v in {list(ego.limits.v)} m/s, omega in {list(ego.limits.omega)} rad/s, "
+        f"{ego.vehicle.describe()}, "
         f"goal in {ego.goal_region!r}",
         "  regions   " + ", ".join(f"{n} ({k})" for n, k in scenario.region_kinds.items()),
         "  obstacles " + ", ".join(f"{o.id} ({o.motion.kind})" for o in scenario.obstacles),

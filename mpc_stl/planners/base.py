@@ -31,8 +31,8 @@ class PlanRequest:
 
     @property
     def u_prev(self) -> np.ndarray:
-        n_u = self.u_history.shape[1] if self.u_history.ndim == 2 else 2
-        return self.u_history[-1] if self.u_history.shape[0] else np.zeros(n_u)
+        """The last executed input; at rest (zeros) before the first step."""
+        return self.u_history[-1] if self.u_history.shape[0] else np.zeros(self.u_history.shape[1])
 
 
 @dataclass(frozen=True)

@@ -17,16 +17,14 @@ import time
 import warnings
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
 from hsmm import HSMM
 from mpc_stl.backends import SOLVERS
-from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, PlanRequest
 from mpc_stl.problem import ENCODINGS, Problem, Solution
-from mpc_stl.references import inputs_along, reproduce, smooth_path, soft_reference
+from mpc_stl.references import reproduce, smooth_path, soft_reference
 from mpc_stl.search import make_optimizer
 from mpc_stl.stl.semantics import robustness as exact_robustness
 
@@ -44,8 +42,8 @@ class NLPSettings:
     robustness_weight: float = 100.0
     reference_weight: float = 1.0
     min_std: float = 0.1
-    input_weight: tuple[float, float] = (1e-3, 1e-3)
-    rate_weight: tuple[float, float] = (1e-1, 1e-1)
+    input_weight: float = 1e-3  # on every input
+    rate_weight: float = 1e-1  # on every input's change per step
     screen_budget: int = 32
     solve_budget: int = 3
     max_shift: int = 30
@@ -64,16 +62,6 @@ class NLPSettings:
             raise ProblemError("screen_budget and solve_budget must be >= 1, max_shift >= 0")
 
 
-def disc_outputs(offsets: np.ndarray) -> dict:
-    """The centres of the discs covering the ego footprint as NLP outputs ``x_disc{j}``,
-    ``y_disc{j}`` (see docs/scenarios.md)."""
-    out = {}
-    for j, d in enumerate(np.asarray(offsets, dtype=float)):
-        out[f"x_disc{j}"] = lambda x, u, d=d: x[0] + d * ca.cos(x[2])
-        out[f"y_disc{j}"] = lambda x, u, d=d: x[1] + d * ca.sin(x[2])
-    return out
-
-
 class NLPPlanner:
     """The project's planner; see the module docstring."""
 
@@ -86,31 +74,27 @@ class NLPPlanner:
         s = self.settings
         self.n = scenario.n_samples
         self.dt = scenario.dt
-        lim = scenario.ego.limits
-        self.u_low = np.array([lim.v[0], lim.omega[0]])
-        self.u_high = np.array([lim.v[1], lim.omega[1]])
+        self.vehicle = vehicle = scenario.ego.vehicle
         self.formula = scenario.formula()
         self.nominal = soft_reference(model, self.n, scenario.ego.start, s.min_std)
         zero_signals = {name: np.zeros(self.n) for name in scenario.signal_names()}
         self.problem = Problem(
-            Unicycle(self.dt),
+            vehicle.dynamics,
             self.formula,
             scenario.ego.start,
             self.n - 1,
-            u_bounds=(self.u_low, self.u_high),
-            du_bounds=(
-                np.array([lim.accel[0], lim.omega_rate[0]]) * self.dt,
-                np.array([lim.accel[1], lim.omega_rate[1]]) * self.dt,
-            ),
-            R=np.array(s.input_weight),
-            S=np.array(s.rate_weight),
+            u_bounds=vehicle.u_bounds,
+            du_bounds=vehicle.du_bounds,
+            R=np.full(vehicle.nu, s.input_weight),
+            S=np.full(vehicle.nu, s.rate_weight),
             reference=self.nominal,
             reference_weight=s.reference_weight,
             signals={k: v for k, v in zero_signals.items() if k in self.formula.signals},
             robustness_weight=s.robustness_weight,
             margin=s.margin,
             k=s.k,
-            outputs=disc_outputs(scenario.ego.disc_offsets),
+            features=vehicle.features_casadi,
+            outputs=vehicle.disc_outputs(),
         )
         self.problem.prepare(s.solver, s.encoding)
         self._previous: Solution | None = None
@@ -136,7 +120,7 @@ class NLPPlanner:
         s = request.step
         future = smooth_path(reference[0][s:], request.x_now)
         poses = np.vstack([request.x_history[:-1], future])
-        inputs = inputs_along(poses, self.dt, self.u_low, self.u_high)
+        inputs = self.vehicle.inputs_along(poses)
         inputs[:s] = request.u_history
         return poses, inputs
 
@@ -173,10 +157,9 @@ class NLPPlanner:
         if self._unoptimised is None:
             x, _ = reproduce(
                 self.model,
-                self.problem.dynamics,
+                self.vehicle,
                 self.scenario.ego.start,
                 self.n,
-                self.scenario.ego.limits,
                 min_std=self.settings.min_std,
             )
             self._unoptimised = x

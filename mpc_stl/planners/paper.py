@@ -12,7 +12,7 @@ reaches the target, or the request's time budget runs out.
 
 Every reproduction is made executable before it is scored: iLQR bounds the inputs but not their
 rates, so its inputs are passed through the ego's rate limits from the last executed input (as
-``World.step`` does) and the states are the unicycle rollout of those inputs. The plan is
+``World.step`` does) and the states are the vehicle model's rollout of those inputs. The plan is
 therefore exactly what the vehicle drives, and its ``robustness`` is the exact space robustness
 of that rollout (the reward is only the search's objective, reported in ``info``).
 """
@@ -25,8 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hsmm import HSMM, pose_to_features
-from mpc_stl.dynamics import Unicycle
+from hsmm import HSMM
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, PlanRequest
 from mpc_stl.references import reproduce
@@ -105,8 +104,8 @@ def _finite(value) -> bool:
 class _Candidate:
     """One evaluated reproduction over the whole task (history included)."""
 
-    x: np.ndarray  # (n_samples, 3)
-    u: np.ndarray  # (n_samples - 1, 2)
+    x: np.ndarray  # (n_samples, nx)
+    u: np.ndarray  # (n_samples - 1, nu)
     reward: float  # varnai robustness
     robustness: float  # exact space robustness
     delta: dict
@@ -133,17 +132,17 @@ class PaperPlanner:
         self.settings = settings or PaperSettings()
         self.n = scenario.n_samples
         self.dt = scenario.dt
-        self.dynamics = Unicycle(self.dt)
+        self.vehicle = scenario.ego.vehicle
         self.formula = scenario.formula()
-        lim = scenario.ego.limits
-        self.u_bounds = (np.array([lim.v[0], lim.omega[0]]), np.array([lim.v[1], lim.omega[1]]))
         self._unoptimised: np.ndarray | None = None
 
     # ------------------------------------------------------------------ public
     def unoptimised_trajectory(self) -> np.ndarray:
-        """``(n_samples, 3)``: the plain reproduction from the start (the "before" figure)."""
+        """``(n_samples, nx)``: the plain reproduction from the start (the "before" figure)."""
         if self._unoptimised is None:
-            start = PlanRequest(0, self.scenario.ego.start[None, :3], np.zeros((0, 2)), {})
+            start = PlanRequest(
+                0, self.scenario.ego.start[None, :], np.zeros((0, self.vehicle.nu)), {}
+            )
             self._unoptimised = self._rollout(self.model, start)[0]
         return self._unoptimised.copy()
 
@@ -214,10 +213,11 @@ class PaperPlanner:
         if not _is_int(step) or not 0 <= step <= self.n - 2:
             raise ProblemError(f"PlanRequest.step must be in 0..{self.n - 2}, got {step!r}")
         xh, uh = np.asarray(request.x_history), np.asarray(request.u_history)
-        if xh.shape != (step + 1, 3) or uh.shape != (step, 2):
+        nx, nu = self.vehicle.nx, self.vehicle.nu
+        if xh.shape != (step + 1, nx) or uh.shape != (step, nu):
             raise ProblemError(
-                f"PlanRequest at step {step}: x_history must be ({step + 1}, 3) and u_history "
-                f"({step}, 2), got {xh.shape} and {uh.shape}"
+                f"PlanRequest at step {step}: x_history must be ({step + 1}, {nx}) and "
+                f"u_history ({step}, {nu}), got {xh.shape} and {uh.shape}"
             )
         if not (np.isfinite(xh).all() and np.isfinite(uh).all()):
             raise ProblemError(f"PlanRequest at step {step}: the history is not finite")
@@ -227,7 +227,7 @@ class PaperPlanner:
         k = self.model.n_states
         if not self.model.left_to_right:
             return np.arange(k)
-        current = self.model.state_sequence(1, start=pose_to_features(request.x_now))[0]
+        current = self.model.state_sequence(1, start=self.vehicle.features(request.x_now))[0]
         return np.arange(current, k)
 
     def _bounds(self, request: PlanRequest) -> dict[str, tuple]:
@@ -265,10 +265,9 @@ class PaperPlanner:
         s = self.settings
         x_future, u = reproduce(
             model,
-            self.dynamics,
+            self.vehicle,
             request.x_now,
             self.n - request.step,
-            self.scenario.ego.limits,
             u_prev=request.u_prev,
             min_std=s.min_std,
             input_weight=s.input_weight,
