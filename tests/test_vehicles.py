@@ -74,7 +74,9 @@ def test_disc_cover_numpy_equals_casadi(model):
     fn = ca.Function("discs", [x, u], [ca.vertcat(*(f(x, u) for f in outputs.values()))])
     numeric = model.disc_centres(states)
     for state, centres in zip(states, numeric, strict=True):
-        np.testing.assert_allclose(np.asarray(fn(state, np.zeros(2))).ravel(), centres.ravel(), atol=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(fn(state, np.zeros(2))).ravel(), centres.ravel(), atol=1e-12
+        )
     assert list(outputs) == [name for pair in model.disc_names() for name in pair]
 
 
