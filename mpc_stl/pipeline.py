@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 
-from mpc_stl.planners import make_planner
+from mpc_stl.planners import configuration, planner_entry
 from mpc_stl.receding import RunResult, RunSettings, run
 from mpc_stl.references import fit_demonstrations
 
@@ -19,14 +19,19 @@ def run_scenario(
     settings: RunSettings | None = None,
     n_states: int = DEFAULT_STATES,
     progress: Callable[[Iterable], Iterable] | None = None,
+    overrides: Mapping[str, str] | None = None,
 ) -> RunResult:
-    """Learn from the scenario's demonstrations and simulate it with ``planner``.
+    """Learn from the scenario's demonstrations and simulate it with ``planner``, its settings
+    changed by ``overrides`` (``--set key=value`` texts, checked before any work).
 
     ``settings.seed`` seeds the demonstrations, the HSMM, the planner's search and the world's
-    sensor noise, so a run is reproducible.
+    sensor noise, so a run is reproducible. The result records the planner's configuration.
     """
     settings = settings or RunSettings()
+    entry = planner_entry(planner)
+    knobs = entry.make_settings(overrides, solver=solver, seed=settings.seed)
     demos = scenario.demonstrations(seed=settings.seed)
     model = fit_demonstrations(demos, n_states, seed=settings.seed)
-    chosen = make_planner(planner, scenario, model, solver=solver, seed=settings.seed)
-    return run(scenario, chosen, settings, progress=progress)
+    chosen = entry.factory(scenario, model, knobs)
+    config = configuration(entry, knobs)
+    return run(scenario, chosen, settings, progress=progress, config=config)

@@ -98,7 +98,8 @@ class RunResult:
     obstacles: dict[str, np.ndarray]  # id -> (n_samples, 3) true poses
     spec_robustness: float  # whole-task spec on the executed trajectory and true signals
     geometry: GeometryReport
-    reference_trajectory: np.ndarray  # (n_samples, 3): before optimisation (first candidate)
+    reference_trajectory: np.ndarray  # (n_samples, nx): before optimisation (first candidate)
+    config: dict = field(default_factory=dict)  # planner, solver (or None), settings
 
     @property
     def spec_satisfied(self) -> bool:
@@ -131,8 +132,10 @@ def run(
     settings: RunSettings | None = None,
     *,
     progress: Callable[[Iterable], Iterable] | None = None,
+    config: dict | None = None,
 ) -> RunResult:
-    """Simulate ``scenario`` with ``planner`` in receding horizon; see the module docstring."""
+    """Simulate ``scenario`` with ``planner`` in receding horizon; see the module docstring.
+    ``config`` (``planners.configuration``) is recorded in the result."""
     settings = settings or RunSettings()
     dt, n = scenario.dt, scenario.n_samples
     n_steps = n - 1
@@ -211,6 +214,7 @@ def run(
         spec_robustness=whole_task_robustness(formula, trajectory, truth, dt, scenario.ego),
         geometry=check_trajectory(scenario, times, trajectory),
         reference_trajectory=reference,
+        config=dict(config or {"planner": planner.name}),
     )
 
 

@@ -10,8 +10,9 @@ import shlex
 from collections.abc import Sequence
 from pathlib import Path
 
+from mpc_stl.atomic import write_text
 from mpc_stl.plots.study import save_study_figures
-from mpc_stl.study import Summary, aggregate, write_text_atomic
+from mpc_stl.study import Summary, aggregate
 
 _CAPTIONS = {
     "success_rate": "Success rate (goal reached, no collision, spec robustness > 0)",
@@ -123,5 +124,5 @@ def write_report(
     for name, path in figures.items():
         lines += [f"![{_CAPTIONS[name]}]({path.relative_to(out).as_posix()})", ""]
     report = out / "report.md"
-    write_text_atomic(report, "\n".join(lines))
+    write_text(report, "\n".join(lines))
     return report

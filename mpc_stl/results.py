@@ -2,9 +2,11 @@
 
 Files:
 
-- ``summary.json``: ``scenario``, ``scenario_file``, ``planner``, ``solver``, ``seed``, ``mode``,
+- ``summary.json``: ``scenario``, ``scenario_file``, ``planner``, ``solver`` (null for a planner
+  that solves no NLP), ``config`` (``planner``, ``solver``, ``settings``: every knob of the
+  planner's settings), ``seed``, ``mode``,
   ``period_s`` (periodic mode, else null), ``dt``, ``duration_s``, ``n_samples``, ``spec``,
-  ``ego`` (``length``, ``width`` of the footprint in m; ``start``, ``goal`` poses x, y, theta
+  ``ego`` (``model``: the vehicle model's name; ``length``, ``width`` of the footprint in m; ``start``, ``goal`` poses x, y, theta
   [rad]; ``goal_region``), ``regions`` (WKT of every map region by name, plus ``goal`` = the
   target slot and ``junction`` = the junction-kind region when there is one), ``region_kinds``,
   ``lights`` (``id``, ``region``, ``red`` = [[start, end], ...] in s), ``obstacles`` (``id``,
@@ -77,7 +79,7 @@ def _finite_or_none(value):
     return value
 
 
-def summary(result: RunResult, *, solver: str, files: list[str] | None = None) -> dict:
+def summary(result: RunResult, *, files: list[str] | None = None) -> dict:
     """The content of ``summary.json`` (see the module docstring for the fields)."""
     scenario, settings, geometry = result.scenario, result.settings, result.geometry
     ego = scenario.ego
@@ -90,7 +92,8 @@ def summary(result: RunResult, *, solver: str, files: list[str] | None = None) -
         "scenario": scenario.name,
         "scenario_file": None if scenario.path is None else str(scenario.path),
         "planner": result.planner,
-        "solver": solver,
+        "solver": result.config.get("solver"),
+        "config": result.config,
         "seed": settings.seed,
         "mode": settings.mode,
         "period_s": settings.period if settings.mode == "periodic" else None,
@@ -99,6 +102,7 @@ def summary(result: RunResult, *, solver: str, files: list[str] | None = None) -
         "n_samples": int(result.times.size),
         "spec": scenario.spec_text,
         "ego": {
+            "model": ego.vehicle.name,
             "length": ego.length,
             "width": ego.width,
             "start": np.asarray(ego.start, dtype=float).tolist(),
@@ -157,7 +161,7 @@ def write_obstacles(result: RunResult, path: Path) -> None:
     _write_csv(path, OBSTACLE_COLUMNS, [np.repeat(result.times, m), ids, *poses.T, *sizes.T])
 
 
-def _write_files(result: RunResult, folder: Path, *, solver: str, animate: bool) -> list[str]:
+def _write_files(result: RunResult, folder: Path, *, animate: bool) -> list[str]:
     """Everything into ``folder``; returns the file names, ``summary.json`` last."""
     (folder / MARKER).write_text(
         "written by mpc-stl run: 'mpc-stl run --overwrite' may replace this folder\n",
@@ -175,7 +179,7 @@ def _write_files(result: RunResult, folder: Path, *, solver: str, animate: bool)
         write_animation(result, folder / "run.gif")
         files.append("run.gif")
     files.append("summary.json")
-    text = json.dumps(summary(result, solver=solver, files=files), indent=2, allow_nan=False)
+    text = json.dumps(summary(result, files=files), indent=2, allow_nan=False)
     (folder / "summary.json").write_text(text + "\n", encoding="utf-8")
     return files
 
@@ -248,11 +252,10 @@ def write_run(
     result: RunResult,
     directory: Path | str,
     *,
-    solver: str,
     overwrite: bool = False,
     animate: bool = False,
 ) -> list[Path]:
-    """Write ``result`` (run with ``solver``) to ``directory`` atomically; returns the paths.
+    """Write ``result`` to ``directory`` atomically; returns the paths.
 
     Raises ``DataError`` when the folder exists and is not empty (unless ``overwrite``), is a
     file, or cannot be written; nothing is left behind on any failure.
@@ -260,7 +263,7 @@ def write_run(
     target = check_output(directory, overwrite=overwrite)
     staging = _staging(target)
     try:
-        files = _write_files(result, staging, solver=solver, animate=animate)
+        files = _write_files(result, staging, animate=animate)
         _install(staging, target)
     except OSError as err:
         shutil.rmtree(staging, ignore_errors=True)

@@ -6,8 +6,11 @@ Conventions
   file's ``[randomize]`` ranges) with ``RunSettings(seed=s)``; seed 0 runs the scenario *as
   written*, so study seed 0 is the nominal scenario. A study of randomized variants therefore
   starts at ``seed_offset=1``.
-- A planner in ``SOLVER_FREE`` (the ``paper`` baseline, (i)LQR reproduction) ignores the
-  solver: it runs once per seed with solver ``"-"``.
+- A planner that solves no NLP (``SOLVER_FREE``, read from the planner registry: the
+  ``paper`` baseline, (i)LQR reproduction) ignores the solver: it runs once per seed with
+  solver ``"-"``.
+- ``overrides`` (``--set key=value``) change planner settings: each key goes to the chosen
+  planners whose settings have it and must belong to at least one; a cell records its own.
 - Every finished cell is written atomically to ``OUT/cells/<key>.json`` by the process that
   drives the study (workers only compute), so a study on a cluster needs no shared disk and an
   interrupted study loses only the cells in flight. A rerun with the same ``OUT`` skips the
@@ -22,11 +25,10 @@ import csv
 import hashlib
 import io
 import json
-import os
 import tempfile
 import time
 import traceback
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -36,14 +38,14 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 import scenarios
+from mpc_stl.atomic import write_text
 from mpc_stl.backends import SOLVERS
 from mpc_stl.errors import DataError, ProblemError
 from mpc_stl.pipeline import run_scenario
-from mpc_stl.planners import PLANNERS
+from mpc_stl.planners import PLANNERS, SOLVER_FREE
 from mpc_stl.receding import MODES, RunResult, RunSettings
 from mpc_stl.validate import MAX_CELLS, MAX_JOBS, MAX_SEED, MAX_STEPS, describe, integer
 
-SOLVER_FREE = frozenset({"paper"})
 NO_SOLVER = "-"
 
 KEY_COLUMNS = ("scenario", "planner", "solver", "mode", "seed")
@@ -85,14 +87,23 @@ class Cell:
     mode: str
     cycles: int | None = None
     timed: bool = True  # False: no wall-clock budget, so the result does not depend on load
+    overrides: tuple[tuple[str, str], ...] = ()  # the planner's --set key=value pairs
+
+    def __post_init__(self) -> None:  # JSON gives lists back
+        object.__setattr__(self, "overrides", tuple((k, v) for k, v in self.overrides))
 
     @property
     def key(self) -> str:
         """File-name stem of the cell's record in ``OUT/cells``."""
         cycles = "" if self.cycles is None else f"_c{self.cycles}"
         timed = "" if self.timed else "_untimed"
+        knobs = ""
+        if self.overrides:
+            text = json.dumps(self.overrides).encode()
+            knobs = "_set" + hashlib.sha256(text).hexdigest()[:8]
         stem = (
-            f"{self.scenario}_{self.planner}_{self.solver}_{self.mode}{cycles}{timed}_s{self.seed}"
+            f"{self.scenario}_{self.planner}_{self.solver}_{self.mode}{cycles}{timed}{knobs}"
+            f"_s{self.seed}"
         )
         return "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in stem)
 
@@ -133,9 +144,10 @@ def make_grid(
     mode: str = "cycles",
     cycles: int | None = None,
     timed: bool = True,
+    overrides: Mapping[str, str] | None = None,
 ) -> Grid:
     """The grid scenarios x planners x solvers x seeds ``seed_offset .. seed_offset+seeds-1``;
-    bad names or counts raise one ``MpcStlError`` naming the option."""
+    bad names, counts or planner settings raise one ``MpcStlError`` naming the option."""
     _check_names("planner", planners, PLANNERS)
     _check_names("solver", solvers, SOLVERS)
     if not scenario_names:
@@ -161,6 +173,7 @@ def make_grid(
             raise ProblemError(f"--scenarios: two scenarios are named {scenario.name!r}")
         loaded[scenario.name] = scenario
         digests[scenario.name] = _digest(scenario.path)
+    knobs = _planner_overrides(dict.fromkeys(planners), dict(overrides or {}), solvers[0])
     configs = list(
         dict.fromkeys(
             (planner, NO_SOLVER if planner in SOLVER_FREE else solver)
@@ -169,12 +182,32 @@ def make_grid(
         )
     )
     cells = tuple(
-        Cell(name, digests[name], planner, solver, seed, mode, cycles, timed)
+        Cell(name, digests[name], planner, solver, seed, mode, cycles, timed, knobs[planner])
         for name in loaded
         for planner, solver in configs
         for seed in range(seed_offset, seed_offset + seeds)
     )
     return Grid(cells=cells, scenarios=loaded)
+
+
+def _planner_overrides(
+    planners: Iterable[str], overrides: dict[str, str], solver: str
+) -> dict[str, tuple[tuple[str, str], ...]]:
+    """Each planner's share of ``overrides``, checked by its settings class before any work."""
+    out = {}
+    for planner in planners:
+        entry = PLANNERS[planner]
+        own = {k: v for k, v in overrides.items() if k in entry.setting_names()}
+        entry.make_settings(own, solver=solver, seed=0)
+        out[planner] = tuple(sorted(own.items()))
+    stray = [k for k in overrides if not any(k in dict(pairs) for pairs in out.values())]
+    if stray:
+        known = sorted({name for planner in out for name in PLANNERS[planner].setting_names()})
+        raise ProblemError(
+            f"--set {stray[0]}: not a setting of planner {' or '.join(out)}; "
+            f"known: {', '.join(known)}"
+        )
+    return out
 
 
 def _check_names(option: str, given: Sequence[str], known: Sequence[str]) -> None:
@@ -205,7 +238,11 @@ def run_cell(cell: Cell, scenario) -> dict:
                 seed=cell.seed, mode=cell.mode, cycles=cell.cycles, timed=cell.timed
             )
             result = run_scenario(
-                variant, planner=cell.planner, solver=cell.solver, settings=settings
+                variant,
+                planner=cell.planner,
+                solver=cell.solver,
+                settings=settings,
+                overrides=dict(cell.overrides),
             )
         return _record(cell, _outcome(result), time.perf_counter() - started, result)
     except Exception as err:
@@ -389,29 +426,7 @@ def _dask(todo: list[Cell], grid: Grid, address: str) -> Iterator[dict]:
 
 
 def _write_json(path: Path, record: dict) -> None:
-    write_text_atomic(path, json.dumps(record, indent=1, sort_keys=True))
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write via a temporary file in the same directory, fsync, rename: never a torn file, and
-    no temporary file left behind when interrupted."""
-    with tempfile.NamedTemporaryFile(
-        "w", dir=path.parent, prefix=f".{path.name}.", delete=False, encoding="utf-8", newline=""
-    ) as tmp:
-        try:
-            tmp.write(text)
-            tmp.flush()
-            os.fsync(tmp.fileno())
-        except BaseException:
-            tmp.close()
-            os.remove(tmp.name)
-            raise
-    try:
-        os.replace(tmp.name, path)
-    except BaseException:
-        if os.path.exists(tmp.name):
-            os.remove(tmp.name)
-        raise
+    write_text(path, json.dumps(record, indent=1, sort_keys=True))
 
 
 def write_results(records: Sequence[dict], path: Path) -> None:
@@ -421,7 +436,7 @@ def write_results(records: Sequence[dict], path: Path) -> None:
     writer.writeheader()
     for record in records:
         writer.writerow({k: "" if v is None else v for k, v in record["row"].items()})
-    write_text_atomic(path, text.getvalue())
+    write_text(path, text.getvalue())
 
 
 @dataclass(frozen=True)

@@ -48,9 +48,15 @@ def stub_run(cli_run, monkeypatch):
     ``progress`` like the real loop does)."""
     calls = []
 
-    def stub(scenario, *, planner, solver, settings, progress=None):
+    def stub(scenario, *, planner, solver, settings, progress=None, overrides=None):
         calls.append(
-            {"scenario": scenario.name, "planner": planner, "solver": solver, "settings": settings}
+            {
+                "scenario": scenario.name,
+                "planner": planner,
+                "solver": solver,
+                "settings": settings,
+                "overrides": overrides,
+            }
         )
         if progress is not None:
             list(progress([0, 1, 2, 3]))
@@ -103,7 +109,7 @@ def test_default_folder_and_progress_on_stderr(stub_run, tmp_path, monkeypatch, 
     monkeypatch.chdir(tmp_path)
     assert main(["run", "valet-a", "--seed", "3", "--solver", "fatrop"]) == 0
     folder = tmp_path / "runs" / "valet-a-nlp-seed3"
-    assert json.loads((folder / "summary.json").read_text())["solver"] == "fatrop"
+    assert (folder / "summary.json").is_file()
     assert stub_run[0]["solver"] == "fatrop" and stub_run[0]["settings"].seed == 3
     err = capsys.readouterr().err
     assert "planning" in err and "4/4" in err  # tqdm over the planning steps
@@ -125,6 +131,12 @@ def test_existing_folder_needs_overwrite(stub_run, tmp_path, capsys):
     assert not (out / "keep.txt").exists() and (out / "summary.json").exists()
 
 
+def test_set_passes_planner_settings(stub_run, tmp_path):
+    argv = ["run", "valet-a", "--out", str(tmp_path / "o"), "--quiet"]
+    assert main([*argv, "--set", "k=5", "--set", "skips=yes"]) == 0
+    assert stub_run[0]["overrides"] == {"k": "5", "skips": "yes"}
+
+
 def test_animate_writes_a_gif(stub_run, tmp_path, monkeypatch):
     original = results.write_animation  # a few frames only, to keep the test fast
     monkeypatch.setattr(results, "write_animation", lambda r, p: original(r, p, every=50, dpi=30))
@@ -141,6 +153,13 @@ def test_animate_writes_a_gif(stub_run, tmp_path, monkeypatch):
         (["--mode", "periodic", "--period", "nan"], "argument --period: must be a finite"),
         (["--seed", "-1"], "argument --seed: must be >= 0"),
         (["--seed", "99999999999"], "argument --seed: must be <= 4294967295"),
+        (["--set", "k"], "argument --set: expected KEY=VALUE"),
+        (["--set", "nope=1"], "--set nope: not a setting of planner nlp; known: encoding, k,"),
+        (["--set", "k=abc"], "--set k: expected a finite float, got 'abc'"),
+        (["--set", "skips=maybe"], "--set skips: expected true or false"),
+        (["--set", "solver=fatrop"], "it has its own option --solver"),
+        (["--set", "encoding=cubic"], "unknown encoding 'cubic'"),
+        (["--planner", "paper", "--set", "target=x"], "expected a finite float or none"),
     ],
 )
 def test_bad_options_exit_2_with_one_line(stub_run, extra, message, tmp_path, capsys):

@@ -20,6 +20,7 @@ import scenarios
 from mpc_stl import results
 from mpc_stl.errors import DataError
 from mpc_stl.pipeline import run_scenario
+from mpc_stl.planners import PLANNERS, NLPSettings, configuration
 from mpc_stl.plots.run import write_animation
 from mpc_stl.receding import RunResult, RunSettings
 from mpc_stl.verify import check_trajectory
@@ -29,6 +30,7 @@ SUMMARY_KEYS = {
     "scenario_file",
     "planner",
     "solver",
+    "config",
     "seed",
     "mode",
     "period_s",
@@ -87,6 +89,22 @@ def rehost(result: RunResult, scenario, trajectory: np.ndarray | None = None) ->
     )
 
 
+def test_summary_records_the_configuration(result, tmp_path):
+    """The run's planner configuration is in summary.json; a planner without NLP shows no
+    solver."""
+    config = results.summary(result)["config"]
+    assert (config["planner"], config["solver"]) == ("nlp", "ipopt")
+    assert config["settings"] == dataclasses.asdict(NLPSettings())
+    entry = PLANNERS["paper"]
+    paper = dataclasses.replace(
+        result,
+        config=configuration(entry, entry.make_settings({"budget": "7"}, solver="ipopt", seed=0)),
+    )
+    content = results.summary(paper)
+    assert content["solver"] is None and content["config"]["solver"] is None
+    assert content["config"]["settings"]["budget"] == 7
+
+
 def read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
     with path.open(newline="") as handle:
         rows = list(csv.reader(handle))
@@ -122,7 +140,7 @@ def independent_check(folder: Path) -> tuple[bool, dict[str, float]]:
 @pytest.fixture(scope="module")
 def written(result, tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("out") / "run"
-    results.write_run(result, folder, solver="ipopt")
+    results.write_run(result, folder)
     return folder
 
 
@@ -138,6 +156,7 @@ def test_summary_has_exactly_the_documented_fields(written, result):
     )
     assert (summary["seed"], summary["mode"], summary["dt"]) == (0, "cycles", 0.1)
     assert summary["ego"]["length"] == 4.2 and summary["ego"]["width"] == 1.8
+    assert summary["ego"]["model"] == "unicycle"
     assert summary["lights"] == []
     assert summary["result"]["collision"] == result.geometry.collision
     assert summary["result"]["spec_robustness"] == pytest.approx(result.spec_robustness)
@@ -190,7 +209,7 @@ def test_a_collision_is_written_and_found_independently(result, tmp_path):
     traj[60:70, :3] = van.poses(0.0)[0]  # teleport onto the parked van
     crashed = rehost(result, result.scenario, traj)
     folder = tmp_path / "crash"
-    results.write_run(crashed, folder, solver="ipopt")
+    results.write_run(crashed, folder)
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["result"]["collision"] is True
     assert summary["verification"]["collision_obstacle"] == "van"
@@ -208,7 +227,7 @@ def test_figures_are_pngs_and_light_figure_only_with_lights(written, result, tmp
 
     lit = rehost(result, scenarios.load("valet-b"))
     folder = tmp_path / "lit"
-    results.write_run(lit, folder, solver="ipopt")
+    results.write_run(lit, folder)
     assert (folder / "light.png").read_bytes().startswith(PNG_MAGIC)
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["lights"] == [{"id": "light", "region": "junction", "red": [[0.0, 4.0]]}]
@@ -218,7 +237,7 @@ def test_figures_are_pngs_and_light_figure_only_with_lights(written, result, tmp
 def test_non_finite_numbers_are_written_as_null(result, tmp_path):
     failed = dataclasses.replace(result.cycles[1], optimized_robustness=float("-inf"))
     broken = dataclasses.replace(result, cycles=[result.cycles[0], failed, *result.cycles[2:]])
-    results.write_run(broken, tmp_path / "out", solver="ipopt")
+    results.write_run(broken, tmp_path / "out")
 
     def reject(constant: str):
         raise AssertionError(f"non-strict JSON constant {constant}")
@@ -233,13 +252,13 @@ def test_existing_folder_needs_overwrite(result, tmp_path):
     folder.mkdir()
     (folder / "stale.txt").write_text("old")
     with pytest.raises(DataError, match="not empty"):
-        results.write_run(result, folder, solver="ipopt")
+        results.write_run(result, folder)
     assert (folder / "stale.txt").exists()
     with pytest.raises(DataError, match="not written by mpc-stl run"):  # no marker: not ours
-        results.write_run(result, folder, solver="ipopt", overwrite=True)
+        results.write_run(result, folder, overwrite=True)
     assert (folder / "stale.txt").exists()
     (folder / results.MARKER).write_text("")
-    results.write_run(result, folder, solver="ipopt", overwrite=True)
+    results.write_run(result, folder, overwrite=True)
     assert not (folder / "stale.txt").exists()
     assert (folder / "summary.json").exists() and (folder / results.MARKER).exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # nothing left aside
@@ -252,7 +271,7 @@ def test_overwrite_refuses_an_old_run_folder_without_marker_and_says_how_to_proc
     folder.mkdir()
     (folder / "summary.json").write_text("{}")
     with pytest.raises(DataError, match=r"no \.mpc-stl-run marker.*rm -r.*touch"):
-        results.write_run(result, folder, solver="ipopt", overwrite=True)
+        results.write_run(result, folder, overwrite=True)
     assert (folder / "summary.json").read_text() == "{}"
 
 
@@ -262,13 +281,13 @@ def test_overwrite_refuses_a_symbolic_link(result, tmp_path):
     (real / "precious.txt").write_text("keep")
     (tmp_path / "run").symlink_to(real)
     with pytest.raises(DataError, match="symbolic link"):
-        results.write_run(result, tmp_path / "run", solver="ipopt", overwrite=True)
+        results.write_run(result, tmp_path / "run", overwrite=True)
     assert (real / "precious.txt").read_text() == "keep"
 
 
 def test_empty_existing_folder_is_used(result, tmp_path):
     (tmp_path / "run").mkdir()
-    results.write_run(result, tmp_path / "run", solver="ipopt")
+    results.write_run(result, tmp_path / "run")
     assert (tmp_path / "run" / "summary.json").exists()
 
 
@@ -287,7 +306,7 @@ def test_a_failure_while_writing_leaves_nothing_half_written(
 
     monkeypatch.setitem(results.FIGURES, "robustness.png", crash)
     with pytest.raises(RuntimeError, match="disk on fire"):
-        results.write_run(result, folder, solver="ipopt", overwrite=True)
+        results.write_run(result, folder, overwrite=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == (["run"] if existing else [])
     if existing:
         assert sorted(p.name for p in folder.iterdir()) == [results.MARKER, "summary.json"]
@@ -300,7 +319,7 @@ def test_os_errors_while_writing_become_data_errors(result, tmp_path, monkeypatc
 
     monkeypatch.setattr(results, "write_obstacles", full)
     with pytest.raises(DataError, match="No space left"):
-        results.write_run(result, tmp_path / "run", solver="ipopt")
+        results.write_run(result, tmp_path / "run")
     assert list(tmp_path.iterdir()) == []
 
 
@@ -308,9 +327,9 @@ def test_unwritable_folder_is_a_data_error(result, tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("")
     with pytest.raises(DataError, match="cannot write"):
-        results.write_run(result, blocker / "run", solver="ipopt")
+        results.write_run(result, blocker / "run")
     with pytest.raises(DataError, match="not a folder"):
-        results.write_run(result, blocker, solver="ipopt", overwrite=True)
+        results.write_run(result, blocker, overwrite=True)
 
 
 def test_animation_is_a_gif_with_one_frame_every_few_samples(result, tmp_path):

@@ -136,6 +136,8 @@ def test_a_changed_scenario_file_is_not_mixed_with_old_cells(tmp_path, monkeypat
         (["--mode", "sometimes"], "argument --mode: invalid choice: 'sometimes'"),
         (["--jobs", "0"], "argument --jobs: must be >= 1"),
         (["--baseline", "nlp:fatrop"], "--baseline nlp:fatrop: not in the grid"),
+        (["--set", "nope=1"], "--set nope: not a setting of planner nlp; known: "),
+        (["--set", "k=soft"], "--set k: expected a finite float, got 'soft'"),
     ],
 )
 def test_cli_bad_input_exits_2_with_one_line(change, message, tmp_path, capsys):
@@ -147,6 +149,27 @@ def test_cli_bad_input_exits_2_with_one_line(change, message, tmp_path, capsys):
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
     assert not (tmp_path / "results.csv").exists()
+
+
+def test_set_goes_to_the_planners_that_have_the_setting(tmp_path, monkeypatch):
+    """``k`` is an nlp setting, ``budget`` a paper one: each cell gets its planner's share, its
+    record keeps it, and a cell with settings is a different cell (own record file)."""
+    calls = []
+
+    def record(scenario, **kwargs):
+        calls.append((kwargs["planner"], kwargs["overrides"]))
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(study, "run_scenario", record)
+    overrides = {"k": "5", "budget": "3"}
+    grid = make_grid(["valet-a"], ["nlp", "paper"], ["ipopt"], 1, overrides=overrides)
+    assert [c.overrides for c in grid.cells] == [(("k", "5"),), (("budget", "3"),)]
+    plain = make_grid(["valet-a"], ["nlp"], ["ipopt"], 1).cells[0]
+    assert grid.cells[0].key != plain.key
+    run_study(grid, tmp_path, progress=False)
+    assert calls == [("nlp", {"k": "5"}), ("paper", {"budget": "3"})]
+    stored = json.loads((tmp_path / "cells" / f"{grid.cells[0].key}.json").read_text())
+    assert study.Cell(**stored["cell"]) == grid.cells[0]
 
 
 def test_cli_unwritable_out_exits_2_with_one_line(tmp_path, capsys):

@@ -12,6 +12,8 @@ from scipy.integrate import solve_ivp
 
 import scenarios
 from mpc_stl.errors import ScenarioError
+from mpc_stl.pipeline import run_scenario
+from mpc_stl.receding import RunSettings
 from mpc_stl.vehicles import BicycleModel, InputLimits, UnicycleModel
 
 LIMITS = InputLimits(
@@ -145,3 +147,15 @@ def test_wrong_keys_for_a_model_name_the_file_key_and_model(tmp_path, keys, mess
     with pytest.raises(ScenarioError, match=message) as err:
         scenarios.load(path)
     assert str(path) in str(err.value)
+
+
+def test_bicycle_valet_a_parks_in_a_receding_run(tmp_path):
+    """valet-a with the bicycle keys: planned in cycles (untimed), it parks, the shapely check
+    of the executed footprints passes and the whole-task spec holds."""
+    sc = scenarios.load(_ego_file(tmp_path, BICYCLE_KEYS))
+    result = run_scenario(sc, settings=RunSettings(timed=False))
+    geometry = result.geometry
+    assert geometry.reached_goal and not geometry.collision and geometry.ok
+    assert result.spec_satisfied
+    assert result.trajectory.shape == (sc.n_samples, 5)
+    assert result.config["planner"] == "nlp" and result.config["solver"] == "ipopt"

@@ -14,9 +14,10 @@ import os
 
 from mpc_stl.cli import options
 from mpc_stl.errors import ProblemError
+from mpc_stl.planners import SOLVER_FREE
 from mpc_stl.receding import MODES
 from mpc_stl.report import write_report
-from mpc_stl.study import NO_SOLVER, SOLVER_FREE, make_grid, run_study
+from mpc_stl.study import NO_SOLVER, make_grid, run_study
 from mpc_stl.validate import MAX_CELLS, MAX_JOBS, MAX_SEED, MAX_STEPS
 
 
@@ -74,6 +75,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--retry-errors", action="store_true", help="rerun cells that raised")
     p.add_argument("--out", required=True, metavar="DIR", help="study directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    options.add_settings(p)
     p.set_defaults(func=execute)
 
 
@@ -96,6 +98,7 @@ def command(args: argparse.Namespace, baseline: str) -> list[str]:
     argv += ["--seeds", str(args.seeds), "--seed-offset", str(args.seed_offset)]
     argv += ["--mode", args.mode] + (["--cycles", str(args.cycles)] if args.cycles else [])
     argv += ["--untimed"] if args.untimed else []
+    argv += [f"--set={key}={value}" for key, value in args.overrides]
     argv += ["--dask", args.dask] if args.dask else ["--jobs", str(args.jobs)]
     return [*argv, "--baseline", baseline, "--out", str(args.out)]
 
@@ -110,6 +113,7 @@ def execute(args: argparse.Namespace) -> int:
         mode=args.mode,
         cycles=args.cycles,
         timed=not args.untimed,
+        overrides=dict(args.overrides),
     )
     baseline = _baseline(args.baseline, grid.configs())
     outcome = run_study(

@@ -47,5 +47,27 @@ def real(*, positive: bool = False, unit: str = "") -> Callable[[str], float]:
     return convert
 
 
+def setting(text: str) -> tuple[str, str]:
+    """``KEY=VALUE`` of ``--set`` (the planner's settings class types and checks the value)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {_show(text)}")
+    return key.strip(), value.strip()
+
+
+def add_settings(parser: argparse.ArgumentParser) -> None:
+    """The repeatable ``--set KEY=VALUE`` option of ``run`` and ``compare``."""
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        type=setting,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a planner setting (repeatable), e.g. --set k=5 --set solve_budget=2; "
+        "see docs/planners.md",
+    )
+
+
 def _show(text: str, width: int = 40) -> str:
     return repr(text if len(text) <= width else text[: width - 3] + "...")

@@ -16,7 +16,7 @@ from mpc_stl.backends import SOLVERS
 from mpc_stl.cli import options
 from mpc_stl.errors import DataError
 from mpc_stl.pipeline import run_scenario
-from mpc_stl.planners import PLANNERS
+from mpc_stl.planners import PLANNERS, planner_entry
 from mpc_stl.receding import MODES, RunSettings
 from mpc_stl.results import check_output, write_run
 from mpc_stl.table import cycle_table, result_block
@@ -36,7 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", help="built-in scenario name or path to a scenario TOML file")
     p.add_argument(
         "--planner",
-        choices=PLANNERS,
+        choices=list(PLANNERS),
         default="nlp",
         help="nlp: this project's NLP planner; paper: the paper's baseline (default: %(default)s)",
     )
@@ -91,6 +91,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--animate", action="store_true", help="also write run.gif")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    options.add_settings(p)
     p.set_defaults(func=execute)
 
 
@@ -122,6 +123,9 @@ def execute(args: argparse.Namespace) -> int:
         seed=args.seed,
         timed=not args.untimed,
     )
+    entry = planner_entry(args.planner)
+    overrides = dict(args.overrides)
+    entry.make_settings(overrides, solver=args.solver, seed=args.seed)  # bad keys: before work
     scenario = scenarios.load(args.scenario)
     out = args.out or default_out(scenario.name, args.planner, args.seed)
     if args.seed:
@@ -135,13 +139,13 @@ def execute(args: argparse.Namespace) -> int:
         solver=args.solver,
         settings=settings,
         progress=_progress(args.quiet),
+        overrides=overrides,
     )
-    files = write_run(
-        result, out, solver=args.solver, overwrite=args.overwrite, animate=args.animate
-    )
+    files = write_run(result, out, overwrite=args.overwrite, animate=args.animate)
     timing = "" if settings.timed else ", untimed"
+    solver = f", solver {args.solver}" if entry.uses_solver else ""
     print(
-        f"{scenario.name}, planner {args.planner}, solver {args.solver}, mode {args.mode}, "
+        f"{scenario.name}, planner {args.planner}{solver}, mode {args.mode}, "
         f"seed {args.seed}{timing}: {len(result.cycles)} planning steps"
     )
     print(cycle_table(result.cycles))

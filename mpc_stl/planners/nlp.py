@@ -21,11 +21,12 @@ import numpy as np
 
 from hsmm import HSMM
 from mpc_stl.backends import SOLVERS
+from mpc_stl.bayesopt import make_optimizer
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, PlanRequest
+from mpc_stl.planners.registry import PlannerEntry
 from mpc_stl.problem import ENCODINGS, Problem, Solution
 from mpc_stl.references import reproduce, smooth_path, soft_reference
-from mpc_stl.search import make_optimizer
 from mpc_stl.stl.semantics import robustness as exact_robustness
 
 SEARCHES = ("timing", "sampling")
@@ -276,3 +277,6 @@ class NLPPlanner:
             ranked.append((score, model, reference, guess))
         ranked.sort(key=lambda c: -c[0])
         return ranked
+
+
+ENTRY = PlannerEntry("nlp", NLPSettings, uses_solver=True, factory=NLPPlanner)

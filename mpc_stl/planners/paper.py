@@ -26,10 +26,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from hsmm import HSMM
+from mpc_stl.bayesopt import make_optimizer
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, PlanRequest
+from mpc_stl.planners.registry import PlannerEntry
 from mpc_stl.references import reproduce
-from mpc_stl.search import make_optimizer
 from mpc_stl.stl.semantics import robustness as stl_robustness
 from mpc_stl.world import ego_signals
 
@@ -308,3 +309,6 @@ class PaperPlanner:
             "duration_shifts": {i: d for i, d in shifts.items() if d},
             "skipped": skipped,
         }
+
+
+ENTRY = PlannerEntry("paper", PaperSettings, uses_solver=False, factory=PaperPlanner)

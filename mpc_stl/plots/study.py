@@ -7,7 +7,6 @@ matplotlib ``Figure`` built without pyplot. One panel per scenario, one box / ba
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -15,6 +14,8 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from scipy.stats import binomtest
+
+from mpc_stl.atomic import save_figure
 
 FIGURES = ("success_rate", "planning_time", "robustness")
 _COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
@@ -148,11 +149,6 @@ def save_study_figures(records: Sequence[dict], directory: Path) -> dict[str, Pa
     paths = {}
     for name in FIGURES:
         path = directory / f"{name}.png"
-        partial = directory / f".{name}.png.partial"
-        try:  # into place by a rename: an interrupted study leaves no half-written figure
-            makers[name](records).savefig(partial, dpi=120, format="png")
-            os.replace(partial, path)
-        finally:
-            partial.unlink(missing_ok=True)
+        save_figure(makers[name](records), path, dpi=120)  # never a half-written figure
         paths[name] = path
     return paths

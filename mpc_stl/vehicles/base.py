@@ -11,6 +11,7 @@ first input of every model is the speed ``v`` (m/s), its first rate the accelera
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import ModuleType
@@ -70,7 +71,7 @@ def disc_centre(x, y, theta, offset: float, lib: ModuleType):
 
 
 @dataclass(frozen=True, eq=False)
-class VehicleModel:
+class VehicleModel(ABC):
     """A vehicle: sampled dynamics, input limits and a ``length`` x ``width`` footprint.
 
     The footprint is covered by ``discs`` equal discs centred on its long axis (the standard
@@ -80,7 +81,7 @@ class VehicleModel:
     the whole rectangle out of the obstacle.
 
     Subclasses set ``name``, ``input_names``, ``input_keys``, ``rate_keys``, ``parameters``
-    and implement ``_rhs`` (continuous-time), ``command`` and ``inputs_along``.
+    and implement ``_rhs`` (continuous-time), ``command``, ``curve_speed`` and ``inputs_along``.
     """
 
     name: ClassVar[str]
@@ -102,11 +103,12 @@ class VehicleModel:
         number(self.length, "length", positive=True, unit="m")
         number(self.width, "width", positive=True, unit="m")
         integer(self.discs, "discs", minimum=1, maximum=1000)
+        nu = len(self.input_names)
         for name in ("low", "high", "rate_low", "rate_high"):
             value = np.asarray(getattr(self.limits, name), dtype=float)
-            if value.shape != (self.nu,) or not np.all(np.isfinite(value)):
+            if value.shape != (nu,) or not np.all(np.isfinite(value)):
                 raise ProblemError(
-                    f"{self.name}: limits.{name} must be {self.nu} finite numbers "
+                    f"{self.name}: limits.{name} must be {nu} finite numbers "
                     f"({', '.join(self.input_names)}), got {value}"
                 )
         object.__setattr__(self, "dynamics", self._discretise())
@@ -114,24 +116,25 @@ class VehicleModel:
     # ------------------------------------------------------------------ kinematics
     @property
     def nx(self) -> int:
-        return len(self.state_names)
+        return self.dynamics.nx
 
     @property
     def nu(self) -> int:
-        return len(self.input_names)
+        return self.dynamics.nu
 
     @property
     def signal_names(self) -> tuple[str, ...]:
         """States then inputs: the columns of a trajectory row."""
         return self.state_names + self.input_names
 
+    @abstractmethod
     def _rhs(self, state: ca.SX, control: ca.SX) -> ca.SX:
         """Continuous-time ``d state / dt``."""
-        raise NotImplementedError
 
     def _discretise(self) -> Dynamics:
-        """RK4 over ``dt`` of ``_rhs``, as one CasADi function (as ``dynamics.Unicycle``)."""
-        step = rk4(self._rhs, self.nx, self.nu, self.dt, 1, self.name)
+        """RK4 over ``dt`` of ``_rhs``, as one CasADi function (as ``dynamics.unicycle``)."""
+        nx, nu = len(self.state_names), len(self.input_names)
+        step = rk4(self._rhs, nx, nu, self.dt, 1, self.name)
         return Dynamics(self.state_names, self.input_names, self.dt, step)
 
     def describe(self) -> str:
@@ -178,17 +181,17 @@ class VehicleModel:
             u = out[i] = self.limit(target, u)
         return out
 
+    @abstractmethod
     def command(self, speed: float, curvature: float) -> np.ndarray:
         """The inputs that drive at ``speed`` along a path of ``curvature`` (1/m)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def curve_speed(self, curvature: float) -> float:
         """The highest speed at which the vehicle follows ``curvature`` within its limits."""
-        raise NotImplementedError
 
+    @abstractmethod
     def inputs_along(self, poses: np.ndarray) -> np.ndarray:
         """Inputs ``(n - 1, nu)`` that move along poses ``(n, 3)`` (clipped to the bounds)."""
-        raise NotImplementedError
 
     @staticmethod
     def _speeds_along(poses: np.ndarray, dt: float) -> np.ndarray:
