@@ -1,6 +1,6 @@
 """mpc-stl: trajectory planning under Signal Temporal Logic, learned from demonstrations."""
 
-from mpc_stl.dynamics import DoubleIntegrator, Dynamics, Unicycle
+from mpc_stl.dynamics import DoubleIntegrator, Dynamics, Unicycle, double_integrator, unicycle
 from mpc_stl.errors import (
     DataError,
     MpcStlError,
@@ -25,5 +25,7 @@ __all__ = [
     "Solution",
     "SpecError",
     "Unicycle",
+    "double_integrator",
+    "unicycle",
 ]
 __version__ = "0.1.0"

@@ -116,7 +116,7 @@ def rk4(
     return ca.Function(name, [x, u], [s], ["x", "u"], ["x_next"])
 
 
-def Unicycle(dt: float, substeps: int = 1) -> Dynamics:
+def unicycle(dt: float, substeps: int = 1) -> Dynamics:
     """Differential-drive vehicle: states ``x, y, theta``; inputs ``v, omega``; RK4 integration."""
     dt = number(dt, "dt", positive=True, unit="s")
     substeps = integer(substeps, "substeps", minimum=1, maximum=1000)
@@ -124,7 +124,7 @@ def Unicycle(dt: float, substeps: int = 1) -> Dynamics:
     return Dynamics(("x", "y", "theta"), ("v", "omega"), float(dt), step)
 
 
-def DoubleIntegrator(dim: int = 2, dt: float = 0.1) -> Dynamics:
+def double_integrator(dim: int = 2, dt: float = 0.1) -> Dynamics:
     """Point mass in ``dim`` axes: states positions then velocities; inputs accelerations.
 
     Exact zero-order-hold discretisation: ``p+ = p + dt v + dt^2/2 a``, ``v+ = v + dt a``.
@@ -141,3 +141,8 @@ def DoubleIntegrator(dim: int = 2, dt: float = 0.1) -> Dynamics:
     names = axes[:dim] + tuple(f"v{a}" for a in axes[:dim])
     inputs = tuple(f"a{a}" for a in axes[:dim])
     return Dynamics(names, inputs, float(dt), step, A=a_mat, B=b_mat)
+
+
+# The names the README, notebooks and earlier code use (they read like the class they return).
+Unicycle = unicycle
+DoubleIntegrator = double_integrator

@@ -11,12 +11,11 @@ by its ``dynamics``, exactly as the world does.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from scenarios.model import Scenario
+from mpc_stl.vehicles import VehicleModel
 
 _SPACING = 0.05  # m between resampled path points
 _STOP_DISTANCE = 0.05  # m from the goal at which the driver stops
@@ -30,25 +29,61 @@ def _resample(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.column_stack([np.interp(s, arc, points[:, 0]), np.interp(s, arc, points[:, 1])]), s
 
 
+@dataclass(frozen=True)
+class Demonstrator:
+    """The scripted human driver: N starts, shared via-points, timing and noise levels."""
+
+    starts: np.ndarray  # (N, 3)
+    via: np.ndarray  # (K, 2)
+    arrival_time: float
+    lookahead: float
+    seed: int
+    start_position_noise: float
+    start_heading_noise: float
+    via_noise: float
+    speed_noise: float
+
+    def demonstrate(
+        self, vehicle: VehicleModel, goal: np.ndarray, duration: float, n_samples: int, seed: int
+    ) -> list[np.ndarray]:
+        """One demonstration per declared start, ``(n_samples, nx + nu)``: states, inputs."""
+        rng = np.random.default_rng(seed)
+        out = []
+        for start in self.starts:
+            pose = start + np.concatenate(
+                [
+                    rng.normal(0.0, self.start_position_noise, 2),
+                    rng.normal(0.0, self.start_heading_noise, 1),
+                ]
+            )
+            via = self.via + rng.normal(0.0, self.via_noise, self.via.shape)
+            arrival = min(self.arrival_time * (1.0 + rng.normal(0.0, self.speed_noise)), duration)
+            wobble = (self.speed_noise, rng.uniform(4.0, 8.0), rng.uniform(0.0, 2 * np.pi))
+            out.append(_drive(self, vehicle, goal, n_samples, pose, via, arrival, wobble))
+        return out
+
+
 def _drive(
-    scenario: Scenario,
+    demo: Demonstrator,
+    vehicle: VehicleModel,
+    goal: np.ndarray,
+    n: int,
     start: np.ndarray,
     via: np.ndarray,
     arrival: float,
     wobble: tuple[float, float, float],
 ) -> np.ndarray:
-    ego, demo, dt = scenario.ego, scenario.demonstrator, scenario.dt
-    heading = np.array([np.cos(ego.goal[2]), np.sin(ego.goal[2])])
-    beyond = ego.goal[:2] + 2.0 * demo.lookahead * heading
-    path, arc = _resample(np.vstack([start[:2], via, ego.goal[:2], beyond]))
-    s_goal = arc[np.argmin(np.hypot(*(path - ego.goal[:2]).T))]
-    vehicle = ego.vehicle
+    dt = vehicle.dt
+    heading = np.array([np.cos(goal[2]), np.sin(goal[2])])
+    beyond = goal[:2] + 2.0 * demo.lookahead * heading
+    path, arc = _resample(np.vstack([start[:2], via, goal[:2], beyond]))
+    s_goal = arc[np.argmin(np.hypot(*(path - goal[:2]).T))]
     accel = vehicle.limits.rate_low[0] * dt, vehicle.limits.rate_high[0] * dt
     brake = 0.5 * abs(vehicle.limits.rate_low[0])
     v_max = vehicle.limits.high[0]
     amplitude, period, phase = wobble
 
-    n, nx = scenario.n_samples, vehicle.nx
+    nx = vehicle.nx
     out = np.zeros((n, nx + vehicle.nu))
     state, u = start.astype(float), vehicle.rest()
     index = 0
@@ -77,25 +112,4 @@ def _drive(
         if k + 1 < n:
             state = vehicle.dynamics.next_state(state, u)
     out[-1, nx:] = out[-2, nx:]
-    return out
-
-
-def demonstrate(scenario: Scenario, seed: int) -> list[np.ndarray]:
-    """One demonstration per declared start, ``(n_samples, nx + nu)``: states, then inputs."""
-    demo = scenario.demonstrator
-    rng = np.random.default_rng(seed)
-    out = []
-    for start in demo.starts:
-        pose = start + np.concatenate(
-            [
-                rng.normal(0.0, demo.start_position_noise, 2),
-                rng.normal(0.0, demo.start_heading_noise, 1),
-            ]
-        )
-        via = demo.via + rng.normal(0.0, demo.via_noise, demo.via.shape)
-        arrival = min(
-            demo.arrival_time * (1.0 + rng.normal(0.0, demo.speed_noise)), scenario.duration
-        )
-        wobble = (demo.speed_noise, rng.uniform(4.0, 8.0), rng.uniform(0.0, 2 * np.pi))
-        out.append(_drive(scenario, pose, via, arrival, wobble))
     return out

@@ -26,9 +26,9 @@ from mpc_stl.validate import (
 )
 from mpc_stl.vehicles import DEFAULT_MODEL, MODELS, InputLimits, VehicleModel
 from scenarios import motion as mo
+from scenarios.demonstrator import Demonstrator
 from scenarios.model import (
     REGION_KINDS,
-    Demonstrator,
     Ego,
     Light,
     Obstacle,

@@ -15,6 +15,7 @@ import numpy as np
 import shapely
 
 from mpc_stl.vehicles import VehicleModel
+from scenarios.demonstrator import Demonstrator
 from scenarios.motion import Motion
 
 if TYPE_CHECKING:
@@ -156,21 +157,6 @@ class Light:
 
 
 @dataclass(frozen=True)
-class Demonstrator:
-    """The scripted human driver: N starts, shared via-points, timing and noise levels."""
-
-    starts: np.ndarray  # (N, 3)
-    via: np.ndarray  # (K, 2)
-    arrival_time: float
-    lookahead: float
-    seed: int
-    start_position_noise: float
-    start_heading_noise: float
-    via_noise: float
-    speed_noise: float
-
-
-@dataclass(frozen=True)
 class Randomize:
     """Uniform ranges ``(low, high)`` for ``Scenario.variant``: ego start and obstacles."""
 
@@ -242,9 +228,10 @@ class Scenario:
 
     def demonstrations(self, seed: int | None = None) -> list[np.ndarray]:
         """N scripted demonstrations ``(n_samples, nx + nu)``: the vehicle's states, inputs."""
-        from scenarios.demonstrator import demonstrate
-
-        return demonstrate(self, self.demonstrator.seed if seed is None else seed)
+        seed = self.demonstrator.seed if seed is None else seed
+        return self.demonstrator.demonstrate(
+            self.ego.vehicle, self.ego.goal, self.duration, self.n_samples, seed
+        )
 
     def variant(self, seed: int) -> Scenario:
         """A copy with ego start and obstacles drawn from the ``randomize`` ranges."""

@@ -10,6 +10,7 @@ import shapely
 
 import scenarios
 from mpc_stl.errors import ScenarioError
+from mpc_stl.stl import robustness as stl_robustness
 from mpc_stl.world import ego_signals, true_signals
 from scenarios.motion import ConstantVelocity, Waypoints
 
@@ -91,7 +92,7 @@ def test_region_definitions_read_every_disc():
     f_in, f_inside = sc.formula("in_junction"), sc.formula("inside_waiting")
 
     def rob(formula, x, y, heading):
-        return formula.robustness(ego_signals(np.array([[x, y, heading, 0.0, 0.0]]), ego), 0.1)
+        return stl_robustness(formula, ego_signals(np.array([[x, y, heading, 0.0, 0.0]]), ego), 0.1)
 
     # junction box x in [18, 26]: heading +x, the front disc (x + 1.4) 0.1 m outside the grown
     # box is out, 0.1 m inside is in; heading +y, the middle disc (x) decides
@@ -127,7 +128,7 @@ def test_obstacle_definition_is_an_or_over_discs():
     y = van.motion.pose(0.0)[0, 1]
     for x, expect in [(xlb - 1.4 - 0.2, False), (xlb - 1.4 + 0.2, True)]:  # front disc decides
         ego = ego_signals(np.array([[x, y, 0.0, 0.0, 0.0]]), sc.ego)
-        assert (f.robustness({**sig, **ego}, sc.dt) > 0) == expect
+        assert (stl_robustness(f, {**sig, **ego}, sc.dt) > 0) == expect
 
 
 def test_named_formulas_and_unknown_name():
@@ -206,8 +207,8 @@ def test_demonstrations_respect_static_rules(name):
     avoid_static = parse(" and ".join(f"always(not in_{i})" for i in static), sc.definitions)
     for d in sc.demonstrations():
         sig = {**signals, **ego_signals(d, sc.ego)}
-        assert parse("always(rules)", sc.definitions).robustness(sig, sc.dt) > 0
-        assert avoid_static.robustness(sig, sc.dt) > 0
+        assert stl_robustness(parse("always(rules)", sc.definitions), sig, sc.dt) > 0
+        assert stl_robustness(avoid_static, sig, sc.dt) > 0
         assert rule.signals <= set(sig)
 
 
@@ -220,8 +221,8 @@ def test_valet_a_demonstrations_violate_the_spec_by_the_moving_obstacle():
     crossing = parse("always(not in_crossing)", sc.definitions)
     for d in sc.demonstrations():
         sig = {**signals, **ego_signals(d, sc.ego)}
-        assert sc.formula().robustness(sig, sc.dt) < 0
-        assert crossing.robustness(sig, sc.dt) < 0
+        assert stl_robustness(sc.formula(), sig, sc.dt) < 0
+        assert stl_robustness(crossing, sig, sc.dt) < 0
         report = check_trajectory(sc, sc.times, d)
         assert report.collision and report.collision_obstacle == "crossing"
         assert report.reached_goal

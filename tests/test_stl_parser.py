@@ -22,6 +22,7 @@ from mpc_stl.stl import (
     Until,
     Var,
     parse,
+    robustness,
 )
 
 x, y, z = Var("x"), Var("y"), Var("z")
@@ -219,7 +220,7 @@ def test_unbounded_interval_with_a_lower_bound_round_trips():
     formula = Always(Var("x") > 0, 1.0, None)
     assert parse(str(formula)) == formula
     x = np.array([-1.0, 2.0, 3.0, 1.0])
-    assert formula.robustness({"x": x}, dt=1.0) == 1.0
-    assert parse("eventually[2,inf](x > 0)").robustness({"x": -x}, dt=1.0) == -1.0
+    assert robustness(formula, {"x": x}, dt=1.0) == 1.0
+    assert robustness(parse("eventually[2,inf](x > 0)"), {"x": -x}, dt=1.0) == -1.0
     with pytest.raises(SpecError, match="lower bound"):
         parse("always[inf,inf](x > 0)")

@@ -298,12 +298,12 @@ def test_until_follows_rtamt_convention() -> None:
     assert robustness("(p > 0) until (q > 0)", {"p": p, "q": q}, 1.0) == 2.0
 
 
-def test_formula_methods_and_bounds_in_seconds() -> None:
+def test_bounds_in_seconds() -> None:
     x = np.arange(11.0)
     spec = parse("always[0.2,0.5](x > 3)")
-    assert spec.robustness({"x": x}, 0.1) == -1.0
-    assert spec.robustness({"x": x}, 0.1, t=0.3) == 2.0
-    assert list(spec.trace({"x": x}, 0.1)) == [-1.0, 0.0, 1.0, 2.0, 3.0, 4.0]
+    assert robustness(spec, {"x": x}, 0.1) == -1.0
+    assert robustness(spec, {"x": x}, 0.1, t=0.3) == 2.0
+    assert list(trace(spec, {"x": x}, 0.1)) == [-1.0, 0.0, 1.0, 2.0, 3.0, 4.0]
 
 
 # --------------------------------------------------------------------------- errors

@@ -8,6 +8,7 @@ import pytest
 import scenarios
 from mpc_stl.errors import SignalError
 from mpc_stl.stl import parse
+from mpc_stl.stl import robustness as stl_robustness
 from mpc_stl.verify import check_trajectory
 from mpc_stl.world import ego_signals, true_signals
 
@@ -116,7 +117,7 @@ def test_positive_robustness_implies_geometric_safety(name):
         sig = {**signals, **ego_signals(traj, sc.ego)}
         report = check_trajectory(sc, sc.times, traj)
         for label, formula, violated in checks:
-            rob = formula.robustness(sig, sc.dt)
+            rob = stl_robustness(formula, sig, sc.dt)
             bad = violated(report)
             assert not (rob > 0 and bad), (
                 f"{name} trial {trial}: {label} robustness {rob} > 0 but geometry violated"

@@ -11,6 +11,7 @@ import scenarios
 from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import SignalError
 from mpc_stl.stl import parse
+from mpc_stl.stl import robustness as stl_robustness
 from mpc_stl.world import World, ego_signals, true_signals
 from scenarios.model import FAR_AWAY
 
@@ -122,7 +123,7 @@ def test_known_static_obstacles_are_map_knowledge(valet_a):
     gap = parse("car_front_xlb - x_disc2 > 0")
     ego = ego_signals(np.tile([*start, 0.0, 0.0], (valet_a.n_samples, 1)), valet_a.ego)
     expected = truth["car_front_xlb"][0] - (start[0] + valet_a.ego.vehicle.disc_offsets[2])
-    assert gap.robustness({**sig, **ego}, valet_a.dt) == pytest.approx(expected)
+    assert stl_robustness(gap, {**sig, **ego}, valet_a.dt) == pytest.approx(expected)
     assert expected < 100  # not the 1e3 m placeholder of an unseen obstacle
     # the same obstacle off the map is far away until perceived
     hidden = World(_known(valet_a, "car_front", False)).perceive().signals(valet_a.n_samples)

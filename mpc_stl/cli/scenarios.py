@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from mpc_stl.atomic import save_figure
 from mpc_stl.errors import ScenarioError
 
 
@@ -29,6 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _summary(scenario, demos) -> str:
+    from mpc_stl.stl import robustness as stl_robustness
     from mpc_stl.world import ego_signals, true_signals
 
     ego = scenario.ego
@@ -51,7 +51,7 @@ def _summary(scenario, demos) -> str:
     lines.append(f"  spec      {scenario.spec_text}")
     signals = true_signals(scenario)
     formula = scenario.formula()
-    rob = [formula.robustness({**signals, **ego_signals(d, ego)}, scenario.dt) for d in demos]
+    rob = [stl_robustness(formula, {**signals, **ego_signals(d, ego)}, scenario.dt) for d in demos]
     lines.append(
         f"  demos     {len(demos)}, spec robustness with true signals: "
         + ", ".join(f"{r:+.3f}" for r in np.asarray(rob, dtype=float))
@@ -86,16 +86,9 @@ def execute(args: argparse.Namespace) -> int:
     if target.resolve().parent != args.out.resolve():  # names are checked on load; twice is safe
         raise ScenarioError(f"the figure {target} would lie outside --out {args.out}")
     fig = scenario_figure(scenario, demos)
-    tmp = None
     try:
-        fd, tmp = tempfile.mkstemp(prefix=".scenario-", suffix=".png", dir=args.out)
-        os.close(fd)
-        fig.savefig(tmp, dpi=130)
-        os.replace(tmp, target)
+        save_figure(fig, target, dpi=130)
     except OSError as err:
         raise ScenarioError(f"--out {args.out}: cannot write the figure: {err}") from None
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.remove(tmp)
     print(f"  figure    {target}")
     return 0

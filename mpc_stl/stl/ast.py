@@ -324,19 +324,6 @@ class Formula:
         """NNF of ``not self``."""
         raise NotImplementedError
 
-    # --- evaluation, implemented in mpc_stl.stl.semantics
-    def robustness(self, signals, dt: float, t: float = 0.0, semantics: str = "space", **params):
-        """Robustness at time ``t`` (seconds) of signals sampled every ``dt``."""
-        from mpc_stl.stl.semantics import robustness
-
-        return robustness(self, signals, dt=dt, t=t, semantics=semantics, **params)
-
-    def trace(self, signals, dt: float, semantics: str = "space", **params):
-        """Robustness at every sample where the formula's horizon fits in the signal."""
-        from mpc_stl.stl.semantics import trace
-
-        return trace(self, signals, dt=dt, semantics=semantics, **params)
-
 
 def _flatten(formula: Formula, kind: type) -> tuple[Formula, ...]:
     return formula.children() if type(formula) is kind else (formula,)
