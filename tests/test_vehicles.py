@@ -4,6 +4,7 @@ braking, and the scenario keys that select a model."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -16,6 +17,7 @@ from mpc_stl.pipeline import run_scenario
 from mpc_stl.receding import RunSettings
 from mpc_stl.vehicles import BicycleModel, InputLimits, UnicycleModel
 
+EXAMPLES = Path(__file__).resolve().parents[1] / "docs" / "examples"
 LIMITS = InputLimits(
     np.array([0.0, -0.6]), np.array([4.0, 0.6]), np.array([-3.0, -1.0]), np.array([2.0, 1.0])
 )
@@ -149,10 +151,11 @@ def test_wrong_keys_for_a_model_name_the_file_key_and_model(tmp_path, keys, mess
     assert str(path) in str(err.value)
 
 
-def test_bicycle_valet_a_parks_in_a_receding_run(tmp_path):
-    """valet-a with the bicycle keys: planned in cycles (untimed), it parks, the shapely check
-    of the executed footprints passes and the whole-task spec holds."""
-    sc = scenarios.load(_ego_file(tmp_path, BICYCLE_KEYS))
+def test_bicycle_valet_a_parks_in_a_receding_run():
+    """valet-a with the bicycle keys (the example file): planned in cycles (untimed), it parks,
+    the shapely check of the executed footprints passes and the whole-task spec holds."""
+    sc = scenarios.load(EXAMPLES / "valet-a-bicycle.toml")
+    assert sc.ego.vehicle.name == "bicycle"
     result = run_scenario(sc, settings=RunSettings(timed=False))
     geometry = result.geometry
     assert geometry.reached_goal and not geometry.collision and geometry.ok
