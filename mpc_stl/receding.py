@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, Planner, PlanRequest
 from mpc_stl.stl.semantics import robustness as exact_robustness
@@ -173,11 +172,12 @@ class RunResult:
     settings: RunSettings
     cycles: list[CycleLog]
     times: np.ndarray
-    trajectory: np.ndarray  # (n_samples, 5) x, y, theta, v, omega as executed
+    trajectory: np.ndarray  # (n_samples, nx + nu) states, then inputs, as executed
     obstacles: dict[str, np.ndarray]  # id -> (n_samples, 3) true poses
     spec_robustness: float  # whole-task spec on the executed trajectory and true signals
     geometry: GeometryReport
-    reference_trajectory: np.ndarray  # (n_samples, 3): before optimisation (first candidate)
+    reference_trajectory: np.ndarray  # (n_samples, nx): before optimisation (first candidate)
+    config: dict = field(default_factory=dict)  # planner, solver (or None), settings
 
     @property
     def spec_satisfied(self) -> bool:
@@ -198,19 +198,9 @@ def _boundaries(n_steps: int, mode: str, cycles: int, period_steps: int) -> list
     return sorted(set(edges.tolist()))
 
 
-def _brake(u_prev: np.ndarray, n: int, limits, dt: float) -> np.ndarray:
-    """Inputs that bring the vehicle to a stop as fast as the limits allow, wheels straight."""
-    out = np.zeros((n, 2))
-    u = np.array(u_prev, dtype=float)
-    for i in range(n):
-        u = limits.apply(np.zeros(2), u, dt)
-        out[i] = u
-    return out
-
-
 def whole_task_robustness(formula, trajectory: np.ndarray, signals: dict, dt: float, ego) -> float:
-    """Exact space robustness of the spec on an ``(n, >=5)`` ego trajectory and signals."""
-    values = dict(signals) | ego_signals(trajectory[:, :5], ego)
+    """Exact space robustness of the spec on an ``(n, nx + nu)`` ego trajectory and signals."""
+    values = dict(signals) | ego_signals(trajectory, ego)
     return float(exact_robustness(formula, values, dt=dt))
 
 
@@ -220,8 +210,10 @@ def run(
     settings: RunSettings | None = None,
     *,
     progress: Callable[[Iterable], Iterable] | None = None,
+    config: dict | None = None,
 ) -> RunResult:
-    """Simulate ``scenario`` with ``planner`` in receding horizon; see the module docstring."""
+    """Simulate ``scenario`` with ``planner`` in receding horizon; see the module docstring.
+    ``config`` (``planners.configuration``) is recorded in the result."""
     settings = settings or RunSettings()
     dt, n = scenario.dt, scenario.n_samples
     n_steps = n - 1
@@ -233,6 +225,7 @@ def run(
         raise ProblemError(f"{cycles} cycles do not fit in {n_steps} steps")
     edges = _boundaries(n_steps, settings.mode, cycles, period_steps)
     formula = scenario.formula()
+    vehicle = scenario.ego.vehicle  # the world's ego model: a braking plan is its rollout
     world = World(scenario, seed=settings.seed)
     executing: tuple[np.ndarray, np.ndarray] | None = None  # (x, u) of the plan being driven
     logs: list[CycleLog] = []
@@ -261,7 +254,7 @@ def run(
                 solver_status=plan.status,
                 solver_success=plan.success,
                 verification=check,
-                planned=plan.x[:, :3].copy(),
+                planned=plan.x[:, : vehicle.nx].copy(),
             )
             previous = (
                 None if executing is None else verify(formula, world, *executing, signals, settings)
@@ -270,7 +263,7 @@ def run(
                 fallback, check = "kept previous plan", previous
             else:
                 fallback = "brake"
-                braking = _brake(request.u_prev, n_steps - k0, scenario.ego.limits, dt)
+                braking = vehicle.brake(request.u_prev, n_steps - k0)
                 u = np.vstack([world.inputs, braking])
                 x = np.vstack([world.states[:-1], _rollout(world, braking)])
                 executing = (x, u)
@@ -290,7 +283,7 @@ def run(
                 solver_success=plan.success,
                 fallback=fallback,
                 evaluations=plan.evaluations,
-                planned=executing[0][:, :3].copy(),
+                planned=executing[0][:, : vehicle.nx].copy(),
                 rejected=rejected,
             )
         )
@@ -308,18 +301,18 @@ def run(
         spec_robustness=whole_task_robustness(formula, trajectory, truth, dt, scenario.ego),
         geometry=check_trajectory(scenario, times, trajectory),
         reference_trajectory=reference,
+        config=dict(config or {"planner": planner.name}),
     )
 
 
 def _rollout(world: World, inputs: np.ndarray) -> np.ndarray:
-    """States from the current one on as the world drives ``inputs`` (limits applied)."""
-    limits, dt = world.scenario.ego.limits, world.scenario.dt
-    model = Unicycle(dt)  # the world's ego model
+    """States from the current one on as the world's ego drives ``inputs`` (limits applied)."""
+    vehicle = world.scenario.ego.vehicle
     states = [world.ego_state]
-    u = world.inputs[-1] if world.k else np.zeros(2)
+    u = world.inputs[-1] if world.k else vehicle.rest()
     for command in inputs:
-        u = limits.apply(command, u, dt)
-        states.append(model.next_state(states[-1], u))
+        u = vehicle.limit(command, u)
+        states.append(vehicle.dynamics.next_state(states[-1], u))
     return np.array(states)
 
 
@@ -360,4 +353,4 @@ def _failed(plan: Plan) -> Plan:
 def _reference_of(planner: Planner, plan: Plan) -> np.ndarray:
     """The trajectory before optimisation, for the before / after figures."""
     before = getattr(planner, "unoptimised_trajectory", None)
-    return before() if callable(before) else plan.x[:, :3]
+    return before() if callable(before) else plan.x
