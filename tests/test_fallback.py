@@ -11,10 +11,9 @@ import numpy as np
 import pytest
 
 import scenarios
-from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, PlanRequest
-from mpc_stl.receding import RunSettings, _brake, run, verify
+from mpc_stl.receding import RunSettings, run, verify
 from mpc_stl.results import summary
 from mpc_stl.world import World
 
@@ -110,11 +109,11 @@ class Scripted:
         sc = self.scenario
         n_future = sc.n_samples - 1 - request.step
         u, inputs, states = request.u_prev, [], [request.x_now]
-        model = Unicycle(sc.dt)
+        vehicle = sc.ego.vehicle
         for _ in range(n_future):
-            u = sc.ego.limits.apply(np.array(self.command), u, sc.dt)
+            u = vehicle.limit(np.array(self.command), u)
             inputs.append(u)
-            states.append(model.next_state(states[-1], u))
+            states.append(vehicle.dynamics.next_state(states[-1], u))
         x = np.vstack([request.x_history[:-1], states])
         x[request.step + 1 :, 0] += self.offset_m
         return Plan(
@@ -206,7 +205,7 @@ def test_cycle_duration_and_budget_are_the_actual_segment_lengths(clear):
 
 def test_summary_rows_record_the_executed_and_the_rejected_plan(blocked):
     result = run(blocked, Scripted(blocked))
-    rows = json.loads(json.dumps(summary(result, solver="none"), allow_nan=False))["cycles"]
+    rows = json.loads(json.dumps(summary(result), allow_nan=False))["cycles"]
     assert rows[0]["fallback"] is None and rows[0]["rejected"] is None
     assert rows[0]["solver_success"] is True
     executed, rejected = rows[1]["optimized_robustness"], rows[1]["rejected"]
@@ -221,9 +220,9 @@ def test_summary_rows_record_the_executed_and_the_rejected_plan(blocked):
 
 @pytest.mark.parametrize("v0", [4.0, 1.3])
 def test_brake_stops_as_fast_as_the_limits_allow(blocked, v0):
-    limits = blocked.ego.limits
-    u = _brake(np.array([v0, 0.6]), 30, limits, blocked.dt)
-    decel = -limits.accel[0] * blocked.dt
+    vehicle = blocked.ego.vehicle
+    u = vehicle.brake(np.array([v0, 0.6]), 30)
+    decel = -vehicle.limits.rate_low[0] * blocked.dt
     expected_v = np.maximum(v0 - decel * np.arange(1, 31), 0.0)
     np.testing.assert_allclose(u[:, 0], expected_v, atol=1e-12)
     assert u[-1, 1] == 0.0 and np.all(np.diff(np.abs(u[:, 1])) <= 0)
