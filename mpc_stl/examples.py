@@ -67,20 +67,15 @@ class Example:
     def problem(self, **options) -> Problem:
         """The NLP of this task with the benchmark costs; ``options`` go to ``Problem``
         (``margin=np.inf`` for the best robustness instead of the default saturation)."""
-        settings = {"Q": _Q, "R": _R, "S": _S} | options
-        return Problem(
-            self.dynamics,
-            self.spec,
-            self.x0,
-            self.horizon,
-            u_bounds=self.u_bounds,
-            x_bounds=self.x_bounds,
-            **settings,
-        )
+        return self._build(Problem, {"Q": _Q, "R": _R, "S": _S} | options)
 
     def milp(self, **options) -> MILPProblem:
         """The exact MILP of this task; ``options`` go to ``MILPProblem`` (e.g. time_limit)."""
-        return MILPProblem(
+        return self._build(MILPProblem, options)
+
+    def _build(self, kind: type, options: dict):
+        """``kind`` (the NLP or the MILP) of this task with ``options``."""
+        return kind(
             self.dynamics,
             self.spec,
             self.x0,

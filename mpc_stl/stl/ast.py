@@ -46,22 +46,29 @@ def _measure(node: object, parts: tuple) -> None:
 # --------------------------------------------------------------------------- expressions
 
 
-class Expr:
-    """An arithmetic expression over signals; ``apply`` evaluates it with any array type."""
+class _Tree:
+    """Depth and size of a tree node, set once when the node is built (nothing walks the
+    tree to ask)."""
 
-    precedence: ClassVar[int] = 100
     _depth: ClassVar[int] = 1
     _size: ClassVar[int] = 1
 
     @property
     def depth(self) -> int:
-        """Nesting depth of the expression tree (a leaf is 1)."""
+        """Nesting depth of the tree, arithmetic included (a leaf is 1; at most
+        ``MAX_FORMULA_DEPTH``)."""
         return self._depth
 
     @property
     def size(self) -> int:
-        """Number of nodes of the expression tree."""
+        """Nodes of the tree, arithmetic included, shared sub-trees counted at every use."""
         return self._size
+
+
+class Expr(_Tree):
+    """An arithmetic expression over signals; ``apply`` evaluates it with any array type."""
+
+    precedence: ClassVar[int] = 100
 
     def signals(self) -> frozenset[str]:
         raise NotImplementedError
@@ -262,21 +269,8 @@ def _fmt_interval(a: float, b: float | None) -> str:
     return f"[{_fmt_time(a)},{_fmt_time(b)}]"
 
 
-class Formula:
-    """Base of all STL nodes: combinators, metadata, and evaluation entry points."""
-
-    _depth: ClassVar[int] = 1
-    _size: ClassVar[int] = 1
-
-    @property
-    def depth(self) -> int:
-        """Nesting depth of the tree, arithmetic included (at most ``MAX_FORMULA_DEPTH``)."""
-        return self._depth
-
-    @property
-    def size(self) -> int:
-        """Nodes of the tree, arithmetic included, shared sub-formulas counted at every use."""
-        return self._size
+class Formula(_Tree):
+    """Base of all STL nodes: combinators and metadata (evaluation: ``mpc_stl.stl.robustness``)."""
 
     # --- combinators
     def __and__(self, other: Formula) -> Formula:
