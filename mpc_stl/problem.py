@@ -532,8 +532,8 @@ class Problem:
                 past.append(slice(dyn.nx * n, dyn.nx * n + dyn.nu * fixed_steps))
             for rows in past:
                 lbg[rows], ubg[rows] = -np.inf, np.inf
-        run = _Run(built, p, sig, x0, (lbz, ubz, lbg, ubg), solver, encoding, deadline, fx, fu)
-        run.u_prev = u_prev
+        bounds = (lbz, ubz, lbg, ubg)
+        run = _Run(built, p, sig, x0, bounds, solver, encoding, deadline, fx, fu, u_prev)
 
         given = initial_guess is not None or warm_start is not None
         if strategy == "continuation":
@@ -593,13 +593,15 @@ class Problem:
                 seeds=seeds,
             )
             seeds = ()
+            xs, us = (a[0] for a in self._full_trajectory(run, top.inputs[None]))
             if top.feasible:
-                best = self._better(best, self._verified(run, top.inputs))
+                info = {"status": "sampled rollout (ranked above its NLP refinements)"}
+                info |= {"success": False, "iterations": 0, "solve_time": 0.0}
+                best = self._better(best, self._trajectory_solution(run, xs, us, info))
             if run.out_of_time():
                 break
             # polished by the NLP even when the rollout reaches the margin: it minimises the cost
-            xs, us = self._full_trajectory(run, top.inputs[None])
-            best = self._better(best, self._attempt(run, (xs[0], us[0]), None))
+            best = self._better(best, self._attempt(run, (xs, us), None))
             if self._reached(best) or run.out_of_time():
                 break
         return best
@@ -625,10 +627,8 @@ class Problem:
         """A stage's solution judged by the problem's own NLP (its objective and encoding)."""
         if sol.encoding == run.built.description:
             return sol
-        z = self._point(run.built, run.p, sol.x, sol.u)
         info = {k: getattr(sol, k) for k in ("status", "success", "iterations", "solve_time")}
-        info |= {"solver": sol.solver, "encoding": run.built.description}
-        return self._solution(run.built, run.p, run.sig, z, sol.lam_x, sol.lam_g, info)
+        return self._trajectory_solution(run, sol.x, sol.u, info, sol.lam_x, sol.lam_g)
 
     def _sample_box(self) -> tuple[np.ndarray, np.ndarray]:
         """Where sampled inputs live: the input bounds, +-1 where unbounded."""
@@ -692,16 +692,17 @@ class Problem:
             rows |= {name: out[j].reshape(b, n1) for j, name in enumerate(self.output_names)}
         return rows
 
-    def _verified(self, run: _Run, u_free: np.ndarray) -> Solution:
-        """A sampled rollout as a solution: dynamically exact, judged by the exact semantics."""
-        xs, us = self._full_trajectory(run, u_free[None])
-        z = self._point(run.built, run.p, xs[0], us[0])
-        lay = run.built.layout
-        info = {"status": "sampled rollout (ranked above its NLP refinements)", "success": False}
-        info |= {"iterations": 0, "solve_time": 0.0, "solver": run.solver}
-        info |= {"encoding": run.built.description}
-        n_g = run.built.lbg.shape[0]
-        return self._solution(run.built, run.p, run.sig, z, np.zeros(lay.n_z), np.zeros(n_g), info)
+    def _trajectory_solution(
+        self, run: _Run, xs: np.ndarray, us: np.ndarray, info: dict, lam_x=None, lam_g=None
+    ) -> Solution:
+        """A trajectory as a solution of this run's NLP, judged by the exact semantics (its
+        auxiliaries at their natural values; zero multipliers unless given)."""
+        built = run.built
+        z = self._point(built, run.p, xs, us)
+        lam_x = np.zeros(built.layout.n_z) if lam_x is None else lam_x
+        lam_g = np.zeros(built.lbg.shape[0]) if lam_g is None else lam_g
+        info = info | {"solver": run.solver, "encoding": built.description}
+        return self._solution(built, run.p, run.sig, z, lam_x, lam_g, info)
 
     def _random_guess(self, rng, run: _Run) -> tuple[np.ndarray, np.ndarray]:
         """A smooth random input sequence inside the bounds, rolled out from ``x0``."""
@@ -851,7 +852,7 @@ class _Run:
     deadline: float
     fixed_x: np.ndarray  # (m + 1, nx), the pinned states (x0 alone without a history)
     fixed_u: np.ndarray  # (m, nu)
-    u_prev: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    u_prev: np.ndarray  # (nu,), the input before the first free step
     iterations: int = 0
 
     def out_of_time(self) -> bool:
