@@ -20,14 +20,24 @@ the limits allow. Each row records what was executed (``fallback``: ``None``, ``
 previous plan"`` or ``"brake"``) with its robustness, and the rejected plan separately
 (``rejected``: why, its verification and trajectory). Decisions rest on this verification
 only, never on the planner's status text or its own robustness claim.
+
+Runtime monitor (``RunSettings.monitor``, on by default; docs/safety.md). At every simulation
+step between planned ones the loop re-checks the plan it executes on the latest perception and
+prediction: the clearance of its disc centres to the predicted obstacle boxes over the next
+``monitor_horizon`` seconds (numpy, every step) and, whenever the perceived obstacle signals
+changed, its exact whole-task robustness. Either falling below its threshold is an event: the
+loop replans at once (event-triggered MPC) with the time left before braking would start too
+late as the budget; a plan that is not verified, or late (timed runs), is replaced by the
+emergency stop (the brake above), whose rollout is checked with shapely against the predicted
+obstacle footprints (``stop_verified``). While braking, the loop retries every
+``retry_period``. Event rows carry their ``trigger``; ``RunResult.events`` lists them.
 """
 
 from __future__ import annotations
 
-import itertools
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -35,10 +45,12 @@ from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, Planner, PlanRequest
 from mpc_stl.stl.semantics import robustness as exact_robustness
 from mpc_stl.validate import MAX_SEED, MAX_STEPS, describe, integer, number
-from mpc_stl.verify import GeometryReport, check_trajectory
-from mpc_stl.world import World, ego_signals
+from mpc_stl.verify import GeometryReport, check_trajectory, clearance_to
+from mpc_stl.world import Perception, World, ego_signals
 
 MODES = ("cycles", "periodic")
+RETRY = "retry after braking"
+"""The monitor's event while braking: a new plan may replace the brake, nothing waits for it."""
 
 
 @dataclass(frozen=True)
@@ -56,6 +68,10 @@ class RunSettings:
     timed: bool = True  # False: planners get no wall-clock budget (reproducible studies)
     accept_threshold: float = 0.0  # executed plans need exact robustness above this
     feasibility_tol_m: float = 0.05  # planned positions vs the rollout of the planned inputs
+    monitor: bool = True  # re-check the executing plan every step; replan / stop on events
+    monitor_horizon: float = 3.0  # s of the executing plan whose clearance is checked
+    clearance_threshold: float = 0.0  # m: disc centres vs the predicted (grown) boxes
+    retry_period: float = 0.5  # s between replans while braking
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -68,6 +84,11 @@ class RunSettings:
             raise ProblemError(f"timed must be True or False, got {describe(self.timed)}")
         number(self.accept_threshold, "accept_threshold")
         number(self.feasibility_tol_m, "feasibility_tol_m", positive=True, unit="m")
+        if not isinstance(self.monitor, bool):
+            raise ProblemError(f"monitor must be True or False, got {describe(self.monitor)}")
+        number(self.monitor_horizon, "monitor_horizon", positive=True, unit="s")
+        number(self.clearance_threshold, "clearance_threshold", unit="m")
+        number(self.retry_period, "retry_period", positive=True, unit="s")
 
 
 @dataclass(frozen=True)
@@ -78,6 +99,7 @@ class Verification:
     deviation_m: float  # largest planned-vs-rollout position gap (inf: no finite plan)
     threshold: float
     tolerance_m: float
+    trajectory: np.ndarray | None = field(default=None, repr=False, compare=False)  # driven
 
     @property
     def feasible(self) -> bool:
@@ -145,6 +167,24 @@ class CycleLog:
     evaluations: int
     planned: np.ndarray = field(repr=False)  # (n_samples, 3) the executed plan
     rejected: Rejected | None = None
+    trigger: str | None = None  # None: a scheduled step; else the monitor's event cause
+    stop_verified: bool | None = None  # a brake: its rollout clears every predicted obstacle
+
+    @property
+    def action(self) -> str:
+        """What the loop did: ``replanned``, ``kept previous plan`` or ``emergency stop``."""
+        return {None: "replanned", "brake": "emergency stop"}.get(self.fallback, self.fallback)
+
+    def event(self) -> dict:
+        """The ``events`` entry of ``summary.json`` for a monitor-triggered row."""
+        return {
+            "t": self.t_start,
+            "cause": self.trigger,
+            "action": self.action,
+            "planning_time_s": self.optimization_time_s,
+            "time_left_s": self.cycle_duration_s,
+            "stop_verified": self.stop_verified,
+        }
 
     def row(self) -> dict:
         """The JSON row of ``summary.json``."""
@@ -160,6 +200,8 @@ class CycleLog:
             "solver_success": self.solver_success,
             "fallback": self.fallback,
             "rejected": None if self.rejected is None else self.rejected.to_dict(),
+            "trigger": self.trigger,
+            "stop_verified": self.stop_verified,
         }
 
 
@@ -184,6 +226,11 @@ class RunResult:
         return self.spec_robustness > 0
 
     @property
+    def events(self) -> list[CycleLog]:
+        """The rows the runtime monitor triggered."""
+        return [c for c in self.cycles if c.trigger is not None]
+
+    @property
     def worst_cycle_share(self) -> float:
         """Largest planning time as a share of its budget (cycle duration / period)."""
         return max((c.optimization_time_s / c.cycle_duration_s for c in self.cycles), default=0)
@@ -202,6 +249,147 @@ def whole_task_robustness(formula, trajectory: np.ndarray, signals: dict, dt: fl
     """Exact space robustness of the spec on an ``(n, nx + nu)`` ego trajectory and signals."""
     values = dict(signals) | ego_signals(trajectory, ego)
     return float(exact_robustness(formula, values, dt=dt))
+
+
+class _Policy:
+    """What the vehicle executes now, and why: the one owner of the executing plan.
+
+    ``decide`` takes a new plan and executes it only when verified (and, for an event, on
+    time), else keeps the still-verified previous plan, else brakes (an emergency stop,
+    checked against the predictions). ``watch`` is the runtime monitor: between planned
+    steps it re-checks the executing plan on the latest perception and names the event that
+    calls for an immediate replan (see the module docstring)."""
+
+    def __init__(self, formula, world: World, settings: RunSettings) -> None:
+        self.formula, self.world, self.settings = formula, world, settings
+        self.scenario = world.scenario
+        self.vehicle = self.scenario.ego.vehicle
+        self.n = self.scenario.n_samples
+        dt = self.scenario.dt
+        self.horizon_steps = max(1, round(settings.monitor_horizon / dt))
+        self.retry_steps = max(1, round(settings.retry_period / dt))
+        self.executing: tuple[np.ndarray, np.ndarray] | None = None  # (x, u) being driven
+        self.braking_since: int | None = None  # sample where the executing brake began
+        self._centres: np.ndarray | None = None  # (n, discs, 2) of the executed trajectory
+        self._trajectory: np.ndarray | None = None  # (n, nx + nu) history + rollout
+        self._bounds: np.ndarray | None = None  # obstacle bounds it was last verified on
+
+    def _execute(self, x: np.ndarray, u: np.ndarray, check: Verification, bounds, braking: bool):
+        self.executing = (x, u)
+        self._trajectory = check.trajectory
+        self._centres = self.vehicle.disc_centres(check.trajectory)
+        self._bounds = bounds
+        self.braking_since = self.world.k if braking else None
+
+    def decide(self, plan: Plan, perception: Perception, late: str | None) -> dict:
+        """Verify ``plan`` on ``perception`` and choose what runs; returns the row's fields."""
+        world, settings = self.world, self.settings
+        bounds = perception.bounds(self.n)
+        signals = perception.signals(self.n)
+        check = verify(self.formula, world, plan.x, plan.u, signals, settings)
+        if check.verified and late is None:
+            self._execute(plan.x, plan.u, check, bounds, braking=False)
+            return {"fallback": None, "check": check, "rejected": None, "stop_verified": None}
+        rejected = Rejected(
+            reason=late or check.reason() or "",
+            solver_status=plan.status,
+            solver_success=plan.success,
+            verification=check,
+            planned=plan.x[:, : self.vehicle.nx].copy(),
+        )
+        if self.executing is not None and self.braking_since is None:
+            previous = verify(self.formula, world, *self.executing, signals, settings)
+            if previous.verified and self._clearance(bounds)[0] >= settings.clearance_threshold:
+                self._execute(*self.executing, previous, bounds, braking=False)
+                return {
+                    "fallback": "kept previous plan",
+                    "check": previous,
+                    "rejected": rejected,
+                    "stop_verified": None,
+                }
+        u_prev = world.inputs[-1] if world.k else self.vehicle.rest()
+        braking = self.vehicle.brake(u_prev, self.n - 1 - world.k)
+        u = np.vstack([world.inputs, braking])
+        x = np.vstack([world.states[:-1], _rollout(world, braking)])
+        check = verify(self.formula, world, x, u, signals, settings)
+        self._execute(x, u, check, bounds, braking=True)
+        return {
+            "fallback": "brake",
+            "check": check,
+            "rejected": rejected,
+            "stop_verified": self.stop_is_safe(perception),
+        }
+
+    def stop_is_safe(self, perception: Perception) -> bool:
+        """Whether the executing brake keeps the ego footprint clear of every predicted
+        obstacle footprint (shapely, ``Perception.footprints``) from now until it stands still
+        and ``monitor_horizon`` beyond (or the end of the task)."""
+        k = self.world.k
+        speed = np.abs(self._trajectory[k:, self.vehicle.nx])
+        still = k + int(np.argmax(speed < 1e-9)) if np.any(speed < 1e-9) else self.n - 1
+        samples = np.arange(k, min(self.n, still + self.horizon_steps + 1))
+        gaps = clearance_to(
+            self.scenario.ego, self._trajectory[samples], perception.footprints(samples)
+        )
+        return bool(np.all(gaps > 0.0))
+
+    def _clearance(self, bounds: np.ndarray) -> tuple[float, int, int]:
+        """Smallest signed distance (m) from the executing plan's disc centres over the next
+        ``monitor_horizon`` to the obstacles' predicted boxes (grown by the disc radius, as the
+        STL signals), with the obstacle index and the sample where it occurs."""
+        k = self.world.k
+        stop = min(self.n, k + self.horizon_steps + 1)
+        centres = self._centres[k:stop][None, :, :, :]  # (1, m, discs, 2)
+        box = bounds[:, k:stop, None, :]  # (n_obs, m, 1, 4)
+        if box.shape[0] == 0:
+            return np.inf, -1, k
+        dx = np.maximum(box[..., 0] - centres[..., 0], centres[..., 0] - box[..., 1])
+        dy = np.maximum(box[..., 2] - centres[..., 1], centres[..., 1] - box[..., 3])
+        outside = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
+        signed = np.where((dx > 0) | (dy > 0), outside, np.maximum(dx, dy)).min(axis=-1)
+        j, i = np.unravel_index(int(np.argmin(signed)), signed.shape)
+        return float(signed[j, i]), int(j), k + int(i)
+
+    def _stop_steps(self) -> int:
+        """Samples the vehicle's brake needs from the current input to stand still."""
+        world = self.world
+        u_prev = world.inputs[-1] if world.k else self.vehicle.rest()
+        speed = np.abs(self.vehicle.brake(u_prev, self.n)[:, 0])
+        return int(np.argmax(speed < 1e-9)) + 1 if np.any(speed < 1e-9) else self.n
+
+    def watch(self) -> tuple[str, int] | None:
+        """The monitor at the world's current step: ``(cause, samples left)`` when the
+        executing plan must be replaced now, else ``None``. It triggers when the plan's
+        clearance over the next ``monitor_horizon`` falls below ``clearance_threshold``, when
+        its exact robustness on a changed perception falls to ``accept_threshold`` or below, and
+        every ``retry_period`` while braking (``RETRY``). The samples left are those a new plan
+        may take before braking would start too late: to the conflict (the end of the monitor
+        horizon for a robustness event) minus the brake's stopping time, at least one (none
+        for a retry: the brake runs on while it plans)."""
+        world, settings = self.world, self.settings
+        k = world.k
+        perception = world.perceive()
+        bounds = perception.bounds(self.n)
+        clearance, j, at = self._clearance(bounds)
+        if clearance < settings.clearance_threshold:
+            cause = (
+                f"clearance {clearance:.2f} m to {perception.ids[j]} "
+                f"at {at * self.scenario.dt:.1f} s"
+            )
+            return cause, max(1, at - k - self._stop_steps())
+        if self.braking_since is not None:
+            if (k - self.braking_since) % self.retry_steps == 0:
+                return RETRY, 0  # no deadline: the brake keeps running meanwhile
+            return None
+        if np.max(np.abs(bounds - self._bounds), initial=0.0) <= 1e-9:
+            return None  # the perception the plan was verified on: robustness unchanged
+        values = dict(perception.signals(self.n)) | ego_signals(self._trajectory, self.scenario.ego)
+        value = float(exact_robustness(self.formula, values, dt=self.scenario.dt))
+        if not value > settings.accept_threshold:
+            cause = f"robustness {value:+.3f} on new perception"
+            return cause, max(1, self.horizon_steps - self._stop_steps())
+        self._bounds = bounds
+        return None
 
 
 def run(
@@ -224,69 +412,59 @@ def run(
     if cycles > n_steps:
         raise ProblemError(f"{cycles} cycles do not fit in {n_steps} steps")
     edges = _boundaries(n_steps, settings.mode, cycles, period_steps)
-    formula = scenario.formula()
-    vehicle = scenario.ego.vehicle  # the world's ego model: a braking plan is its rollout
     world = World(scenario, seed=settings.seed)
-    executing: tuple[np.ndarray, np.ndarray] | None = None  # (x, u) of the plan being driven
+    policy = _Policy(scenario.formula(), world, settings)
     logs: list[CycleLog] = []
     reference = None
-    segments = list(itertools.pairwise(edges))
-    for index, (k0, k1) in enumerate(progress(segments) if progress else segments):
-        duration = (k1 - k0) * dt
-        signals = world.perceive().signals(n)
-        request = PlanRequest(
-            k0, world.states, world.inputs, signals, budget_s=duration if settings.timed else None
-        )
-        started = time.perf_counter()
-        plan = planner.plan(request)
-        if index in settings.inject_failures:
-            plan = _failed(plan)
-        elapsed = time.perf_counter() - started
-        if reference is None:
-            reference = _reference_of(planner, plan)
-        check = verify(formula, world, plan.x, plan.u, signals, settings)
-        fallback, rejected = None, None
-        if check.verified:
-            executing = (plan.x, plan.u)
-        else:
-            rejected = Rejected(
-                reason=check.reason() or "",
-                solver_status=plan.status,
-                solver_success=plan.success,
-                verification=check,
-                planned=plan.x[:, : vehicle.nx].copy(),
+    steps = range(n_steps)
+    for k in progress(steps) if progress else steps:
+        scheduled = k in edges
+        event = None if scheduled or not settings.monitor else policy.watch()
+        if scheduled or event is not None:
+            scheduled_left = next(e for e in edges if e > k) - k
+            urgent = event is not None and event[0] != RETRY
+            budget = (event[1] if urgent else scheduled_left) * dt
+            perception = world.perceive()
+            request = PlanRequest(
+                k,
+                world.states,
+                world.inputs,
+                perception.signals(n),
+                budget_s=budget if settings.timed else None,
             )
-            previous = (
-                None if executing is None else verify(formula, world, *executing, signals, settings)
+            started = time.perf_counter()
+            plan = planner.plan(request)
+            if len(logs) in settings.inject_failures:
+                plan = _failed(plan)
+            elapsed = time.perf_counter() - started
+            if reference is None:
+                reference = _reference_of(planner, plan)
+            late = None
+            if urgent and settings.timed and elapsed > budget:
+                late = f"late: {elapsed:.3g} s of planning, {budget:.3g} s left"
+            fields = policy.decide(plan, perception, late)
+            if logs:
+                logs[-1] = replace(logs[-1], t_end=k * dt)
+            logs.append(
+                CycleLog(
+                    cycle=len(logs) + 1,
+                    t_start=k * dt,
+                    t_end=n_steps * dt,
+                    initial_robustness=plan.initial_robustness,
+                    optimized_robustness=fields["check"].robustness,
+                    optimization_time_s=elapsed,
+                    cycle_duration_s=budget,
+                    solver_status=plan.status,
+                    solver_success=plan.success,
+                    fallback=fields["fallback"],
+                    evaluations=plan.evaluations,
+                    planned=policy.executing[0][:, : scenario.ego.vehicle.nx].copy(),
+                    rejected=fields["rejected"],
+                    trigger=None if event is None else event[0],
+                    stop_verified=fields["stop_verified"],
+                )
             )
-            if previous is not None and previous.verified:
-                fallback, check = "kept previous plan", previous
-            else:
-                fallback = "brake"
-                braking = vehicle.brake(request.u_prev, n_steps - k0)
-                u = np.vstack([world.inputs, braking])
-                x = np.vstack([world.states[:-1], _rollout(world, braking)])
-                executing = (x, u)
-                check = verify(formula, world, x, u, signals, settings)
-        for k in range(k0, k1):
-            world.step(executing[1][k])
-        logs.append(
-            CycleLog(
-                cycle=index + 1,
-                t_start=k0 * dt,
-                t_end=k1 * dt,
-                initial_robustness=plan.initial_robustness,
-                optimized_robustness=check.robustness,
-                optimization_time_s=elapsed,
-                cycle_duration_s=duration,
-                solver_status=plan.status,
-                solver_success=plan.success,
-                fallback=fallback,
-                evaluations=plan.evaluations,
-                planned=executing[0][:, : vehicle.nx].copy(),
-                rejected=rejected,
-            )
-        )
+        world.step(policy.executing[1][k])
     trajectory = world.trajectory()
     times = np.arange(n) * dt
     truth = world.true_signals(n)
@@ -298,7 +476,7 @@ def run(
         times=times,
         trajectory=trajectory,
         obstacles={o.id: o.poses(times) for o in scenario.obstacles},
-        spec_robustness=whole_task_robustness(formula, trajectory, truth, dt, scenario.ego),
+        spec_robustness=whole_task_robustness(policy.formula, trajectory, truth, dt, scenario.ego),
         geometry=check_trajectory(scenario, times, trajectory),
         reference_trajectory=reference,
         config=dict(config or {"planner": planner.name}),
@@ -324,7 +502,9 @@ def verify(
     k = world.k
     future_u = np.asarray(plan_u, dtype=float)[k:]
     if not (np.all(np.isfinite(future_u)) and np.all(np.isfinite(plan_x))):
-        return Verification(-np.inf, np.inf, settings.accept_threshold, settings.feasibility_tol_m)
+        return Verification(
+            -np.inf, np.inf, settings.accept_threshold, settings.feasibility_tol_m, None
+        )
     driven = _rollout(world, future_u)
     deviation = float(np.max(np.hypot(*(driven[:, :2] - plan_x[k:, :2]).T), initial=0.0))
     u = np.vstack([world.inputs, future_u])
@@ -332,7 +512,9 @@ def verify(
     value = whole_task_robustness(
         formula, trajectory, signals, world.scenario.dt, world.scenario.ego
     )
-    return Verification(value, deviation, settings.accept_threshold, settings.feasibility_tol_m)
+    return Verification(
+        value, deviation, settings.accept_threshold, settings.feasibility_tol_m, trajectory
+    )
 
 
 def _failed(plan: Plan) -> Plan:

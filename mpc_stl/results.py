@@ -11,8 +11,12 @@ Files:
   target slot and ``junction`` = the junction-kind region when there is one), ``region_kinds``,
   ``lights`` (``id``, ``region``, ``red`` = [[start, end], ...] in s), ``obstacles`` (``id``,
   ``length``, ``width``, ``motion``), ``cycles`` (``CycleLog.row()`` per planning step:
-  the executed plan's robustness, ``fallback`` = what ran instead of a rejected plan, and the
-  rejected plan's reason and verification under ``rejected``),
+  the executed plan's robustness, ``fallback`` = what ran instead of a rejected plan, the
+  rejected plan's reason and verification under ``rejected``, ``trigger`` = the runtime
+  monitor's cause or null for a scheduled step, ``stop_verified`` for a brake), ``events``
+  (``CycleLog.event()`` per monitor-triggered row: ``t``, ``cause``, ``action`` = replanned /
+  kept previous plan / emergency stop, ``planning_time_s``, ``time_left_s``,
+  ``stop_verified``: the brake's rollout clears every predicted obstacle footprint),
   ``result`` (``reached_goal``, ``collision``, ``min_clearance_m``, ``spec_robustness``,
   ``spec_satisfied``, ``worst_cycle_share``), ``verification`` (``GeometryReport.to_dict()``:
   collision time / obstacle, clearance per obstacle, forbidden and red-light entries) and
@@ -122,6 +126,7 @@ def summary(result: RunResult, *, files: list[str] | None = None) -> dict:
             for o in scenario.obstacles
         ],
         "cycles": [cycle.row() for cycle in result.cycles],
+        "events": [cycle.event() for cycle in result.events],
         "result": {
             "reached_goal": geometry.reached_goal,
             "collision": geometry.collision,

@@ -32,8 +32,12 @@ _RIGHT = 7  # the first seven columns are right-aligned numbers
 def _cells(cycle: CycleLog) -> tuple[str, ...]:
     share = cycle.optimization_time_s / cycle.cycle_duration_s
     status = cycle.solver_status
+    if cycle.trigger is not None:
+        status = f"event: {cycle.trigger}; {status}"
     if cycle.rejected is not None:
         status += f"; rejected: {cycle.rejected.reason}; fallback: {cycle.fallback}"
+        if cycle.stop_verified is not None:
+            status += " (stop verified)" if cycle.stop_verified else " (stop NOT verified)"
     # the first plan is made at t = 0, before the car moves: nothing waits for it, so a long
     # first plan is no overrun (every later plan is made while the car drives)
     over = " OVER" if share > 1 and cycle.t_start > 0 else (" pre-start" if share > 1 else "")

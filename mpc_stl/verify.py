@@ -94,6 +94,13 @@ def substep(times: np.ndarray, states: np.ndarray, substeps: int) -> tuple[np.nd
     return fine, np.column_stack([np.interp(fine, times, poses[:, i]) for i in range(3)])
 
 
+def clearance_to(ego, states: np.ndarray, footprints: np.ndarray) -> np.ndarray:
+    """``(n_obstacles, m)`` distances (m, 0 on contact) between the ego footprint at poses
+    ``states[:, :3]`` ``(m, >= 3)`` and obstacle shapes ``footprints`` ``(n_obstacles, m)``."""
+    footprint = rectangles(np.asarray(states, dtype=float)[:, :3], ego.length, ego.width)
+    return shapely.distance(footprint[None, :], footprints)
+
+
 def check_trajectory(
     scenario: Scenario, times: np.ndarray, states: np.ndarray, *, substeps: int = 4
 ) -> GeometryReport:

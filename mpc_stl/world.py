@@ -1,5 +1,7 @@
 """The simulated world: ego (its vehicle model), obstacles on their true motion, traffic lights, and a
-range-limited sensor whose constant-velocity predictions become the STL signals.
+range-limited sensor (optionally blocked by obstacles: ``Scenario.occlusion``) whose predictions
+(each obstacle's ``Prediction``: constant velocity, known route or a reachable set) become the STL
+signals.
 
 Signal conventions follow ``docs/architecture.md``: sample ``i`` is time ``i * dt`` from the task
 start; the ego exports its states and inputs (``x, y, theta, v`` and the model's own, e.g.
@@ -16,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
 from mpc_stl.errors import SignalError
 from scenarios.model import (
@@ -26,6 +29,7 @@ from scenarios.model import (
     Obstacle,
     Scenario,
     bounds_from_poses,
+    rectangles,
 )
 
 
@@ -72,9 +76,18 @@ def ego_signals(trajectory: np.ndarray, ego: Ego) -> dict[str, np.ndarray]:
     return out
 
 
+def _along_route(route: np.ndarray, start: np.ndarray, distance: np.ndarray) -> np.ndarray:
+    """Positions ``(n, 2)`` reached by driving ``distance`` along the polyline ``route`` from
+    the point of it nearest to ``start`` (clamped at its end)."""
+    line = shapely.LineString(route)
+    s0 = line.project(shapely.Point(start))
+    points = shapely.line_interpolate_point(line, np.clip(s0 + distance, 0.0, line.length))
+    return shapely.get_coordinates(points)
+
+
 @dataclass(frozen=True, eq=False)
 class Perception:
-    """What the sensor has seen up to sample ``k``, and the constant-velocity prediction.
+    """What the sensor has seen up to sample ``k``, and each obstacle's prediction.
 
     ``history`` is ``(n_obstacles, k + 1, 3)`` observed poses (NaN where not observed),
     ``visible`` flags obstacles in range now, ``seen`` those observed at least once,
@@ -93,6 +106,7 @@ class Perception:
     last_index: np.ndarray
     last_pose: np.ndarray
     last_velocity: np.ndarray
+    horizon: float = 1.5  # s: reachable sets grow this long after the observation, then hold
 
     @property
     def t(self) -> float:
@@ -132,6 +146,11 @@ class Perception:
             )
             out[:, past:, 2] = self.last_pose[:, None, 2]
             have[:, past:] = self.seen[:, None]
+            for j, obs in enumerate(self.obstacles):
+                route = obs.route()
+                if obs.prediction.model == "route" and route is not None and self.seen[j]:
+                    speed = float(np.hypot(*self.last_velocity[j]))
+                    out[j, past:, :2] = _along_route(route, self.last_pose[j, :2], speed * ahead[j])
         out[~have] = (FAR_AWAY, FAR_AWAY, 0.0)
         times = idx * self.dt
         for j, obs in enumerate(self.obstacles):
@@ -139,13 +158,59 @@ class Perception:
                 out[j] = obs.poses(times)
         return out
 
+    def growth(self, n_samples: int) -> np.ndarray:
+        """``(n_obstacles, n_samples)``: how far (m) each predicted footprint is grown around
+        its predicted pose (``Prediction.growth``; zero for observed samples, map-known
+        obstacles and the point models)."""
+        n = int(n_samples)
+        out = np.zeros((len(self.obstacles), n))
+        ahead = (np.arange(n) - self.last_index[:, None]) * self.dt
+        speed = np.hypot(*self.last_velocity.T)
+        for j, obs in enumerate(self.obstacles):
+            if not obs.known and self.seen[j]:
+                out[j] = obs.prediction.growth(ahead[j], speed[j], self.horizon)
+        return out
+
+    def bounds(self, n_samples: int) -> np.ndarray:
+        """``(n_obstacles, n_samples, 4)``: the predicted footprints' AABBs grown by the ego's
+        disc radius (and, for reachable sets, around the disc that holds the footprint at any
+        heading, grown by ``growth``)."""
+        n = int(n_samples)
+        poses = self.poses(n)
+        out = bounds_from_poses(poses, self.sizes[:, 0:1], self.sizes[:, 1:2], self.inflate)
+        growth = self.growth(n)
+        for j, obs in enumerate(self.obstacles):
+            if obs.prediction.model == "reachable" and not obs.known and self.seen[j]:
+                half = obs.half_diagonal + self.inflate + growth[j]
+                x, y = poses[j, :, 0], poses[j, :, 1]
+                grown = np.stack([x - half, x + half, y - half, y + half], axis=-1)
+                ahead = np.arange(n) > self.last_index[j]  # observed samples stay as seen
+                out[j, ahead] = grown[ahead]
+        return out
+
+    def footprints(self, samples: np.ndarray) -> np.ndarray:
+        """``(n_obstacles, len(samples))`` shapely polygons of the predicted footprints at
+        absolute ``samples`` (for reachable sets: the disc that holds every footprint the
+        obstacle can reach), the exact shapes behind ``bounds`` before the AABB and the disc
+        radius."""
+        samples = np.asarray(samples, dtype=int)
+        n = int(samples.max(initial=0)) + 1
+        poses, growth = self.poses(n)[:, samples], self.growth(n)[:, samples]
+        out = np.empty((len(self.obstacles), samples.size), dtype=object)
+        for j, obs in enumerate(self.obstacles):
+            ahead = samples > self.last_index[j]
+            out[j] = rectangles(poses[j], obs.length, obs.width)
+            if obs.prediction.model == "reachable" and not obs.known and ahead.any():
+                centres = shapely.points(poses[j, ahead, :2])
+                out[j, ahead] = shapely.buffer(centres, obs.half_diagonal + growth[j, ahead])
+        return out
+
     def signals(self, n_samples: int) -> dict[str, np.ndarray]:
         """Obstacle bound and light signals for absolute samples ``0 .. n_samples - 1``."""
         n = int(n_samples)
-        bounds = bounds_from_poses(
-            self.poses(n), self.sizes[:, 0:1], self.sizes[:, 1:2], self.inflate
+        return _bounds_signals(
+            self.ids, self.bounds(n), self.lights, np.arange(n) * self.dt, self.dt
         )
-        return _bounds_signals(self.ids, bounds, self.lights, np.arange(n) * self.dt, self.dt)
 
 
 class World:
@@ -193,6 +258,8 @@ class World:
             self._grow(2 * self._capacity)
         pose = self._true[:, k]
         self._visible = np.hypot(*(pose[:, :2] - self._state[:2]).T) <= self.scenario.sensor_range
+        if self.scenario.occlusion and self._visible.any():
+            self._visible &= self._in_sight(pose)
         if not self._visible.any():
             return
         noisy = pose[self._visible].copy()
@@ -205,6 +272,23 @@ class World:
         self._last_index[self._visible] = k
         self._last_pose[self._visible] = noisy
         self._last_velocity[self._visible] = velocity
+
+    def _in_sight(self, pose: np.ndarray) -> np.ndarray:
+        """Which obstacles the sensor (at the ego's centre) sees past the others: some corner
+        or the centre of the footprint has a line of sight that no other footprint crosses."""
+        obstacles = self.scenario.obstacles
+        boxes = np.array(
+            [rectangles(pose[j : j + 1], o.length, o.width)[0] for j, o in enumerate(obstacles)]
+        )
+        eye = self._state[:2]
+        out = np.zeros(len(obstacles), bool)
+        for j, box in enumerate(boxes):
+            targets = np.vstack([pose[j, :2], shapely.get_coordinates(box)[:4]])
+            rays = shapely.linestrings([[eye, target] for target in targets])
+            others = np.delete(boxes, j)
+            blocked = shapely.intersects(rays[:, None], others[None, :]).any(axis=1)
+            out[j] = not blocked.all()
+        return out
 
     @property
     def k(self) -> int:
@@ -261,7 +345,7 @@ class World:
         return {oid: self._true[j, self._k].copy() for j, oid in enumerate(self._ids)}
 
     def perceive(self) -> Perception:
-        """A snapshot of what the sensor has seen so far, with constant-velocity predictions."""
+        """A snapshot of what the sensor has seen so far, with each obstacle's prediction."""
         return Perception(
             k=self._k,
             dt=self.scenario.dt,
@@ -274,6 +358,7 @@ class World:
             last_index=self._last_index.copy(),
             last_pose=self._last_pose.copy(),
             last_velocity=self._last_velocity.copy(),
+            horizon=self.scenario.prediction_horizon,
         )
 
     def true_signals(self, n_samples: int | None = None) -> dict[str, np.ndarray]:

@@ -28,10 +28,12 @@ from mpc_stl.vehicles import DEFAULT_MODEL, MODELS, InputLimits, VehicleModel
 from scenarios import motion as mo
 from scenarios.demonstrator import Demonstrator
 from scenarios.model import (
+    PREDICTIONS,
     REGION_KINDS,
     Ego,
     Light,
     Obstacle,
+    Prediction,
     Randomize,
     Scenario,
     rectangles,
@@ -419,7 +421,29 @@ def _motion(tab: _Table) -> mo.Motion:
     raise AssertionError  # unreachable: fail raises
 
 
-def _obstacle(tab: _Table) -> Obstacle:
+def _prediction(tab: _Table, default: str) -> Prediction:
+    """An obstacle's ``prediction`` (default: the ``[prediction] model``) and its limits."""
+    model = tab.string("prediction", default)
+    if model not in PREDICTIONS:
+        tab.fail(
+            f"unknown prediction {_show(model)}; known: {', '.join(PREDICTIONS)}", "prediction"
+        )
+    if model != "reachable":
+        for key in ("max_speed", "max_accel"):
+            if tab.has(key):
+                tab.fail(f"only the reachable prediction reads {key} (this one is {model})", key)
+        return Prediction(model)
+    for key in ("max_speed", "max_accel"):
+        if not tab.has(key):
+            tab.fail(f"the reachable prediction needs the obstacle's declared {key}", key)
+    return Prediction(
+        model,
+        tab.number("max_speed", "m/s", positive=True),
+        tab.number("max_accel", "m/s^2", positive=True),
+    )
+
+
+def _obstacle(tab: _Table, prediction: str) -> Obstacle:
     oid = tab.identifier("id")
     length = tab.number("length", "m", positive=True)
     width = tab.number("width", "m", positive=True)
@@ -431,7 +455,7 @@ def _obstacle(tab: _Table) -> Obstacle:
             f"{known!r}",
             "known",
         )
-    obstacle = Obstacle(oid, length, width, motion, known)
+    obstacle = Obstacle(oid, length, width, motion, known, _prediction(tab, prediction))
     tab.finish()
     return obstacle
 
@@ -616,7 +640,20 @@ def _build(data: dict, file: Path) -> Scenario:
     sensor_range = sensor.number("range", "m", positive=True)
     position_noise = sensor.number("position_noise", "m", 0.0, nonnegative=True)
     speed_noise = sensor.number("speed_noise", "m/s", 0.0, nonnegative=True)
+    occlusion = sensor.raw("occlusion", False)
+    if not isinstance(occlusion, bool):
+        sensor.fail(f"expected true or false, got {_show(occlusion)}", "occlusion")
     sensor.finish()
+
+    prediction = top.table("prediction", {})
+    default_prediction = prediction.string("model", "constant_velocity")
+    if default_prediction not in PREDICTIONS:
+        prediction.fail(
+            f"unknown prediction {_show(default_prediction)}; known: {', '.join(PREDICTIONS)}",
+            "model",
+        )
+    horizon = prediction.number("horizon", "s", 1.5, positive=True)
+    prediction.finish()
 
     map_tab = top.table("map")
     bounds_tab = map_tab.table("bounds")
@@ -639,7 +676,7 @@ def _build(data: dict, file: Path) -> Scenario:
     region_tab.finish()
 
     ego = _ego(top.table("ego"), dt)
-    obstacles = tuple(_obstacle(t) for t in top.tables("obstacles"))
+    obstacles = tuple(_obstacle(t, default_prediction) for t in top.tables("obstacles"))
     lights = tuple(_light(t, regions) for t in top.tables("lights"))
     demo = _demonstrator(top.table("demonstrator"))
     n_samples = round(steps) + 1
@@ -699,6 +736,8 @@ def _build(data: dict, file: Path) -> Scenario:
         definitions=definitions,
         demonstrator=demo,
         randomize=randomize,
+        prediction_horizon=horizon,
+        occlusion=occlusion,
     )
     _check_spec(scenario, file, list(user_defs.data))
     return scenario

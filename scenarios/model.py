@@ -24,6 +24,33 @@ if TYPE_CHECKING:
 BOUND_SUFFIXES = ("xlb", "xub", "ylb", "yub")
 REGION_KINDS = ("lane", "forbidden", "junction", "waiting", "slot", "crosswalk")
 FAR_AWAY = 1e3  # metres: where obstacles that were never perceived are exported
+PREDICTIONS = ("constant_velocity", "route", "reachable")
+"""How the world predicts a perceived obstacle (docs/safety.md says what each guarantees)."""
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """How a perceived obstacle is predicted, and the limits the ``reachable`` model assumes.
+
+    ``constant_velocity``: the last observed pose moves on with the last observed velocity.
+    ``route``: the last observed speed carried along the obstacle's known route (its waypoint
+    polyline; a straight line for other motions). ``reachable``: the constant-velocity centre,
+    grown by every displacement that the declared ``max_speed`` and ``max_accel`` allow since
+    the observation (up to the scenario's prediction horizon, then held), around the disc
+    that holds the footprint at any heading."""
+
+    model: str = "constant_velocity"
+    max_speed: float | None = None  # m/s, reachable only
+    max_accel: float | None = None  # m/s^2, reachable only
+
+    def growth(self, ahead: np.ndarray, speed: np.ndarray, horizon: float) -> np.ndarray:
+        """Radius (m) of the set around the nominal centre ``ahead`` seconds after the
+        observation: ``min(max_accel tau^2 / 2, (max_speed + |v0|) tau)`` with ``tau`` capped
+        at ``horizon``; zero for the point models."""
+        if self.model != "reachable":
+            return np.zeros(np.broadcast(ahead, speed).shape)
+        tau = np.clip(ahead, 0.0, horizon)
+        return np.minimum(0.5 * self.max_accel * tau**2, (self.max_speed + np.abs(speed)) * tau)
 
 
 def aabb_half_extents(
@@ -102,7 +129,7 @@ class Obstacle:
 
     ``known`` obstacles are map knowledge (parked cars on a valet-parking map): the planner
     gets their true pose from the start, whatever the sensor range. The others are only known
-    once perceived. Default (``None``): known if static.
+    once perceived, and predicted by ``prediction``. Default (``None``): known if static.
     """
 
     id: str
@@ -110,6 +137,7 @@ class Obstacle:
     width: float
     motion: Motion
     known: bool | None = None
+    prediction: Prediction = field(default_factory=Prediction)
 
     def __post_init__(self) -> None:
         if self.known is None:
@@ -118,6 +146,15 @@ class Obstacle:
     @property
     def is_static(self) -> bool:
         return self.motion.kind == "static"
+
+    @property
+    def half_diagonal(self) -> float:
+        """Radius of the disc around the centre that holds the footprint at any heading."""
+        return 0.5 * float(np.hypot(self.length, self.width))
+
+    def route(self) -> np.ndarray | None:
+        """The known route ``(k, 2)`` (waypoint motion), or ``None``."""
+        return getattr(self.motion, "points", None)
 
     def poses(self, times: np.ndarray | float) -> np.ndarray:
         return self.motion.pose(times)
@@ -188,6 +225,8 @@ class Scenario:
     definitions: Mapping[str, str]
     demonstrator: Demonstrator
     randomize: Randomize = field(default_factory=Randomize)
+    prediction_horizon: float = 1.5  # s: how far the reachable sets grow before they are held
+    occlusion: bool = False  # obstacles block the sensor's line of sight
 
     @property
     def n_samples(self) -> int:

@@ -57,7 +57,8 @@ def default_run(request) -> RunResult:
 def test_valet_scenarios_with_defaults_are_clean(default_run):
     _assert_clean(default_run)
     _assert_rows_honest(default_run)
-    assert len(default_run.cycles) == default_run.scenario.cycles
+    scheduled = [c for c in default_run.cycles if c.trigger is None]
+    assert len(scheduled) == default_run.scenario.cycles
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +69,7 @@ def crosswalk_periodic() -> RunResult:
 def test_crosswalk_replanned_every_second_is_clean(crosswalk_periodic):
     """crosswalk's pedestrians stop and go, so every constant-velocity prediction is wrong at
     some point; replanning every second copes."""
-    assert len(crosswalk_periodic.cycles) == 20
+    assert sum(c.trigger is None for c in crosswalk_periodic.cycles) == 20
     _assert_clean(crosswalk_periodic)
     _assert_rows_honest(crosswalk_periodic)
 
@@ -79,14 +80,13 @@ def test_a_single_plan_made_at_the_start_collides_on_the_crosswalk():
     assert result.geometry.collision
 
 
-@pytest.mark.slow  # four untimed cycles of full search for an expected failure: minutes
-@pytest.mark.xfail(
-    strict=True,
-    reason="crosswalk in default cycles mode drives a stale plan into ped2: "
-    "the runtime monitor and event-triggered replanning of the safety work (issue 12)",
-)
 def test_crosswalk_with_defaults_is_clean():
-    _assert_clean(_nlp_run("crosswalk"))
+    """Default cycles mode: cycle 2's plan drives into ped2 when it walks on at 6 s; the
+    runtime monitor sees it in that step, brakes (a verified stop) and replans."""
+    result = _nlp_run("crosswalk")
+    _assert_clean(result)
+    _assert_rows_honest(result)
+    assert result.events and result.events[0].trigger.startswith("clearance")
 
 
 def test_paper_planner_in_the_receding_loop():

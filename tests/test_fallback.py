@@ -1,5 +1,8 @@
 """The receding loop's fallback policy with scripted planners on a small road: a plan runs only
-when the loop verifies it itself, else the still-valid previous plan, else the brake."""
+when the loop verifies it itself, else the still-valid previous plan, else the brake.
+
+These tests are about the scheduled planning steps, so most run with the runtime monitor off
+(``SCHEDULED``); tests/test_monitor.py covers the monitor's events on the same road."""
 
 from __future__ import annotations
 
@@ -70,6 +73,9 @@ arrival_time = 7.5
 """
 
 
+SCHEDULED = RunSettings(monitor=False)
+
+
 def _road(tmp_path_factory, box_y: float, noise: float = 0.0):
     path = tmp_path_factory.mktemp("road") / "road.toml"
     path.write_text(ROAD.format(box_y=box_y, noise=noise), encoding="utf-8")
@@ -138,7 +144,7 @@ def test_a_verified_plan_runs_and_the_row_records_it(clear):
 def test_a_plan_claiming_satisfaction_that_violates_the_spec_is_not_executed(blocked):
     """Cycle 2 sees the box: the same driving plan now hits it (its claim of +1 is ignored);
     the previous plan hits it too, so the vehicle brakes, and stops before the box."""
-    result = run(blocked, Scripted(blocked))
+    result = run(blocked, Scripted(blocked), SCHEDULED)
     first, second = result.cycles
     assert first.fallback is None and first.optimized_robustness > 0
     assert second.fallback == "brake"
@@ -164,7 +170,8 @@ def test_a_failed_solve_keeps_the_previous_plan_while_it_stays_valid(clear):
 
 
 def test_a_previous_plan_invalidated_by_new_perception_is_not_kept(blocked):
-    result = run(blocked, Scripted(blocked), RunSettings(inject_failures=frozenset({1})))
+    settings = RunSettings(inject_failures=frozenset({1}), monitor=False)
+    result = run(blocked, Scripted(blocked), settings)
     second = result.cycles[1]
     assert second.fallback == "brake" and not result.geometry.collision
     assert result.trajectory[-1, 3] == 0.0
@@ -204,7 +211,7 @@ def test_cycle_duration_and_budget_are_the_actual_segment_lengths(clear):
 
 
 def test_summary_rows_record_the_executed_and_the_rejected_plan(blocked):
-    result = run(blocked, Scripted(blocked))
+    result = run(blocked, Scripted(blocked), SCHEDULED)
     rows = json.loads(json.dumps(summary(result), allow_nan=False))["cycles"]
     assert rows[0]["fallback"] is None and rows[0]["rejected"] is None
     assert rows[0]["solver_success"] is True
@@ -239,7 +246,7 @@ def test_rows_and_result_carry_the_run(clear):
     planner = Scripted(clear)
     result = run(clear, planner, RunSettings(cycles=2), progress=progress)
     wall = time.perf_counter() - started
-    assert calls == [[(0, 40), (40, 80)]]
+    assert calls == [list(range(80))]  # one item per simulation step
     rows = [c.row() for c in result.cycles]
     first = result.cycles[0]
     assert rows[0] == {
@@ -254,6 +261,8 @@ def test_rows_and_result_carry_the_run(clear):
         "solver_success": True,
         "fallback": None,
         "rejected": None,
+        "trigger": None,
+        "stop_verified": None,
     }
     assert [c.cycle for c in result.cycles] == [1, 2] and first.evaluations == 3
     seen = planner.requests[1].signals["box_xlb"]  # the perception reaches the planner
@@ -334,6 +343,8 @@ def test_verify_rolls_out_from_the_last_executed_input(clear):
 
 def test_the_seed_fixes_the_sensor_noise(tmp_path_factory):
     noisy = _road(tmp_path_factory, 0.0, noise=0.3)
-    runs = [run(noisy, Scripted(noisy), RunSettings(seed=seed)) for seed in (5, 5, 6)]
+    runs = [
+        run(noisy, Scripted(noisy), RunSettings(seed=seed, monitor=False)) for seed in (5, 5, 6)
+    ]
     values = [r.cycles[1].rejected.verification.robustness for r in runs]
     assert values[0] == values[1] != values[2]

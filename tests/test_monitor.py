@@ -1,0 +1,185 @@
+"""The runtime monitor: event-triggered replanning and the verified emergency stop, with
+scripted planners on a small road (a box that appears 6 m ahead, a pedestrian who turns back
+into the road), and the prediction models it relies on."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+import scenarios
+from mpc_stl.errors import ProblemError
+from mpc_stl.receding import RunSettings, run
+from mpc_stl.results import summary
+from mpc_stl.table import cycle_table
+from mpc_stl.world import World
+from tests.test_fallback import Scripted
+
+ROAD = """
+name = "surprise"
+description = "A straight road, one planning cycle, and something the first plan cannot know"
+
+[timing]
+duration = 10.0
+dt = 0.1
+cycles = 1
+
+[sensor]
+range = {range}
+
+[map]
+bounds = {{ xmin = -5.0, xmax = 50.0, ymin = -8.0, ymax = 8.0 }}
+
+[regions.road]
+kind = "lane"
+box = {{ xmin = -5.0, xmax = 50.0, ymin = -2.0, ymax = 2.0 }}
+
+[regions.end]
+kind = "slot"
+box = {{ xmin = 35.0, xmax = 50.0, ymin = -2.0, ymax = 2.0 }}
+
+[ego]
+length = 4.2
+width = 1.8
+start = {{ x = 0.0, y = 0.0, heading_deg = 0.0 }}
+goal = {{ x = 40.0, y = 0.0, heading_deg = 0.0 }}
+goal_region = "end"
+v = [0.0, 4.0]
+omega = [-1.0, 1.0]
+accel = [-3.0, 2.0]
+omega_rate = [-2.0, 2.0]
+
+[[obstacles]]
+id = "thing"
+length = {size}
+width = {size}
+{motion}
+
+[spec]
+formula = "always[0,10](not in_thing) and eventually[0,10](x > 5)"
+
+[demonstrator]
+starts = [{{ x = 0.0, y = 0.0, heading_deg = 0.0 }}]
+via = [[20.0, 0.0], [40.0, 0.0]]
+arrival_time = 9.5
+"""
+
+BOX = 'motion = "static"\nknown = false\npose = { x = 20.0, y = 0.0, heading_deg = 0.0 }'
+# walks away from the road, turns at y = 4 and crosses it back (CV predicts it leaving)
+REVERSING = (
+    'motion = "waypoints"\npoints = [[20.0, 1.5], [20.0, 4.0], [20.0, -6.0]]\nspeeds = [1.3]'
+)
+
+
+def _scenario(tmp_path, motion: str, *, size: float, sensor_range: float):
+    path = tmp_path / "surprise.toml"
+    path.write_text(ROAD.format(motion=motion, size=size, range=sensor_range), encoding="utf-8")
+    return scenarios.load(path)
+
+
+@pytest.fixture
+def box_6m_ahead(tmp_path):
+    """A 2 m box first seen when the ego's front bumper is 6 m from it (range centre to
+    centre: 2.1 + 6 + 1 m)."""
+    return _scenario(tmp_path, BOX, size=2.0, sensor_range=9.1)
+
+
+@pytest.fixture
+def reversing(tmp_path):
+    return _scenario(tmp_path, REVERSING, size=0.6, sensor_range=30.0)
+
+
+def test_a_box_appearing_6m_ahead_without_the_monitor_is_hit(box_6m_ahead):
+    result = run(box_6m_ahead, Scripted(box_6m_ahead), RunSettings(monitor=False))
+    assert result.geometry.collision and result.events == []
+
+
+def test_a_box_appearing_6m_ahead_triggers_a_verified_emergency_stop(box_6m_ahead):
+    result = run(box_6m_ahead, Scripted(box_6m_ahead))
+    assert not result.geometry.collision
+    first = result.events[0]
+    seen_at = first.t_start
+    world = World(box_6m_ahead)
+    for k in range(round(seen_at / box_6m_ahead.dt)):
+        world.step(result.trajectory[k, 3:])
+    gap = 20.0 - 1.0 - (world.ego_state[0] + 2.1)
+    assert 5.6 < gap <= 6.0  # the event comes in the step the box is first seen
+    assert first.trigger.startswith("clearance") and first.action == "emergency stop"
+    assert first.stop_verified is True
+    assert first.rejected.reason.startswith("robustness")
+    k = round(seen_at / box_6m_ahead.dt)
+    assert np.any(result.trajectory[k:, 3] == 0.0)
+    # while it stands, the loop retries every 0.5 s; the straight plan is rejected until it
+    # can no longer reach the box before the task ends
+    retries = result.events[1:]
+    assert all(e.trigger == "retry after braking" for e in retries)
+    assert len(retries) > 5 and all(e.action == "emergency stop" for e in retries[:5])
+    np.testing.assert_allclose(np.diff([e.t_start for e in retries]), 0.5, atol=1e-9)
+
+
+def test_a_pedestrian_turning_back_into_the_road(reversing):
+    """Constant velocity predicts the pedestrian leaving; the turn is an event, the ego stops,
+    and drives on once a retry's plan verifies."""
+    assert run(reversing, Scripted(reversing), RunSettings(monitor=False)).geometry.collision
+    result = run(reversing, Scripted(reversing))
+    assert not result.geometry.collision and result.spec_robustness > 0
+    actions = [e.action for e in result.events]
+    assert actions[0] == "emergency stop" and result.events[0].stop_verified
+    assert actions[-1] == "replanned"  # the retry once the pedestrian has crossed
+    turn = 2.5 / 1.3  # s: the pedestrian turns at y = 4
+    assert turn < result.events[0].t_start < turn + 0.5
+
+
+def test_events_are_rows_of_the_table_and_of_summary_json(reversing):
+    result = run(reversing, Scripted(reversing))
+    content = json.loads(json.dumps(summary(result), allow_nan=False))
+    events = content["events"]
+    assert len(events) == len(result.events) > 0
+    assert set(events[0]) == {
+        "t",
+        "cause",
+        "action",
+        "planning_time_s",
+        "time_left_s",
+        "stop_verified",
+    }
+    assert (
+        events[0]["cause"] == result.events[0].trigger and events[0]["action"] == "emergency stop"
+    )
+    rows = content["cycles"]
+    assert [r["trigger"] for r in rows if r["trigger"]] == [e["cause"] for e in events]
+    assert rows[0]["trigger"] is None  # the scheduled first plan
+    table = cycle_table(result.cycles)
+    assert table.count("event: ") == len(events) and "(stop verified)" in table
+    # rows tile the task: each ends where the next begins
+    starts = [c.t_start for c in result.cycles]
+    assert [c.t_end for c in result.cycles] == [*starts[1:], 10.0]
+
+
+def test_a_late_event_plan_is_not_executed(box_6m_ahead):
+    """Timed: an event plan that takes longer than the time left is replaced by the stop."""
+
+    class Slow(Scripted):
+        def plan(self, request):
+            if len(self.requests) == 1:  # the first event's plan
+                time.sleep(request.budget_s + 0.05)
+            return super().plan(request)
+
+    result = run(box_6m_ahead, Slow(box_6m_ahead), RunSettings(timed=True))
+    first = result.events[0]
+    assert first.rejected.reason.startswith("late:") and first.action == "emergency stop"
+    assert not result.geometry.collision
+
+
+def test_monitor_settings_are_checked():
+    for key, value in [
+        ("monitor", 1),
+        ("monitor_horizon", 0.0),
+        ("retry_period", -1.0),
+        ("clearance_threshold", float("nan")),
+    ]:
+        with pytest.raises(ProblemError, match=key):
+            RunSettings(**{key: value})
