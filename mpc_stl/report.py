@@ -50,8 +50,8 @@ def _table(summaries: Sequence[Summary], baseline: str) -> list[str]:
     lines = [
         "| planner:solver | runs | errors | success | collisions | median cycle time [s] "
         "| p95 cycle time [s] | worst cycle / budget | median robustness | fallbacks "
-        f"| time / {baseline} | success / {baseline} |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        f"| events (stops) | time / {baseline} | success / {baseline} |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for s in summaries:
         lines.append(
@@ -59,7 +59,7 @@ def _table(summaries: Sequence[Summary], baseline: str) -> list[str]:
             f"| {_pct(s.collision_rate)} | {_num(s.median_cycle_time_s)} "
             f"| {_num(s.p95_cycle_time_s)} | {_num(s.worst_cycle_share, 2)} "
             f"| {_num(s.median_spec_robustness)} | {s.fallbacks} "
-            f"| {_num(s.time_ratio, 2)} | {_num(s.success_ratio, 2)} |"
+            f"| {s.events} ({s.emergency_stops}) | {_num(s.time_ratio, 2)} | {_num(s.success_ratio, 2)} |"
         )
     return lines
 

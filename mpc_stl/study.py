@@ -58,6 +58,8 @@ OUTCOME_COLUMNS = (
     "min_clearance_m",
     "fallbacks",
     "cycles",
+    "events",
+    "emergency_stops",
     "error",
 )
 TIMING_COLUMNS = (
@@ -267,6 +269,8 @@ def _outcome(result: RunResult) -> dict:
         "min_clearance_m": float(geometry.min_clearance_m),
         "fallbacks": sum(c.fallback is not None for c in result.cycles),
         "cycles": len(result.cycles),
+        "events": len(result.events),
+        "emergency_stops": sum(c.fallback == "brake" for c in result.events),
         "error": "",
         "planning_time_s": float(times.sum()),
         "median_cycle_time_s": float(np.median(times)),
@@ -455,6 +459,8 @@ class Summary:
     worst_cycle_share: float  # largest planning time / budget over all cycles
     median_spec_robustness: float
     fallbacks: int
+    events: int = 0  # runtime-monitor events over completed runs
+    emergency_stops: int = 0  # events answered by the brake
     time_ratio: float = float("nan")  # median cycle time / the baseline's
     success_ratio: float = float("nan")  # success rate / the baseline's
 
@@ -499,6 +505,8 @@ def _summary(scenario: str, config: str, group: list[dict]) -> Summary:
         worst_cycle_share=max(shares, default=float("nan")),
         median_spec_robustness=float(np.median(robustness)) if robustness else float("nan"),
         fallbacks=sum(r["row"]["fallbacks"] for r in completed),
+        events=sum(r["row"].get("events") or 0 for r in completed),
+        emergency_stops=sum(r["row"].get("emergency_stops") or 0 for r in completed),
     )
 
 
