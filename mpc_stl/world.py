@@ -77,12 +77,15 @@ def ego_signals(trajectory: np.ndarray, ego: Ego) -> dict[str, np.ndarray]:
 
 
 def _along_route(route: np.ndarray, start: np.ndarray, distance: np.ndarray) -> np.ndarray:
-    """Positions ``(n, 2)`` reached by driving ``distance`` along the polyline ``route`` from
-    the point of it nearest to ``start`` (clamped at its end)."""
+    """Poses ``(n, 3)`` reached by driving ``distance`` along the polyline ``route`` from the
+    point of it nearest to ``start`` (clamped at its end), heading along the route."""
     line = shapely.LineString(route)
-    s0 = line.project(shapely.Point(start))
-    points = shapely.line_interpolate_point(line, np.clip(s0 + distance, 0.0, line.length))
-    return shapely.get_coordinates(points)
+    s = np.clip(line.project(shapely.Point(start)) + distance, 0.0, line.length)
+    here = shapely.get_coordinates(shapely.line_interpolate_point(line, s))
+    ahead = shapely.get_coordinates(shapely.line_interpolate_point(line, s + 1e-3))
+    behind = shapely.get_coordinates(shapely.line_interpolate_point(line, s - 1e-3))
+    heading = np.arctan2(*(ahead - behind)[:, ::-1].T)
+    return np.column_stack([here, heading])
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,7 +153,7 @@ class Perception:
                 route = obs.route()
                 if obs.prediction.model == "route" and route is not None and self.seen[j]:
                     speed = float(np.hypot(*self.last_velocity[j]))
-                    out[j, past:, :2] = _along_route(route, self.last_pose[j, :2], speed * ahead[j])
+                    out[j, past:] = _along_route(route, self.last_pose[j, :2], speed * ahead[j])
         out[~have] = (FAR_AWAY, FAR_AWAY, 0.0)
         times = idx * self.dt
         for j, obs in enumerate(self.obstacles):

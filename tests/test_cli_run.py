@@ -112,7 +112,14 @@ def test_default_folder_and_progress_on_stderr(stub_run, tmp_path, monkeypatch, 
     assert (folder / "summary.json").is_file()
     assert stub_run[0]["solver"] == "fatrop" and stub_run[0]["settings"].seed == 3
     err = capsys.readouterr().err
-    assert "planning" in err and "4/4" in err  # tqdm over the planning steps
+    assert "simulating" in err and "4/4" in err  # tqdm over the simulation steps
+    assert stub_run[0]["settings"].monitor is True
+
+
+def test_no_monitor_turns_the_runtime_monitor_off(stub_run, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "valet-a", "--no-monitor", "--quiet"]) == 0
+    assert stub_run[0]["settings"].monitor is False
 
 
 def test_existing_folder_needs_overwrite(stub_run, tmp_path, capsys):

@@ -89,6 +89,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="replace an existing output folder (only one that mpc-stl run wrote)",
     )
+    p.add_argument(
+        "--no-monitor",
+        action="store_true",
+        help="drive each plan to the next planning step without the runtime monitor's "
+        "per-step checks (no event-triggered replans or emergency stops; docs/safety.md)",
+    )
     p.add_argument("--animate", action="store_true", help="also write run.gif")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     options.add_settings(p)
@@ -110,7 +116,7 @@ def _progress(quiet: bool):
         return None
     from tqdm import tqdm
 
-    return lambda steps: tqdm(steps, desc="planning", unit="step", file=sys.stderr)
+    return lambda steps: tqdm(steps, desc="simulating", unit="step", file=sys.stderr)
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -122,6 +128,7 @@ def execute(args: argparse.Namespace) -> int:
         period=args.period,
         seed=args.seed,
         timed=not args.untimed,
+        monitor=not args.no_monitor,
     )
     entry = planner_entry(args.planner)
     overrides = dict(args.overrides)
@@ -143,10 +150,12 @@ def execute(args: argparse.Namespace) -> int:
     )
     files = write_run(result, out, overwrite=args.overwrite, animate=args.animate)
     timing = "" if settings.timed else ", untimed"
+    timing += "" if settings.monitor else ", monitor off"
     solver = f", solver {args.solver}" if entry.uses_solver else ""
     print(
         f"{scenario.name}, planner {args.planner}{solver}, mode {args.mode}, "
-        f"seed {args.seed}{timing}: {len(result.cycles)} planning steps"
+        f"seed {args.seed}{timing}: {len(result.cycles)} planning steps "
+        f"({len(result.events)} triggered by the monitor)"
     )
     print(cycle_table(result.cycles))
     print()
