@@ -1,4 +1,10 @@
-"""World step and perception cost, as a share of one 0.1 s control step (printed, not asserted).
+"""World step, perception and runtime-monitor cost, as a share of one 0.1 s control step
+(printed, not asserted).
+
+The monitor rows time ``receding._Policy.watch`` at step 60 on a plan that triggers nothing
+(the ego standing at its start, clear of every obstacle; the common case): the step when the
+perception is the one the plan was verified on (clearance only), and the step when it changed
+(clearance + the exact whole-task robustness).
 
 Baseline measured in the same run: one bare RK4 unicycle step (``Unicycle.next_state``), which
 every world step must contain.
@@ -14,6 +20,7 @@ import numpy as np
 
 import scenarios
 from mpc_stl.dynamics import Unicycle
+from mpc_stl.receding import RunSettings, _Policy, verify
 from mpc_stl.verify import check_trajectory
 from mpc_stl.world import World, ego_signals
 
@@ -26,6 +33,31 @@ def per_call(fn, repeats: int) -> float:
             fn()
         best = min(best, (time.perf_counter() - start) / repeats)
     return best
+
+
+def monitor_costs(sc) -> tuple[float, float]:
+    """Seconds per ``watch`` at step 60 of standing still: with the perception the plan was
+    verified on, and with those bounds perturbed (so the robustness is recomputed)."""
+    vehicle = sc.ego.vehicle
+    world = World(sc, seed=0)
+    for _ in range(60):
+        world.step(vehicle.rest())
+    policy = _Policy(sc.formula(), world, RunSettings())
+    perception = world.perceive()
+    x = np.tile(world.ego_state, (sc.n_samples, 1))
+    u = np.tile(vehicle.rest(), (sc.n_samples - 1, 1))
+    check = verify(policy.formula, world, x, u, perception.signals(sc.n_samples), RunSettings())
+    bounds = perception.bounds(sc.n_samples)
+    policy._execute(x, u, check, bounds, braking=False)
+    if policy.watch() is not None:
+        raise RuntimeError(f"{sc.name}: standing at the start triggers the monitor")
+    same = per_call(policy.watch, 200)
+
+    def changed() -> None:
+        policy._bounds = bounds + 1.0
+        policy.watch()
+
+    return same, per_call(changed, 20)
 
 
 def main(name: str = "valet-a") -> None:
@@ -44,7 +76,8 @@ def main(name: str = "valet-a") -> None:
     signals = per_call(lambda: perception.signals(sc.n_samples), 2000)
     demo = sc.demonstrations()[0]
     ego = per_call(lambda: ego_signals(demo, sc.ego), 2000)
-    verify = per_call(lambda: check_trajectory(sc, sc.times, demo), 20)
+    geometry = per_call(lambda: check_trajectory(sc, sc.times, demo), 20)
+    watch_same, watch_changed = monitor_costs(sc)
 
     print(f"scenario {name}: {len(sc.obstacles)} obstacles, {sc.n_samples} samples, dt = {sc.dt} s")
     print(f"  baseline RK4 step           {baseline * 1e6:8.1f} us")
@@ -54,7 +87,9 @@ def main(name: str = "valet-a") -> None:
         ("Perception.signals(n)", signals),
         ("perceive + signals", perceive + signals),
         (f"ego_signals (task, {sc.ego.discs} discs)", ego),
-        ("check_trajectory (task)", verify),
+        ("check_trajectory (task)", geometry),
+        ("monitor step, same view", watch_same),
+        ("monitor step, new view", watch_changed),
     ]
     for label, cost in rows:
         print(

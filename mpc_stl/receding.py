@@ -351,11 +351,12 @@ class _Policy:
         return float(signed[j, i]), int(j), k + int(i)
 
     def _stop_steps(self) -> int:
-        """Samples the vehicle's brake needs from the current input to stand still."""
+        """Samples the vehicle's brake needs from the current input to stand still (at most
+        the monitor horizon)."""
         world = self.world
         u_prev = world.inputs[-1] if world.k else self.vehicle.rest()
-        speed = np.abs(self.vehicle.brake(u_prev, self.n)[:, 0])
-        return int(np.argmax(speed < 1e-9)) + 1 if np.any(speed < 1e-9) else self.n
+        speed = np.abs(self.vehicle.brake(u_prev, self.horizon_steps)[:, 0])
+        return int(np.argmax(speed < 1e-9)) + 1 if np.any(speed < 1e-9) else self.horizon_steps
 
     def watch(self) -> tuple[str, int] | None:
         """The monitor at the world's current step: ``(cause, samples left)`` when the

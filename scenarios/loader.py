@@ -422,25 +422,22 @@ def _motion(tab: _Table) -> mo.Motion:
 
 
 def _prediction(tab: _Table, default: str) -> Prediction:
-    """An obstacle's ``prediction`` (default: the ``[prediction] model``) and its limits."""
+    """An obstacle's ``prediction`` (default: the ``[prediction] model``) and its declared
+    ``max_speed`` / ``max_accel`` (optional, required by the reachable model)."""
     model = tab.string("prediction", default)
     if model not in PREDICTIONS:
         tab.fail(
             f"unknown prediction {_show(model)}; known: {', '.join(PREDICTIONS)}", "prediction"
         )
-    if model != "reachable":
+    if model == "reachable":
         for key in ("max_speed", "max_accel"):
-            if tab.has(key):
-                tab.fail(f"only the reachable prediction reads {key} (this one is {model})", key)
-        return Prediction(model)
-    for key in ("max_speed", "max_accel"):
-        if not tab.has(key):
-            tab.fail(f"the reachable prediction needs the obstacle's declared {key}", key)
-    return Prediction(
-        model,
-        tab.number("max_speed", "m/s", positive=True),
-        tab.number("max_accel", "m/s^2", positive=True),
-    )
+            if not tab.has(key):
+                tab.fail(f"the reachable prediction needs the obstacle's declared {key}", key)
+    limits = [
+        tab.number(key, unit, None, positive=True) if tab.has(key) else None
+        for key, unit in (("max_speed", "m/s"), ("max_accel", "m/s^2"))
+    ]
+    return Prediction(model, *limits)
 
 
 def _obstacle(tab: _Table, prediction: str) -> Obstacle:

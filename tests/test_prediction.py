@@ -191,7 +191,7 @@ pose = { x = 20.0, y = 4.0, heading_deg = 0.0 }
             "",
             "needs the obstacle's declared max_accel",
         ),
-        ("max_speed = 1.0", "", "only the reachable prediction reads max_speed"),
+        ("max_speed = -1.0", "", "max_speed: must be positive"),
         ("", "[prediction]\nmodel = 'psychic'", "unknown prediction 'psychic'"),
         ("", "[prediction]\nhorizon = 0.0", "must be positive"),
         ("", "[prediction]\nhorizont = 1.0", "unknown key"),
