@@ -89,6 +89,28 @@ def test_crosswalk_with_defaults_is_clean():
     assert result.events and result.events[0].trigger.startswith("clearance")
 
 
+@pytest.mark.slow  # an untimed nlp run of crosswalk, about 2 minutes
+def test_crosswalk_with_the_monitor_off_collides():
+    """The contrast for the test above: the same variant, the monitor off (the paper's fixed
+    cycles): cycle 2's stale plan drives into ped2."""
+    result = _nlp_run("crosswalk", monitor=False)
+    assert result.geometry.collision and result.geometry.collision_obstacle == "ped2"
+    assert result.events == []
+
+
+@pytest.mark.slow  # untimed nlp runs, 1 - 3 minutes each
+@pytest.mark.parametrize("mode", ["cycles", "periodic"])
+@pytest.mark.parametrize("name", ["occluded", "pullout"])
+def test_the_harder_builtins_with_defaults_are_clean(name, mode):
+    """A pedestrian hidden behind a van, a car pulling out ahead: each is a surprise for the
+    plan being executed, which the monitor answers."""
+    result = _nlp_run(name, mode=mode)
+    _assert_clean(result)
+    _assert_rows_honest(result)
+    if mode == "cycles":  # replanning every 0.5 s may see the surprise at a scheduled step
+        assert result.events
+
+
 def test_paper_planner_in_the_receding_loop():
     """The baseline's plans are rollouts of its inputs, so the loop's verification agrees with
     the planner's own robustness; each row's decision follows from that number."""
