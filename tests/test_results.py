@@ -26,6 +26,7 @@ from mpc_stl.receding import RunResult, RunSettings
 from mpc_stl.verify import check_trajectory
 
 SUMMARY_KEYS = {
+    "events",
     "scenario",
     "scenario_file",
     "planner",
@@ -68,6 +69,8 @@ CYCLE_KEYS = {
     "solver_success",
     "fallback",
     "rejected",
+    "trigger",
+    "stop_verified",
 }
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
