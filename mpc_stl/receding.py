@@ -251,6 +251,17 @@ def whole_task_robustness(formula, trajectory: np.ndarray, signals: dict, dt: fl
     return float(exact_robustness(formula, values, dt=dt))
 
 
+@dataclass(frozen=True)
+class _Decision:
+    """What ``_Policy.decide`` chose: the row's ``fallback``, the executed plan's verification,
+    the rejected new plan, and (for a brake) whether the stop was verified."""
+
+    fallback: str | None
+    check: Verification
+    rejected: Rejected | None = None
+    stop_verified: bool | None = None
+
+
 class _Policy:
     """What the vehicle executes now, and why: the one owner of the executing plan.
 
@@ -274,22 +285,25 @@ class _Policy:
         self._trajectory: np.ndarray | None = None  # (n, nx + nu) history + rollout
         self._bounds: np.ndarray | None = None  # obstacle bounds it was last verified on
 
-    def _execute(self, x: np.ndarray, u: np.ndarray, check: Verification, bounds, braking: bool):
+    def _execute(
+        self, x: np.ndarray, u: np.ndarray, check: Verification, bounds: np.ndarray, braking: bool
+    ) -> None:
         self.executing = (x, u)
         self._trajectory = check.trajectory
         self._centres = self.vehicle.disc_centres(check.trajectory)
         self._bounds = bounds
         self.braking_since = self.world.k if braking else None
 
-    def decide(self, plan: Plan, perception: Perception, late: str | None) -> dict:
-        """Verify ``plan`` on ``perception`` and choose what runs; returns the row's fields."""
+    def decide(self, plan: Plan, perception: Perception, late: str | None) -> _Decision:
+        """Verify ``plan`` on ``perception`` and choose what runs (``late``: why an event's
+        plan came too late, or ``None``)."""
         world, settings = self.world, self.settings
         bounds = perception.bounds(self.n)
         signals = perception.signals(self.n)
         check = verify(self.formula, world, plan.x, plan.u, signals, settings)
         if check.verified and late is None:
             self._execute(plan.x, plan.u, check, bounds, braking=False)
-            return {"fallback": None, "check": check, "rejected": None, "stop_verified": None}
+            return _Decision(None, check)
         rejected = Rejected(
             reason=late or check.reason() or "",
             solver_status=plan.status,
@@ -301,24 +315,14 @@ class _Policy:
             previous = verify(self.formula, world, *self.executing, signals, settings)
             if previous.verified and self._clearance(bounds)[0] >= settings.clearance_threshold:
                 self._execute(*self.executing, previous, bounds, braking=False)
-                return {
-                    "fallback": "kept previous plan",
-                    "check": previous,
-                    "rejected": rejected,
-                    "stop_verified": None,
-                }
+                return _Decision("kept previous plan", previous, rejected)
         u_prev = world.inputs[-1] if world.k else self.vehicle.rest()
         braking = self.vehicle.brake(u_prev, self.n - 1 - world.k)
         u = np.vstack([world.inputs, braking])
         x = np.vstack([world.states[:-1], _rollout(world, braking)])
         check = verify(self.formula, world, x, u, signals, settings)
         self._execute(x, u, check, bounds, braking=True)
-        return {
-            "fallback": "brake",
-            "check": check,
-            "rejected": rejected,
-            "stop_verified": self.stop_is_safe(perception),
-        }
+        return _Decision("brake", check, rejected, self.stop_is_safe(perception))
 
     def stop_is_safe(self, perception: Perception) -> bool:
         """Whether the executing brake keeps the ego footprint clear of every predicted
@@ -443,7 +447,7 @@ def run(
             late = None
             if urgent and settings.timed and elapsed > budget:
                 late = f"late: {elapsed:.3g} s of planning, {budget:.3g} s left"
-            fields = policy.decide(plan, perception, late)
+            decision = policy.decide(plan, perception, late)
             if logs:
                 logs[-1] = replace(logs[-1], t_end=k * dt)
             logs.append(
@@ -452,17 +456,17 @@ def run(
                     t_start=k * dt,
                     t_end=n_steps * dt,
                     initial_robustness=plan.initial_robustness,
-                    optimized_robustness=fields["check"].robustness,
+                    optimized_robustness=decision.check.robustness,
                     optimization_time_s=elapsed,
                     cycle_duration_s=budget,
                     solver_status=plan.status,
                     solver_success=plan.success,
-                    fallback=fields["fallback"],
+                    fallback=decision.fallback,
                     evaluations=plan.evaluations,
                     planned=policy.executing[0][:, : scenario.ego.vehicle.nx].copy(),
-                    rejected=fields["rejected"],
+                    rejected=decision.rejected,
                     trigger=None if event is None else event[0],
-                    stop_verified=fields["stop_verified"],
+                    stop_verified=decision.stop_verified,
                 )
             )
         world.step(policy.executing[1][k])
