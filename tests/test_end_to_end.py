@@ -75,8 +75,8 @@ def test_crosswalk_replanned_every_second_is_clean(crosswalk_periodic):
 
 
 def test_a_single_plan_made_at_the_start_collides_on_the_crosswalk():
-    """The contrast for the test above: the same planner, open loop."""
-    result = _nlp_run("crosswalk", cycles=1)
+    """The contrast for the test above: the same planner, open loop (no monitor either)."""
+    result = _nlp_run("crosswalk", cycles=1, monitor=False)
     assert result.geometry.collision
 
 
