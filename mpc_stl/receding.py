@@ -366,8 +366,9 @@ class _Policy:
         """The monitor at the world's current step: ``(cause, samples left)`` when the
         executing plan must be replaced now, else ``None``. It triggers when the plan's
         clearance over the next ``monitor_horizon`` falls below ``clearance_threshold``, when
-        its exact robustness on a changed prediction (obstacle boxes from now on; the past
-        samples of an obstacle out of sight change every step as its last pose is held) falls
+        its exact robustness on a changed prediction (obstacle boxes from the next sample on;
+        the samples up to now of an obstacle out of sight change every step as its last pose
+        is held) falls
         to ``accept_threshold`` or below, and
         every ``retry_period`` while braking (``RETRY``). The samples left are those a new plan
         may take before braking would start too late: to the conflict (the end of the monitor
@@ -388,7 +389,7 @@ class _Policy:
             if (k - self.braking_since) % self.retry_steps == 0:
                 return RETRY, 0  # no deadline: the brake keeps running meanwhile
             return None
-        if np.max(np.abs(bounds[:, k:] - self._bounds[:, k:]), initial=0.0) <= 1e-9:
+        if np.max(np.abs(bounds[:, k + 1 :] - self._bounds[:, k + 1 :]), initial=0.0) <= 1e-9:
             return None  # the predicted future the plan was verified on: nothing to re-check
         values = dict(perception.signals(self.n)) | ego_signals(self._trajectory, self.scenario.ego)
         value = float(exact_robustness(self.formula, values, dt=self.scenario.dt))
