@@ -2,8 +2,9 @@
 
 Every model maps an array of times (seconds from the task start) to poses ``(n, 3)``
 (``x, y, theta``) and velocities ``(n, 2)`` (``vx, vy``). The planner never sees these models:
-it perceives poses and velocities and predicts with constant velocity, so a model that turns or
-stops makes the prediction wrong, as in real traffic.
+it perceives poses and velocities and predicts them (``scenarios.model.Prediction``: constant
+velocity by default), so a model that turns or stops makes a point prediction wrong, as in real
+traffic.
 """
 
 from __future__ import annotations
