@@ -117,7 +117,9 @@ def test_paper_planner_in_the_receding_loop():
     scenario, model = _scenario("valet-a")
     settings = PaperSettings(budget=6, initial_points=2)
     planner = PaperPlanner(scenario, model, settings)
-    result = run(scenario, planner, RunSettings(cycles=2, timed=False))
+    # the two scheduled plans only: with the monitor a rejected plan's brake is retried
+    # every 0.5 s (tests/test_monitor.py)
+    result = run(scenario, planner, RunSettings(cycles=2, timed=False, monitor=False))
     assert len(result.cycles) == 2 and result.trajectory.shape == (scenario.n_samples, 5)
     _assert_rows_honest(result)
     for cycle in result.cycles:
