@@ -15,7 +15,7 @@ Files:
   rejected plan's reason and verification under ``rejected``, ``trigger`` = the runtime
   monitor's cause or null for a scheduled step, ``stop_verified`` for a brake), ``events``
   (``CycleLog.event()`` per monitor-triggered row: ``t``, ``cause``, ``action`` = replanned /
-  kept previous plan / emergency stop, ``planning_time_s``, ``time_left_s``,
+  kept previous plan / emergency stop, ``planning_time_s``, ``time_left_s`` (the plan's budget),
   ``stop_verified``: the brake's rollout clears every predicted obstacle footprint),
   ``result`` (``reached_goal``, ``collision``, ``min_clearance_m``, ``spec_robustness``,
   ``spec_satisfied``, ``worst_cycle_share``), ``verification`` (``GeometryReport.to_dict()``:
