@@ -429,9 +429,14 @@ def run(
         scheduled = k in edges
         event = None if scheduled or not settings.monitor else policy.watch()
         if scheduled or event is not None:
-            scheduled_left = next(e for e in edges if e > k) - k
+            next_edge = next(e for e in edges if e > k)
             urgent = event is not None and event[0] != RETRY
-            budget = (event[1] if urgent else scheduled_left) * dt
+            if event is None:
+                budget = (next_edge - k) * dt  # the step's duration
+            elif urgent:
+                budget = event[1] * dt  # the time left before braking would be too late
+            else:  # a retry while braking: nothing waits for it, it gets its cycle's duration
+                budget = (next_edge - max(e for e in edges if e <= k)) * dt
             perception = world.perceive()
             request = PlanRequest(
                 k,
