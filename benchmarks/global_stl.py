@@ -6,7 +6,7 @@ DoubleIntegrator(2, dt=1), inputs in [-2, 2], Q = 0.1 diag(0, 0, 1, 1), R = 0.1 
 random double-integrator problems (reach-avoid, either-or with dwell, tight inputs; horizons
 10..40) whose optimum the MILP proves positive. Columns:
 
-- for every strategy in mpc_stl.global_search.STRATEGIES: the exact robustness of
+- for every strategy in mpc_stl.problem.strategies.STRATEGIES: the exact robustness of
   ``Problem(...).solve(strategy=name)`` with default settings and its wall time (build + solve),
   and the exact robustness with ``margin=np.inf`` as a share of the MILP optimum;
 - stlpy's ScipyGradientSolver (same Q, R; it has no input bounds) on the stlpy rows, timed here,
@@ -37,8 +37,8 @@ from mpc_stl.examples import (
     reach_avoid,
     stlpy_benchmarks,
 )
-from mpc_stl.global_search import STRATEGIES
 from mpc_stl.problem import Problem, Solution
+from mpc_stl.problem.strategies import STRATEGIES
 
 RANDOM_HORIZONS = [10, 15, 20, 25, 30, 35, 40]
 

@@ -39,10 +39,10 @@ from tqdm import tqdm
 
 import scenarios
 from mpc_stl.atomic import write_text
-from mpc_stl.backends import SOLVERS
 from mpc_stl.errors import DataError, ProblemError
 from mpc_stl.pipeline import run_scenario
 from mpc_stl.planners import PLANNERS, SOLVER_FREE
+from mpc_stl.problem.backends import SOLVERS
 from mpc_stl.receding import MODES, RunResult, RunSettings
 from mpc_stl.validate import MAX_CELLS, MAX_JOBS, MAX_SEED, MAX_STEPS, describe, integer
 

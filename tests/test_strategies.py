@@ -10,7 +10,7 @@ import pytest
 from test_stl_rtamt import random_formula
 
 from mpc_stl import DoubleIntegrator, Problem, ProblemError
-from mpc_stl.global_search import STRATEGIES, SearchSettings, knot_inputs, rate_limit
+from mpc_stl.problem.strategies import STRATEGIES, SearchSettings, knot_inputs, rate_limit
 from mpc_stl.stl.semantics import batch_robustness, robustness
 
 

@@ -12,11 +12,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from mpc_stl.backends import SOLVERS
 from mpc_stl.cli import options
 from mpc_stl.errors import DataError
 from mpc_stl.pipeline import run_scenario
 from mpc_stl.planners import PLANNERS, planner_entry
+from mpc_stl.problem.backends import SOLVERS
 from mpc_stl.receding import MODES, RunSettings
 from mpc_stl.results import check_output, write_run
 from mpc_stl.table import cycle_table, result_block

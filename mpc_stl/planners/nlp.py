@@ -20,12 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from hsmm import HSMM
-from mpc_stl.backends import SOLVERS
 from mpc_stl.bayesopt import make_optimizer
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, PlanRequest
 from mpc_stl.planners.registry import PlannerEntry
 from mpc_stl.problem import ENCODINGS, Problem, Solution
+from mpc_stl.problem.backends import SOLVERS
 from mpc_stl.references import reproduce, smooth_path, soft_reference
 from mpc_stl.stl.semantics import robustness as exact_robustness
 

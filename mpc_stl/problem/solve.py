@@ -1,0 +1,308 @@
+"""One call of ``Problem.solve``: start points, NLP attempts, global strategies, the deadline.
+
+:class:`SolveLoop` holds what one solve needs (the built NLP, parameter values, bounds with the
+pinned history, the deadline, the iterations spent) and runs the strategy chosen
+(:mod:`mpc_stl.problem.strategies`). Every attempt's result is judged by the exact semantics;
+when the NLP fails or stops early, the best dynamically exact rollout of its last or initial
+inputs is kept, so a solve never returns less than a verified trajectory.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from mpc_stl.errors import ProblemError
+from mpc_stl.problem.definition import Definition
+from mpc_stl.problem.rollouts import Rollouts
+from mpc_stl.problem.solution import Solution, better, judge, reached
+from mpc_stl.problem.strategies import SearchSettings, cross_entropy, knot_inputs
+from mpc_stl.problem.transcription import (
+    Built,
+    Transcription,
+    dynamics_residual,
+    parameters,
+    point,
+)
+from mpc_stl.validate import number
+
+
+@dataclass
+class Run:
+    """One call's fixed data: the built NLP, its parameter values and bounds, the pinned
+    history, the deadline, and the NLP iterations spent so far."""
+
+    built: Built
+    p: np.ndarray
+    sig: dict[str, np.ndarray]
+    x0: np.ndarray
+    bounds: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    solver: str
+    encoding: str
+    deadline: float
+    fixed_x: np.ndarray  # (m + 1, nx), the pinned states (x0 alone without a history)
+    fixed_u: np.ndarray  # (m, nu)
+    u_prev: np.ndarray  # (nu,), the input before the first free step
+    iterations: int = 0
+
+    def out_of_time(self) -> bool:
+        return time.perf_counter() > self.deadline
+
+
+def deadline(time_limit: float | None) -> float:
+    """The wall-clock deadline of a solve with ``time_limit`` seconds (None: no limit)."""
+    if time_limit is None:
+        return np.inf
+    return time.perf_counter() + number(time_limit, "time_limit", positive=True, unit="seconds")
+
+
+def bounds(problem: Definition, built: Built, x0, fixed_x, fixed_u) -> tuple:
+    """``(lbz, ubz, lbg, ubg)`` with ``x0`` and the pinned history fixed."""
+    lay = built.layout
+    lbz, ubz = built.lbz.copy(), built.ubz.copy()
+    lbg, ubg = built.lbg.copy(), built.ubg.copy()
+    m = fixed_u.shape[0]
+    states, inputs = lay.pinned(m)
+    lbz[states] = ubz[states] = fixed_x.ravel()
+    lbz[inputs] = ubz[inputs] = fixed_u.ravel()
+    if m:
+        # the history is data: its dynamics and rate rows have no free variable left, and
+        # a 1e-15 mismatch of an executed step would make IPOPT declare them infeasible
+        past = [slice(0, lay.nx * m)]
+        if built.du_rows is not None:
+            past.append(slice(built.du_rows.start, built.du_rows.start + lay.nu * m))
+        for rows in past:
+            lbg[rows], ubg[rows] = -np.inf, np.inf
+    return lbz, ubz, lbg, ubg
+
+
+class SolveLoop:
+    """The strategies and attempts of one solve (see the module docstring)."""
+
+    def __init__(
+        self, problem: Definition, transcription: Transcription, rollouts: Rollouts, run: Run
+    ) -> None:
+        self.problem = problem
+        self.transcription = transcription
+        self.rollouts = rollouts
+        self.run = run
+
+    @classmethod
+    def start(
+        cls,
+        problem: Definition,
+        transcription: Transcription,
+        rollouts: Rollouts,
+        *,
+        solver: str,
+        encoding: str,
+        x0: np.ndarray,
+        signals: dict[str, np.ndarray],
+        reference,
+        u_prev: np.ndarray,
+        fixed: tuple[np.ndarray, np.ndarray],
+        time_limit: float | None,
+    ) -> SolveLoop:
+        """The loop of one solve with these (checked) parameter values and history."""
+        limit = deadline(time_limit)
+        built = transcription.built(encoding)
+        p = parameters(problem, built, signals, reference, u_prev)
+        fixed_x, fixed_u = fixed
+        limits = bounds(problem, built, x0, fixed_x, fixed_u)
+        run = Run(built, p, signals, x0, limits, solver, encoding, limit, fixed_x, fixed_u, u_prev)
+        return cls(problem, transcription, rollouts, run)
+
+    # ------------------------------------------------------------------ strategies
+    def solve(
+        self,
+        strategy: str,
+        search: SearchSettings,
+        initial_guess,
+        warm_start: Solution | None,
+        restarts: int,
+        seed: int,
+    ) -> Solution:
+        """The best solution ``strategy`` finds (module doc of the strategies)."""
+        run, margin = self.run, self.problem.margin
+        given = initial_guess is not None or warm_start is not None
+        if strategy == "continuation":
+            best = self.continuation(search, initial_guess, warm_start)
+        elif strategy == "local" or (strategy == "auto" and given):
+            best = self.attempt(run, initial_guess, warm_start)
+            if strategy == "auto" and not reached(best, margin) and not run.out_of_time():
+                best = self.sampling(search, seed, best)
+        else:  # sampling first; in auto mode the default start point gets its solve last
+            best = self.sampling(search, seed, None)
+            if strategy == "auto" and not reached(best, margin) and not run.out_of_time():
+                best = better(best, self.attempt(run, None, None), margin)
+        rng = np.random.default_rng(seed)
+        for _ in range(restarts):
+            if run.out_of_time():
+                break
+            best = better(best, self.attempt(run, self.random_guess(rng), None), margin)
+        return best
+
+    def sampling(self, search: SearchSettings, seed: int, local: Solution | None) -> Solution:
+        """Cross-entropy rounds scored by exact robustness, each best rollout refined by the NLP
+        (module doc of :mod:`mpc_stl.problem.strategies`). The first population holds the
+        inputs of ``local`` (a solution so far), else zero inputs."""
+        pb, run = self.problem, self.run
+        m = run.fixed_u.shape[0]
+        low, high = pb.sample_box()
+        start = np.zeros((pb.N - m, pb.dynamics.nu)) if local is None else local.u[m:]
+        seeds = (np.clip(start, low, high),)
+        rng = np.random.default_rng(seed)
+        best = local
+        for _ in range(search.rounds):
+            top = cross_entropy(
+                self.score,
+                low,
+                high,
+                pb.N - m,
+                search,
+                rng,
+                target=pb.margin,
+                out_of_time=run.out_of_time,
+                seeds=seeds,
+            )
+            seeds = ()
+            xs, us = (a[0] for a in self.trajectories(top.inputs[None]))
+            if top.feasible:
+                info = {"status": "sampled rollout (ranked above its NLP refinements)"}
+                info |= {"success": False, "iterations": 0, "solve_time": 0.0}
+                best = better(best, self.trajectory_solution(run, xs, us, info), pb.margin)
+            if run.out_of_time():
+                break
+            # polished by the NLP even when the rollout reaches the margin: it minimises the cost
+            best = better(best, self.attempt(run, (xs, us), None), pb.margin)
+            if reached(best, pb.margin) or run.out_of_time():
+                break
+        return best
+
+    def continuation(self, search: SearchSettings, initial_guess, warm_start) -> Solution:
+        """NLP solves at rising smooth temperatures, each started from the previous one."""
+        pb, run = self.problem, self.run
+        stages = [*sorted({k for k in search.continuation if k < pb.k}), pb.k]
+        best, guess, warm = None, initial_guess, warm_start
+        for k in stages:
+            if best is not None and run.out_of_time():
+                break
+            stage = replace(run, built=self.transcription.built(run.encoding, k), iterations=0)
+            sol = self.attempt(stage, guess, warm)
+            run.iterations += stage.iterations
+            guess, warm = (sol.x, sol.u), None
+            if k == pb.k or best is None:
+                best = better(best, self.rescore(sol), pb.margin)
+        return best
+
+    def rescore(self, sol: Solution) -> Solution:
+        """A stage's solution judged by the problem's own NLP (its objective and encoding)."""
+        if sol.encoding == self.run.built.description:
+            return sol
+        info = {k: getattr(sol, k) for k in ("status", "success", "iterations", "solve_time")}
+        info["timed_out"] = sol.timed_out
+        return self.trajectory_solution(self.run, sol.x, sol.u, info, sol.lam_x, sol.lam_g)
+
+    # ------------------------------------------------------------------ candidates
+    def trajectories(self, u_free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """History + rollouts of ``u_free`` ``(B, N-m, nu)``."""
+        run = self.run
+        return self.rollouts.trajectories(run.fixed_x, run.fixed_u, run.u_prev, u_free)
+
+    def score(self, u_free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Exact robustness of the rollouts of ``u_free`` and their feasibility."""
+        return self.rollouts.score(self.run.sig, *self.trajectories(u_free))
+
+    def random_guess(self, rng) -> tuple[np.ndarray, np.ndarray]:
+        """A smooth random input sequence inside the bounds, rolled out after the history."""
+        pb = self.problem
+        m = self.run.fixed_u.shape[0]
+        low, high = pb.sample_box()
+        knots = rng.uniform(low, high, size=(1, 4, pb.dynamics.nu))
+        xs, us = self.trajectories(knot_inputs(knots, pb.N - m))
+        return xs[0], us[0]
+
+    def trajectory_solution(
+        self, run: Run, xs: np.ndarray, us: np.ndarray, info: dict, lam_x=None, lam_g=None
+    ) -> Solution:
+        """A trajectory as a solution of ``run``'s NLP, judged by the exact semantics (its
+        auxiliaries at their natural values; zero multipliers unless given)."""
+        built = run.built
+        z = point(self.problem, built, run.p, xs, us)
+        lam_x = np.zeros(built.layout.n_z) if lam_x is None else lam_x
+        lam_g = np.zeros(built.lbg.shape[0]) if lam_g is None else lam_g
+        info = info | {"solver": run.solver, "encoding": built.description}
+        return judge(self.problem, built, run.p, run.sig, z, lam_x, lam_g, info)
+
+    # ------------------------------------------------------------------ NLP attempts
+    def attempt(self, run: Run, initial_guess, warm_start: Solution | None) -> Solution:
+        """One NLP solve of ``run`` from a guess, a warm start or the default start point."""
+        pb, built = self.problem, run.built
+        lbz, ubz, lbg, ubg = run.bounds
+        z0, lam_x0, lam_g0 = self.initial_point(run, initial_guess, warm_start)
+        z0 = np.clip(z0, lbz, ubz)
+        args = {"x0": z0, "p": run.p, "lbx": lbz, "ubx": ubz, "lbg": lbg, "ubg": ubg}
+        args |= {"lam_x0": lam_x0, "lam_g0": lam_g0}
+        start = time.perf_counter()
+        raw = self.transcription.backend(built, run.encoding, run.solver).solve(args, run.deadline)
+        elapsed = time.perf_counter() - start
+        run.iterations += max(raw.iterations, 0)
+        z, lam_x, lam_g = raw.z, raw.lam_x, raw.lam_g
+        if raw.iterations < 0:  # an evaluation error: nothing but the start point is known
+            z, lam_x, lam_g = z0, lam_x0, lam_g0
+        status = "time limit reached" if raw.interrupted else raw.status
+        info = {"status": status, "success": raw.success, "iterations": raw.iterations}
+        info |= {"solve_time": elapsed, "solver": run.solver, "encoding": built.description}
+        info["timed_out"] = raw.interrupted
+        best = judge(pb, built, run.p, run.sig, z, lam_x, lam_g, info)
+        if not raw.success or dynamics_residual(pb, built, z) > 1e-6:
+            # best verified point: roll the solver's and the initial inputs through the model
+            candidates = [
+                judge(pb, built, run.p, run.sig, self.rollout_point(run, zc), lx, lg, info)
+                for zc, lx, lg in ((z, lam_x, lam_g), (z0, lam_x0, lam_g0))
+            ]
+            best = max(candidates, key=lambda c: c.robustness)
+            best = replace(best, status=f"{status} (best verified rollout kept)")
+        return best
+
+    def rollout_point(self, run: Run, z: np.ndarray) -> np.ndarray:
+        """``z`` with its states replaced by the model's response to its (clipped) inputs."""
+        pb = self.problem
+        _, us = run.built.layout.trajectory(z)
+        us = np.clip(us, *pb.u_bounds)
+        return point(pb, run.built, run.p, pb.dynamics.simulate(run.x0, us), us)
+
+    def initial_point(self, run: Run, initial_guess, warm_start: Solution | None) -> tuple:
+        """``(z0, lam_x0, lam_g0)`` from a warm start, a guess or the default (rest at x0)."""
+        pb, built = self.problem, run.built
+        dyn, n, lay = pb.dynamics, pb.N, built.layout
+        n_g = built.lbg.shape[0]
+        if warm_start is not None:
+            if warm_start.z.shape != (lay.n_z,) or warm_start.lam_g.shape != (n_g,):
+                raise ProblemError("warm_start comes from a problem of a different structure")
+            # the previous primal and dual. Epigraph variables keep their previous values where
+            # these are still feasible under the new parameters and drop to their natural
+            # value (the min of their children) where not: a newly seen obstacle moves its
+            # margins by hundreds of metres. min(previous, natural) is feasible at every level.
+            natural = point(pb, built, run.p, warm_start.x, warm_start.u)
+            z = warm_start.z.copy()
+            aux = lay.aux
+            epigraph = np.isneginf(built.lbz[aux])
+            z[aux] = np.where(epigraph, np.minimum(z[aux], natural[aux]), z[aux])
+            z[: aux.start] = natural[: aux.start]
+            z[-1] = min(z[-1], natural[-1])
+            return z, warm_start.lam_x.copy(), warm_start.lam_g.copy()
+        if initial_guess is None:
+            u = np.zeros((n, dyn.nu))
+            xs = np.tile(run.x0, (n + 1, 1))
+        else:
+            xs = np.asarray(initial_guess[0], dtype=float)
+            u = np.asarray(initial_guess[1], dtype=float)
+            if xs.shape != (n + 1, dyn.nx) or u.shape != (n, dyn.nu):
+                raise ProblemError(
+                    f"initial_guess must be states ({n + 1}, {dyn.nx}) and inputs "
+                    f"({n}, {dyn.nu}), got {xs.shape} and {u.shape}"
+                )
+        return point(pb, built, run.p, xs, u), np.zeros(lay.n_z), np.zeros(n_g)

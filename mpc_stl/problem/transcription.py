@@ -1,0 +1,242 @@
+"""The NLP of a problem: decision vector, parameters, constraints and objective, built once.
+
+Decision variables are the states ``X`` (N+1 samples), the inputs ``U`` (N samples), the STL
+encoding's auxiliary variables and one robustness-margin variable ``s``; :class:`Layout` says
+where each block lives. Everything that changes between planning cycles is a parameter (known
+signals such as obstacle predictions, the reference, the previous input) or a bound (the
+initial state and any executed prefix are fixed through ``lbx == ubx``), so the graph is never
+rebuilt. :class:`Transcription` caches one :class:`Built` NLP per (encoding, k) and one solver
+back-end per (solver, encoding, k).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from mpc_stl.errors import ProblemError
+from mpc_stl.problem.backends import Backend
+from mpc_stl.problem.costs import Symbols, terms
+from mpc_stl.problem.definition import Definition
+from mpc_stl.stl.encoding import encode
+from mpc_stl.stl.rewrite import split_abs
+
+ENCODINGS = ("smooth", "bilinear")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each block lives in the decision and parameter vectors of one built NLP."""
+
+    nx: int
+    nu: int
+    N: int
+    n_aux: int
+    p_signals: dict[str, slice]
+    p_uprev: slice
+    p_means: slice
+    p_prec: slice
+
+    @property
+    def n_z(self) -> int:
+        return self.nx * (self.N + 1) + self.nu * self.N + self.n_aux + 1
+
+    @property
+    def states(self) -> slice:
+        return slice(0, self.nx * (self.N + 1))
+
+    @property
+    def inputs(self) -> slice:
+        start = self.nx * (self.N + 1)
+        return slice(start, start + self.nu * self.N)
+
+    @property
+    def aux(self) -> slice:
+        return slice(self.inputs.stop, self.inputs.stop + self.n_aux)
+
+    def trajectory(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """States ``(N+1, nx)`` and inputs ``(N, nu)`` of a decision vector."""
+        return (
+            z[self.states].reshape(self.N + 1, self.nx),
+            z[self.inputs].reshape(self.N, self.nu),
+        )
+
+    def pinned(self, fixed_steps: int) -> tuple[slice, slice]:
+        """The decision entries of a pinned history: states 0..m and inputs 0..m-1."""
+        start = self.inputs.start
+        return slice(0, self.nx * (fixed_steps + 1)), slice(start, start + self.nu * fixed_steps)
+
+
+@dataclass(frozen=True)
+class Built:
+    """One transcribed NLP with its bounds and the functions that judge a point of it."""
+
+    nlp: dict
+    layout: Layout
+    lbz: np.ndarray
+    ubz: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    du_rows: slice | None  # the input-rate rows of g, if the problem bounds rates
+    aux_guess: ca.Function
+    encoded: ca.Function
+    costs: ca.Function  # (z, p) -> one value per term of :data:`mpc_stl.problem.costs.TERMS`
+    objective: ca.Function
+    description: str
+    k: float
+
+
+def transcribe(problem: Definition, encoding: str, k: float) -> Built:
+    """The NLP of ``problem`` for ``encoding`` at smooth temperature ``k``."""
+    if encoding not in ENCODINGS:
+        raise ProblemError(f"unknown encoding {encoding!r}; choose one of {ENCODINGS}")
+    dyn, n = problem.dynamics, problem.N
+    nx, nu = dyn.nx, dyn.nu
+    X = ca.SX.sym("X", nx, n + 1)
+    U = ca.SX.sym("U", nu, n)
+    p_parts, p_slices, offset = [], {}, 0
+    sig_syms = {}
+    for name in problem.signal_names:
+        sym = ca.SX.sym(name, n + 1)
+        sig_syms[name] = sym
+        p_parts.append(sym)
+        p_slices[name] = slice(offset, offset + n + 1)
+        offset += n + 1
+    u_prev = ca.SX.sym("u_prev", nu)
+    p_parts.append(u_prev)
+    p_uprev = slice(offset, offset + nu)
+    offset += nu
+    d = problem.n_features
+    means = ca.SX.sym("mu", d, n + 1)
+    prec = ca.SX.sym("P", d * d, n + 1)
+    p_parts += [ca.vec(means), ca.vec(prec)]
+    p_means = slice(offset, offset + d * (n + 1))
+    offset += d * (n + 1)
+    p_prec = slice(offset, offset + d * d * (n + 1))
+
+    signals = dict(sig_syms) | problem.trajectory_signals(X, U)
+    enc = encode(
+        split_abs(problem.formula),
+        signals,
+        problem.dt,
+        min_encoding="epigraph",
+        max_encoding=encoding,
+        k=k,
+    )
+    s = ca.SX.sym("s")
+    sym = Symbols(X, U, u_prev, means, prec, s)
+    z = ca.vertcat(ca.vec(X), ca.vec(U), enc.w, s)
+
+    # constraints: dynamics, input rates, STL encoding, s <= rho
+    g = [ca.vec(X[:, 1:] - dyn.step.map(n)(X[:, :-1], U))]
+    lbg = [np.zeros(nx * n)]
+    ubg = [np.zeros(nx * n)]
+    du_rows = None
+    if problem.du_bounds is not None:
+        du_rows = slice(nx * n, nx * n + nu * n)
+        g.append(ca.vec(sym.input_changes()))
+        lbg.append(np.tile(problem.du_bounds[0], n))
+        ubg.append(np.tile(problem.du_bounds[1], n))
+    g.append(enc.g)
+    lbg.append(np.asarray(enc.lbg, dtype=float).ravel())
+    ubg.append(np.asarray(enc.ubg, dtype=float).ravel())
+    g.append(enc.robustness - s)
+    lbg.append(np.zeros(1))
+    ubg.append(np.full(1, np.inf))
+
+    values = terms(problem, sym)
+    objective = sum(values.values(), ca.SX(0))
+    p = ca.vertcat(*p_parts)
+    lbz = np.concatenate(
+        [
+            np.tile(problem.x_bounds[0], n + 1),
+            np.tile(problem.u_bounds[0], n),
+            np.asarray(enc.lbw, dtype=float).ravel(),
+            [-np.inf],
+        ]
+    )
+    ubz = np.concatenate(
+        [
+            np.tile(problem.x_bounds[1], n + 1),
+            np.tile(problem.u_bounds[1], n),
+            np.asarray(enc.ubw, dtype=float).ravel(),
+            [problem.margin],
+        ]
+    )
+    xu = ca.vertcat(ca.vec(X), ca.vec(U))
+    return Built(
+        nlp={"x": z, "p": p, "f": objective, "g": ca.vertcat(*g)},
+        layout=Layout(nx, nu, n, enc.w.shape[0], p_slices, p_uprev, p_means, p_prec),
+        lbz=lbz,
+        ubz=ubz,
+        lbg=np.concatenate(lbg),
+        ubg=np.concatenate(ubg),
+        du_rows=du_rows,
+        aux_guess=ca.Function("aux_guess", [xu, p], [enc.w_guess]),
+        encoded=ca.Function("encoded", [z, p], [enc.robustness]),
+        costs=ca.Function("costs", [z, p], [ca.vertcat(*values.values())]),
+        objective=ca.Function("objective", [z, p], [objective]),
+        description=enc.describe(),
+        k=k,
+    )
+
+
+def parameters(
+    problem: Definition, built: Built, signals: Mapping[str, np.ndarray], reference, u_prev
+) -> np.ndarray:
+    """The parameter vector of one solve."""
+    lay = built.layout
+    p = np.zeros(lay.p_prec.stop)
+    for name, sl in lay.p_signals.items():
+        p[sl] = signals[name]
+    p[lay.p_uprev] = u_prev
+    if problem.n_features:
+        means, prec = reference
+        p[lay.p_means] = means.ravel()  # row j = sample j -> column-major (d, n+1) vec
+        p[lay.p_prec] = np.transpose(prec, (0, 2, 1)).ravel()  # column-major blocks
+    return p
+
+
+def point(problem: Definition, built: Built, p: np.ndarray, xs, us) -> np.ndarray:
+    """The decision vector of a trajectory: auxiliaries at their natural (feasible) values,
+    the margin variable at ``min(encoded robustness, margin)``."""
+    xu = np.concatenate([np.ravel(xs), np.ravel(us)])
+    w = np.asarray(built.aux_guess(xu, p), dtype=float).ravel()
+    z = np.concatenate([xu, w, [0.0]])
+    z[-1] = min(float(built.encoded(z, p)), problem.margin)
+    return z
+
+
+def dynamics_residual(problem: Definition, built: Built, z: np.ndarray) -> float:
+    """The largest violation of ``x_{k+1} = f(x_k, u_k)`` in ``z``."""
+    xs, us = built.layout.trajectory(z)
+    if not problem.N:
+        return 0.0
+    nxt = np.asarray(problem.dynamics.step.map(problem.N)(xs[:-1].T, us.T)).T
+    return float(np.max(np.abs(nxt - xs[1:])))
+
+
+class Transcription:
+    """The built NLPs of one problem and their solver back-ends, each made once."""
+
+    def __init__(self, problem: Definition) -> None:
+        self.problem = problem
+        self._built: dict[tuple[str, float], Built] = {}
+        self._backends: dict[tuple[str, str, float], Backend] = {}
+
+    def built(self, encoding: str, k: float | None = None) -> Built:
+        """The NLP for ``encoding`` at temperature ``k`` (default: the problem's)."""
+        k = self.problem.k if k is None else float(k)
+        if (encoding, k) not in self._built:
+            self._built[(encoding, k)] = transcribe(self.problem, encoding, k)
+        return self._built[(encoding, k)]
+
+    def backend(self, built: Built, encoding: str, solver: str) -> Backend:
+        """The solver ``solver`` built for ``built``."""
+        key = (solver, encoding, built.k)
+        if key not in self._backends:
+            self._backends[key] = Backend(solver, built.nlp, self.problem.solver_options)
+        return self._backends[key]
