@@ -3,6 +3,9 @@
 The library maximises its acquisition on mixed integer spaces with a differential evolution
 that takes seconds to minutes per suggestion in 15-30 dimensions; maximising on random samples
 respects the integer dimensions and takes ~0.05 s, which is what a planning cycle can afford.
+``gp_restarts`` sets how many extra L-BFGS starts fit the Gaussian process's hyperparameters
+per suggestion (bayes_opt's default: 5); the fit is ~90 % of a suggestion's time, so the
+``nlp`` planner, which screens against a cycle budget, fits once (``gp_restarts=0``).
 """
 
 from __future__ import annotations
@@ -25,11 +28,13 @@ class SampledUCB(acquisition.UpperConfidenceBound):
         )
 
 
-def make_optimizer(bounds: dict, seed: int, samples: int = 2000) -> BayesianOptimization:
+def make_optimizer(
+    bounds: dict, seed: int, samples: int = 2000, gp_restarts: int = 5
+) -> BayesianOptimization:
     """A quiet, seeded optimiser over ``bounds`` (``(low, high)`` or ``(low, high, int)``)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return BayesianOptimization(
+        optimizer = BayesianOptimization(
             f=None,
             pbounds=bounds,
             acquisition_function=SampledUCB(samples),
@@ -37,3 +42,5 @@ def make_optimizer(bounds: dict, seed: int, samples: int = 2000) -> BayesianOpti
             verbose=0,
             allow_duplicate_points=True,
         )
+    optimizer.set_gp_params(n_restarts_optimizer=gp_restarts)
+    return optimizer

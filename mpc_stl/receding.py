@@ -145,6 +145,7 @@ class CycleLog:
     evaluations: int
     planned: np.ndarray = field(repr=False)  # (n_samples, 3) the executed plan
     rejected: Rejected | None = None
+    timed_out: bool = False  # the planner stopped at the step's budget (Plan.timed_out)
 
     def row(self) -> dict:
         """The JSON row of ``summary.json``."""
@@ -159,6 +160,7 @@ class CycleLog:
             "solver_status": self.solver_status,
             "solver_success": self.solver_success,
             "fallback": self.fallback,
+            "timed_out": self.timed_out,
             "rejected": None if self.rejected is None else self.rejected.to_dict(),
         }
 
@@ -285,6 +287,7 @@ def run(
                 evaluations=plan.evaluations,
                 planned=executing[0][:, : vehicle.nx].copy(),
                 rejected=rejected,
+                timed_out=plan.timed_out,
             )
         )
     trajectory = world.trajectory()

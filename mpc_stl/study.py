@@ -40,7 +40,7 @@ from tqdm import tqdm
 import scenarios
 from mpc_stl.atomic import write_text
 from mpc_stl.errors import DataError, ProblemError
-from mpc_stl.pipeline import run_scenario
+from mpc_stl.pipeline import check_run, run_scenario
 from mpc_stl.planners import PLANNERS, SOLVER_FREE
 from mpc_stl.problem.backends import SOLVERS
 from mpc_stl.receding import MODES, RunResult, RunSettings
@@ -173,7 +173,8 @@ def make_grid(
             raise ProblemError(f"--scenarios: two scenarios are named {scenario.name!r}")
         loaded[scenario.name] = scenario
         digests[scenario.name] = _digest(scenario.path)
-    knobs = _planner_overrides(dict.fromkeys(planners), dict(overrides or {}), solvers[0])
+    for solver in dict.fromkeys(solvers):  # every solver checked against the budget
+        knobs = _planner_overrides(dict.fromkeys(planners), dict(overrides or {}), solver, timed)
     configs = list(
         dict.fromkeys(
             (planner, NO_SOLVER if planner in SOLVER_FREE else solver)
@@ -191,14 +192,15 @@ def make_grid(
 
 
 def _planner_overrides(
-    planners: Iterable[str], overrides: dict[str, str], solver: str
+    planners: Iterable[str], overrides: dict[str, str], solver: str, timed: bool
 ) -> dict[str, tuple[tuple[str, str], ...]]:
-    """Each planner's share of ``overrides``, checked by its settings class before any work."""
+    """Each planner's share of ``overrides``, checked by its settings class (and the solver
+    against a timed run's budget) before any work."""
     out = {}
     for planner in planners:
         entry = PLANNERS[planner]
         own = {k: v for k, v in overrides.items() if k in entry.setting_names()}
-        entry.make_settings(own, solver=solver, seed=0)
+        check_run(planner, solver, RunSettings(timed=timed), own)
         out[planner] = tuple(sorted(own.items()))
     stray = [k for k in overrides if not any(k in dict(pairs) for pairs in out.values())]
     if stray:

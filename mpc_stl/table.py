@@ -6,8 +6,10 @@ optimisation, the planning wall time, the step's duration (the paper's "simulati
 budget the planning must fit in), the share of that budget used, and what the solver said /
 what the loop did with the plan (why it was rejected and what ran instead). The robustness
 after optimisation is that of the executed plan. Nothing is rounded away silently: non-finite
-robustness prints as ``-inf`` and over-budget steps are flagged ``OVER`` (the first plan, made
-at t = 0 before the car moves, is marked ``pre-start`` instead: nothing waits for it).
+robustness prints as ``-inf``, a planner stopped by its budget says ``budget hit`` (the
+budget is a hard wall-clock limit for the ``nlp`` planner), and over-budget steps are flagged
+``OVER`` (the first plan, made at t = 0 before the car moves, is marked ``pre-start`` instead:
+nothing waits for it).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ _RIGHT = 7  # the first seven columns are right-aligned numbers
 def _cells(cycle: CycleLog) -> tuple[str, ...]:
     share = cycle.optimization_time_s / cycle.cycle_duration_s
     status = cycle.solver_status
+    if cycle.timed_out:
+        status = f"budget hit: {status}"
     if cycle.rejected is not None:
         status += f"; rejected: {cycle.rejected.reason}; fallback: {cycle.fallback}"
     # the first plan is made at t = 0, before the car moves: nothing waits for it, so a long

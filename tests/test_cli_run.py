@@ -105,12 +105,24 @@ def test_result_block_and_files_match_the_summary(cli_run):
         assert name in text.splitlines()[-1]
 
 
+def test_a_solver_that_cannot_keep_the_budget_is_refused_up_front(
+    stub_run, tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "valet-a", "--solver", "fatrop"]) == 2
+    err = capsys.readouterr().err
+    assert "solver 'fatrop' cannot be stopped at the planning budget" in err
+    assert "--untimed" in err and "Traceback" not in err and not stub_run
+    assert main(["run", "valet-a", "--solver", "fatrop", "--untimed"]) == 0
+    assert stub_run[0]["solver"] == "fatrop" and not stub_run[0]["settings"].timed
+
+
 def test_default_folder_and_progress_on_stderr(stub_run, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    assert main(["run", "valet-a", "--seed", "3", "--solver", "fatrop"]) == 0
+    assert main(["run", "valet-a", "--seed", "3", "--solver", "sqpmethod"]) == 0
     folder = tmp_path / "runs" / "valet-a-nlp-seed3"
     assert (folder / "summary.json").is_file()
-    assert stub_run[0]["solver"] == "fatrop" and stub_run[0]["settings"].seed == 3
+    assert stub_run[0]["solver"] == "sqpmethod" and stub_run[0]["settings"].seed == 3
     err = capsys.readouterr().err
     assert "planning" in err and "4/4" in err  # tqdm over the planning steps
 

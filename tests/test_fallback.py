@@ -253,6 +253,7 @@ def test_rows_and_result_carry_the_run(clear):
         "solver_status": "scripted",
         "solver_success": True,
         "fallback": None,
+        "timed_out": False,
         "rejected": None,
     }
     assert [c.cycle for c in result.cycles] == [1, 2] and first.evaluations == 3

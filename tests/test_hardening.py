@@ -469,6 +469,13 @@ def test_the_first_plan_is_pre_start_not_over():
     assert "180% OVER" in lines[3]
 
 
+def test_a_plan_stopped_by_its_budget_says_so_in_the_table():
+    row = CycleLog(1, 0.0, 0.5, 0.1, 0.2, 0.5, 0.5, "ok", False, None, 1, np.zeros((2, 3)))
+    stopped = replace(row, solver_status="time limit reached", timed_out=True)
+    assert "budget hit: time limit reached" in cycle_table([stopped]).splitlines()[2]
+    assert "budget hit" not in cycle_table([row]) and stopped.row()["timed_out"] is True
+
+
 def test_readme_commands_point_to_files_that_exist():
     readme = (REPO / "README.md").read_text()
     assert "--signal docs/examples/signals.csv" in readme

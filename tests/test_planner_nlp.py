@@ -37,3 +37,18 @@ def test_screened_timings_are_ranked_best_first(setting):
     best_shifts = candidates[0][1].duration_means_ - model.duration_means_
     np.testing.assert_allclose(plan.info["duration_shifts"], best_shifts)
     assert plan.evaluations == 1 and plan.info["timing_candidates_screened"] == len(candidates)
+
+
+def test_the_budget_is_a_hard_limit_and_the_loop_sees_it(setting):
+    """A budget too small for any NLP solve: the planner stops at it, says so in a typed
+    field, and hands back its best screened path, which the loop verifies like any plan."""
+    scenario, model, request = setting
+    planner = NLPPlanner(scenario, model)
+    tight = PlanRequest(0, request.x_history, request.u_history, request.signals, budget_s=1e-4)
+    plan = planner.plan(tight)
+    assert plan.timed_out and not plan.success
+    assert plan.info["nlp_solves"] <= 1 and "time limit" in plan.status
+    assert plan.x.shape == (scenario.n_samples, 3) and np.all(np.isfinite(plan.u))
+    # with room to work the same planner solves and is not marked
+    free = planner.plan(request)
+    assert not free.timed_out and free.success and free.robustness > 0

@@ -101,8 +101,9 @@ def test_a_cell_that_raises_is_recorded_and_can_be_retried(tmp_path, monkeypatch
         raise RuntimeError("solver exploded\nsecond line")
 
     monkeypatch.setattr(study, "run_scenario", fails)
-    grid = make_grid(["valet-a"], ["nlp", "paper"], ["ipopt", "fatrop"], 1, seed_offset=3)
-    assert [c.label() for c in grid.cells] == ["nlp:ipopt", "nlp:fatrop", f"paper:{NO_SOLVER}"]
+    grid = make_grid(["valet-a"], ["nlp", "paper"], ["ipopt", "sqpmethod"], 1, seed_offset=3)
+    labels = ["nlp:ipopt", "nlp:sqpmethod", f"paper:{NO_SOLVER}"]
+    assert [c.label() for c in grid.cells] == labels
     outcome = run_study(grid, tmp_path, progress=False)
     rows = _rows(tmp_path / "results.csv")
     assert [r["status"] for r in rows] == ["error"] * 3
@@ -136,6 +137,7 @@ def test_a_changed_scenario_file_is_not_mixed_with_old_cells(tmp_path, monkeypat
         (["--mode", "sometimes"], "argument --mode: invalid choice: 'sometimes'"),
         (["--jobs", "0"], "argument --jobs: must be >= 1"),
         (["--baseline", "nlp:fatrop"], "--baseline nlp:fatrop: not in the grid"),
+        (["--solvers", "fatrop"], "solver 'fatrop' cannot be stopped at the planning budget"),
         (["--set", "nope=1"], "--set nope: not a setting of planner nlp; known: "),
         (["--set", "k=soft"], "--set k: expected a finite float, got 'soft'"),
     ],

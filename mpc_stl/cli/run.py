@@ -14,7 +14,7 @@ from pathlib import Path
 
 from mpc_stl.cli import options
 from mpc_stl.errors import DataError
-from mpc_stl.pipeline import run_scenario
+from mpc_stl.pipeline import check_run, run_scenario
 from mpc_stl.planners import PLANNERS, planner_entry
 from mpc_stl.problem.backends import SOLVERS
 from mpc_stl.receding import MODES, RunSettings
@@ -125,7 +125,7 @@ def execute(args: argparse.Namespace) -> int:
     )
     entry = planner_entry(args.planner)
     overrides = dict(args.overrides)
-    entry.make_settings(overrides, solver=args.solver, seed=args.seed)  # bad keys: before work
+    check_run(args.planner, args.solver, settings, overrides)  # bad settings: before work
     scenario = scenarios.load(args.scenario)
     out = args.out or default_out(scenario.name, args.planner, args.seed)
     if args.seed:

@@ -48,6 +48,7 @@ class Plan:
     success: bool  # the planner's method completed (nlp: the solver converged)
     evaluations: int = 1  # inner solves / reproductions performed
     info: dict = field(default_factory=dict)
+    timed_out: bool = False  # the planner stopped at its budget (``PlanRequest.budget_s``)
 
     @property
     def satisfied(self) -> bool:

@@ -126,7 +126,14 @@ class NLPPlanner:
         return poses, inputs
 
     def _solve(
-        self, request: PlanRequest, signals, reference, guess=None, warm=None, strategy="local"
+        self,
+        request: PlanRequest,
+        signals,
+        reference,
+        deadline: float,
+        guess=None,
+        warm=None,
+        strategy="local",
     ) -> Solution:
         fixed = {}
         if request.step:
@@ -135,6 +142,7 @@ class NLPPlanner:
                 "fixed_x": request.x_history,
                 "fixed_u": request.u_history,
             }
+        limit = None if np.isinf(deadline) else max(deadline - time.perf_counter(), 1e-3)
         return self.problem.solve(
             solver=self.settings.solver,
             encoding=self.settings.encoding,
@@ -144,6 +152,7 @@ class NLPPlanner:
             initial_guess=guess,
             warm_start=warm,
             strategy=strategy,
+            time_limit=limit,
             seed=self.settings.seed + request.step,
             **fixed,
         )
@@ -176,7 +185,10 @@ class NLPPlanner:
         return x, u
 
     def plan(self, request: PlanRequest) -> Plan:
+        """The most robust verified plan found within the request's budget (a hard wall-clock
+        limit: every screening step and NLP solve stops at it)."""
         start = time.perf_counter()
+        deadline = np.inf if request.budget_s is None else start + request.budget_s
         margin = self.settings.margin - 1e-6
         signals = self._signals(request)
         x_init, u_init = self.initial_candidate(request)
@@ -184,45 +196,55 @@ class NLPPlanner:
         best, timing, solves, screened = None, self._timing, 0, 0
         used = self._used_reference
         if self._previous is not None:  # the receding-horizon fast path: same reference, warm
-            best = self._solve(request, signals, used, warm=self._previous)
+            best = self._solve(request, signals, used, deadline, warm=self._previous)
             solves = 1
         # search when there is no plan yet, when the warm plan is unsafe, or when it merely
         # misses the margin and the step's time budget is not spent
+        fallback = (initial_robustness, None, x_init, u_init)  # if no NLP solve fits the budget
         if (
             best is None
             or best.robustness <= 0
-            or (best.robustness < margin and not self._out_of_time(request, start))
+            or (best.robustness < margin and time.perf_counter() < deadline)
         ):
             candidates = []
             if self.settings.search == "timing":
-                candidates = self._screen(request, signals)
-            else:  # the generic search of Problem.solve, along the nominal reference
+                candidates = self._screen(request, signals, deadline)
+            elif time.perf_counter() < deadline:  # Problem.solve's generic search
                 reference = self._reference(self.model, request)
                 guess = self._guess(reference, request)
-                sol = self._solve(request, signals, reference, guess=guess, strategy="auto")
+                sol = self._solve(
+                    request, signals, reference, deadline, guess=guess, strategy="auto"
+                )
                 solves += 1
                 if best is None or self.problem.rank(sol) > self.problem.rank(best):
                     best, timing, used = sol, self.model, reference
             screened = len(candidates)
+            if candidates and candidates[0][0] > fallback[0]:
+                score, model, _, (x, u) = candidates[0]
+                fallback = (score, model, x, u)
             for _, model, reference, guess in candidates[: self.settings.solve_budget]:
-                if solves and self._out_of_time(request, start):
+                if time.perf_counter() >= deadline:
                     break
-                sol = self._solve(request, signals, reference, guess=guess)
+                sol = self._solve(request, signals, reference, deadline, guess=guess)
                 solves += 1
                 if best is None or self.problem.rank(sol) > self.problem.rank(best):
                     best, timing, used = sol, model, reference
                 if best.robustness >= margin:
                     break
+        elapsed = time.perf_counter() - start
+        if best is None:  # the budget ran out before any NLP solve: the best screened path
+            return self._unsolved(request, fallback, initial_robustness, elapsed, screened)
         self._previous, self._timing, self._used_reference = best, timing, used
         return Plan(
             x=best.x,
             u=best.u,
             initial_robustness=initial_robustness,
             robustness=best.robustness,
-            planning_time=time.perf_counter() - start,
+            planning_time=elapsed,
             status=best.status,
             success=best.success,
             evaluations=solves,
+            timed_out=best.timed_out or time.perf_counter() >= deadline,
             info={
                 "encoding": best.encoding,
                 "solver": best.solver,
@@ -235,16 +257,40 @@ class NLPPlanner:
             },
         )
 
-    def _out_of_time(self, request: PlanRequest, start: float) -> bool:
-        return request.budget_s is not None and time.perf_counter() - start > request.budget_s
+    def _unsolved(self, request, fallback, initial_robustness, elapsed, screened) -> Plan:
+        """The plan when the budget left no NLP solve: the best candidate path seen (the
+        receding loop verifies it like any plan; it is rarely dynamically exact)."""
+        score, model, x, u = fallback
+        shifts = (
+            np.zeros(self.model.n_states)
+            if model is None
+            else (model.duration_means_ - self.model.duration_means_)
+        )
+        return Plan(
+            x=x,
+            u=u,
+            initial_robustness=initial_robustness,
+            robustness=score,
+            planning_time=elapsed,
+            status="time limit reached before an NLP solve (best screened path)",
+            success=False,
+            evaluations=0,
+            timed_out=True,
+            info={
+                "nlp_solves": 0,
+                "timing_candidates_screened": screened,
+                "duration_shifts": shifts.tolist(),
+            },
+        )
 
-    def _screen(self, request: PlanRequest, signals) -> list[tuple]:
+    def _screen(self, request: PlanRequest, signals, deadline: float = np.inf) -> list[tuple]:
         """Rank HSMM timings by the exact robustness of a path along their reference.
 
-        Each candidate costs a reproduction and one numpy evaluation (milliseconds), so many
-        timings are screened before any NLP is solved: the nominal and current timings,
-        structured "wait longer in state j" probes, then Bayesian optimisation (bayes_opt with
-        a sampled UCB) over per-state integer duration shifts (and skips, if enabled).
+        Each candidate costs a reproduction and a share of one vectorised robustness pass
+        (milliseconds), so many timings are screened before any NLP is solved: the nominal
+        and current timings and structured "wait longer in state j" probes (scored together),
+        then Bayesian optimisation (bayes_opt with a sampled UCB) over per-state integer
+        duration shifts (and skips, if enabled). Stops at ``deadline``.
         Returns ``(score, model, reference, guess)`` best first.
         """
         s = self.settings
@@ -257,27 +303,54 @@ class NLPPlanner:
         for j in range(k):
             for delay in (s.max_shift // 3, 2 * s.max_shift // 3, s.max_shift):
                 probes.append({f"shift_{i}": delay if i == j else 0 for i in range(k)})
-        optimizer = make_optimizer(bounds, s.seed + request.step)
-        seen, ranked = set(), []
-        for n in range(max(s.screen_budget, 1)):
-            params = probes[n] if n < len(probes) else optimizer.suggest()
+        budget = max(s.screen_budget, 1)
+        seen: set[tuple] = set()
+
+        def candidate(params: dict) -> tuple | None:
             params = dict.fromkeys(bounds, 0) | {key: round(v) for key, v in params.items()}
             key = tuple(params[name] for name in bounds)
             if key in seen:
-                continue
+                return None
             seen.add(key)
             shifts = [params[f"shift_{i}"] for i in range(k)]
             skip = [i for i in range(1, k - 1) if params.get(f"skip_{i}", 0)]
             model = self.model.with_timing(duration_shifts=shifts, skip=skip or None)
             reference = self._reference(model, request)
-            guess = self._guess(reference, request)
+            return params, model, reference, self._guess(reference, request)
+
+        fixed = []  # the probes, scored in one vectorised pass
+        for params in probes[:budget]:
+            if time.perf_counter() >= deadline:
+                break
+            fixed.append(candidate(params))
+        fixed = [c for c in fixed if c is not None]
+        ranked = []
+        if fixed:
+            xs = np.stack([c[3][0] for c in fixed])
+            us = np.stack([c[3][1] for c in fixed])
+            scores = self.problem.robustness_of(xs, us, signals)
+            ranked = [(float(v), *c[1:]) for v, c in zip(scores, fixed, strict=True)]
+        optimizer = make_optimizer(bounds, s.seed + request.step, gp_restarts=0)
+        for score, c in zip(ranked, fixed, strict=True):
+            self._register(optimizer, c[0], score[0])
+        for _ in range(len(probes[:budget]), budget):
+            if time.perf_counter() >= deadline:
+                break
+            found = candidate(optimizer.suggest())
+            if found is None:
+                continue
+            params, model, reference, guess = found
             score = self._exact(guess[0], guess[1], signals)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                optimizer.register(params=params, target=score)
+            self._register(optimizer, params, score)
             ranked.append((score, model, reference, guess))
         ranked.sort(key=lambda c: -c[0])
         return ranked
+
+    @staticmethod
+    def _register(optimizer, params: dict, score: float) -> None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            optimizer.register(params=params, target=score)
 
 
 ENTRY = PlannerEntry("nlp", NLPSettings, uses_solver=True, factory=NLPPlanner)

@@ -119,6 +119,15 @@ class Problem(Definition):
         best = loop.solve(strategy, search, initial_guess, warm_start, restarts, seed)
         return replace(best, solve_time=time.perf_counter() - start, iterations=loop.run.iterations)
 
+    def robustness_of(
+        self, xs: np.ndarray, us: np.ndarray, signals: Mapping[str, np.ndarray] | None = None
+    ) -> np.ndarray:
+        """Exact robustness of ``B`` trajectories at once (states ``(B, N+1, nx)``, inputs
+        ``(B, N, nu)``) under ``signals`` (default: the problem's), in one vectorised pass;
+        a trajectory that leaves the state bounds scores at most minus its violation."""
+        sig = self.signals if signals is None else self.check_signals(signals)
+        return self._rollouts.score(sig, np.asarray(xs, float), np.asarray(us, float))[0]
+
     def rank(self, sol: Solution) -> tuple[float, float]:
         """Sort key of solutions, best largest: exact robustness up to the margin, then the
         lower objective (robustness beyond the margin is not worth tracking cost)."""
