@@ -1,10 +1,13 @@
 """The project's ``nlp`` planner against the paper's method, on the paper's two scenarios.
 
-For each scenario, in one run: a single plan of the whole 20 s task from the start (true
-obstacle motion as the known signals) by each planner: planning time, the ratio paper / nlp,
-the exact space robustness of the plan and the geometric check. Then the receding-horizon case:
-the median and p95 of warm-started re-plans of the whole task while the vehicle drives (every
-0.5 s, new perception each time). Last, the NLP solvers side by side on the same single plan.
+For each scenario, in one run: the nlp planner's build time and its first plan (the first
+cycle's request: what the sensor sees at t = 0), median of ``--repeats`` runs, as a share of
+the 5 s cycle (goal <= 5 %); a single plan of the whole 20 s task from the start (true obstacle
+motion as the known signals) by each planner: planning time, the ratio paper / nlp, the exact
+space robustness of the plan and the geometric check. Then the receding-horizon case: the
+paper's 4 cycles per planner, and the nlp planner every 0.5 s with its budget as a hard limit
+(rows stopped by the budget, rows over it, the median and p95 of the warm re-plans). Last, the
+NLP solvers side by side on the same single plan.
 
     python benchmarks/planner_vs_paper.py [--scenarios valet-a,valet-b] [--solvers ipopt,sqpmethod,fatrop]
 """
@@ -21,7 +24,9 @@ from mpc_stl.planners import NLPPlanner, NLPSettings, PlanRequest, make_planner
 from mpc_stl.receding import RunSettings, run
 from mpc_stl.references import fit_demonstrations
 from mpc_stl.verify import check_trajectory
-from mpc_stl.world import true_signals
+from mpc_stl.world import World, true_signals
+
+CYCLE_S = 5.0  # the paper's scenarios: 20 s in 4 cycles
 
 
 def single_plan(planner, scenario) -> tuple[float, object]:
@@ -29,6 +34,30 @@ def single_plan(planner, scenario) -> tuple[float, object]:
     start = time.perf_counter()
     plan = planner.plan(request)
     return time.perf_counter() - start, plan
+
+
+def first_plan(scenario, model, repeats: int) -> None:
+    """Build time and the first cycle's plan, each repeat from a fresh planner state."""
+    start = time.perf_counter()
+    planner = NLPPlanner(scenario, model)
+    build = time.perf_counter() - start
+    world = World(scenario, seed=0)
+    request = PlanRequest(
+        0, world.states, world.inputs, world.perceive().signals(scenario.n_samples)
+    )
+    times, plans = [], []
+    for _ in range(repeats):
+        planner._previous = None  # forget the last plan: every repeat is a first plan
+        plans.append(planner.plan(request))
+        times.append(plans[-1].planning_time)
+    median = float(np.median(times))
+    iterations = [p.info.get("iterations", 0) for p in plans]
+    print(
+        f"\n== {scenario.name}: nlp build {build:.2f} s; first plan median {median:.3f} s of "
+        f"{repeats} (min {min(times):.3f}, max {max(times):.3f}) = "
+        f"{100 * median / CYCLE_S:.1f} % of the {CYCLE_S:g} s cycle (goal <= 5 %); "
+        f"IPOPT iterations {iterations}; robustness {plans[-1].robustness:+.3f}"
+    )
 
 
 def geometry_ok(scenario, plan) -> str:
@@ -39,6 +68,7 @@ def geometry_ok(scenario, plan) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", default="valet-a,valet-b")
+    parser.add_argument("--repeats", type=int, default=5, help="first plans per scenario")
     parser.add_argument(
         "--solvers",
         default="ipopt,sqpmethod",
@@ -49,6 +79,7 @@ def main() -> None:
     for name in args.scenarios.split(","):
         scenario = scenarios.load(name)
         model = fit_demonstrations(scenario.demonstrations(seed=0), 8, seed=0)
+        first_plan(scenario, model, args.repeats)
         print(f"\n== {name}: single plan of the whole task from the start")
         print(f"{'planner':>8} {'time [s]':>9} {'robustness':>11} {'geometry':>9} {'evals':>6}")
         times = {}
@@ -83,11 +114,15 @@ def main() -> None:
         planner = NLPPlanner(scenario, model)
         result = run(scenario, planner, RunSettings(mode="periodic", period=0.5))
         replans = np.array([c.optimization_time_s for c in result.cycles[1:]])
+        stopped = sum(c.timed_out for c in result.cycles)
+        over = sum(c.optimization_time_s > c.cycle_duration_s for c in result.cycles)
         print(
-            f"warm-started re-plans of the whole task every 0.5 s ({replans.size}): median "
-            f"{1e3 * np.median(replans):.1f} ms, p95 {1e3 * np.percentile(replans, 95):.1f} ms "
-            f"(goal: median <= 50 ms); run spec robustness {result.spec_robustness:.3f}, "
-            f"collision {result.geometry.collision}"
+            f"periodic 0.5 s, budget a hard limit: {len(result.cycles)} rows, {stopped} stopped "
+            f"by the budget, {over} over it (first plan {result.cycles[0].optimization_time_s:.3f}"
+            f" s); warm re-plans: median {1e3 * np.median(replans):.1f} ms, p95 "
+            f"{1e3 * np.percentile(replans, 95):.1f} ms (goal: median <= 20 ms, p95 <= 50 ms); "
+            f"spec {result.spec_robustness:+.3f}, collision {result.geometry.collision}, "
+            f"goal {result.geometry.reached_goal}"
         )
 
         print(f"{'solver':>10} {'time [s]':>9} {'robustness':>11} {'status'}")

@@ -4,7 +4,7 @@ A unicycle drives past a box that moves across its path (a known, time-varying s
 reached at the end; the horizon N = 50 ... 800 samples (dt = 0.1 s, so 5 ... 80 s of task, with
 the distances scaled to match). For each N: the NLP build time, a cold solve, and a warm
 re-solve after the obstacle prediction changed (the receding-horizon case). The log-log slope
-of time against N is fitted by least squares (goal <= 1.3: linear growth).
+of time against N is fitted by least squares (goal <= 1.2: about linear growth).
 
     python benchmarks/scaling.py [--horizons 50,100,200,400,800]
 """
@@ -91,7 +91,7 @@ def main() -> None:
     log_n = np.log(data[:, 0])
     for label, column in (("build", 1), ("cold solve", 2), ("warm solve", 3)):
         slope = np.polyfit(log_n, np.log(data[:, column]), 1)[0]
-        print(f"log-log slope of {label} time against N: {slope:.2f} (goal <= 1.3)")
+        print(f"log-log slope of {label} time against N: {slope:.2f} (goal <= 1.2)")
 
 
 if __name__ == "__main__":

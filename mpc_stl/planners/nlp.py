@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -101,6 +101,8 @@ class NLPPlanner:
         self._previous: Solution | None = None
         self._timing: HSMM = model  # the timing the previous plan followed
         self._used_reference = self.nominal  # and the reference it tracked
+        self._resume: HSMM | None = None  # a budget-cut first search's best timing, to go on from
+        self._tail = 0.0  # seconds from the last solver stop to the plan's return (measured)
         self._unoptimised: np.ndarray | None = None
 
     # ------------------------------------------------------------------ helpers
@@ -188,7 +190,10 @@ class NLPPlanner:
         """The most robust verified plan found within the request's budget (a hard wall-clock
         limit: every screening step and NLP solve stops at it)."""
         start = time.perf_counter()
-        deadline = np.inf if request.budget_s is None else start + request.budget_s
+        deadline = np.inf
+        if request.budget_s is not None:  # keep room for judging the result after a stop
+            reserve = min(max(0.05 * request.budget_s, self._tail), 0.5 * request.budget_s)
+            deadline = start + request.budget_s - reserve
         margin = self.settings.margin - 1e-6
         signals = self._signals(request)
         x_init, u_init = self.initial_candidate(request)
@@ -198,10 +203,17 @@ class NLPPlanner:
         if self._previous is not None:  # the receding-horizon fast path: same reference, warm
             best = self._solve(request, signals, used, deadline, warm=self._previous)
             solves = 1
+        elif self._resume is not None:  # the last search was cut before any NLP: go on from it
+            timing, self._resume = self._resume, None
+            used = self._reference(timing, request)
+            guess = self._guess(used, request)
+            best = self._solve(request, signals, used, deadline, guess=guess)
+            solves = 1
         # search when there is no plan yet, when the warm plan is unsafe, or when it merely
-        # misses the margin and the step's time budget is not spent
+        # misses the margin and the step's time budget is not spent; a solve that the budget
+        # stopped goes on (warm) next step instead
         fallback = (initial_robustness, None, x_init, u_init)  # if no NLP solve fits the budget
-        if (
+        if (best is None or not best.timed_out) and (
             best is None
             or best.robustness <= 0
             or (best.robustness < margin and time.perf_counter() < deadline)
@@ -231,33 +243,49 @@ class NLPPlanner:
                     best, timing, used = sol, model, reference
                 if best.robustness >= margin:
                     break
-        elapsed = time.perf_counter() - start
         if best is None:  # the budget ran out before any NLP solve: the best screened path
-            return self._unsolved(request, fallback, initial_robustness, elapsed, screened)
+            self._resume = fallback[1]
+            plan = self._unsolved(fallback, initial_robustness, screened)
+            return self._finish(start, deadline, plan)
         self._previous, self._timing, self._used_reference = best, timing, used
-        return Plan(
-            x=best.x,
-            u=best.u,
-            initial_robustness=initial_robustness,
-            robustness=best.robustness,
-            planning_time=elapsed,
-            status=best.status,
-            success=best.success,
-            evaluations=solves,
-            timed_out=best.timed_out or time.perf_counter() >= deadline,
-            info={
-                "encoding": best.encoding,
-                "solver": best.solver,
-                "encoded_robustness": best.encoded_robustness,
-                "iterations": best.iterations,
-                "tracking_cost": best.tracking_cost,
-                "nlp_solves": solves,
-                "timing_candidates_screened": screened,
-                "duration_shifts": (timing.duration_means_ - self.model.duration_means_).tolist(),
-            },
+        return self._finish(
+            start,
+            deadline,
+            Plan(
+                x=best.x,
+                u=best.u,
+                initial_robustness=initial_robustness,
+                robustness=best.robustness,
+                planning_time=0.0,
+                status=best.status,
+                success=best.success,
+                evaluations=solves,
+                timed_out=best.timed_out or time.perf_counter() >= deadline,
+                info={
+                    "encoding": best.encoding,
+                    "solver": best.solver,
+                    "encoded_robustness": best.encoded_robustness,
+                    "iterations": best.iterations,
+                    "tracking_cost": best.tracking_cost,
+                    "nlp_solves": solves,
+                    "timing_candidates_screened": screened,
+                    "duration_shifts": (
+                        timing.duration_means_ - self.model.duration_means_
+                    ).tolist(),
+                },
+            ),
         )
 
-    def _unsolved(self, request, fallback, initial_robustness, elapsed, screened) -> Plan:
+    def _finish(self, start: float, deadline: float, plan: Plan) -> Plan:
+        """``plan`` with its planning time; a plan stopped at the ``deadline`` updates the
+        measured tail (deadline to return: the last iteration and judging the result), which
+        the next deadline keeps in reserve."""
+        now = time.perf_counter()
+        if plan.timed_out and np.isfinite(deadline):
+            self._tail = max(0.5 * self._tail, now - deadline)
+        return replace(plan, planning_time=now - start)
+
+    def _unsolved(self, fallback, initial_robustness, screened) -> Plan:
         """The plan when the budget left no NLP solve: the best candidate path seen (the
         receding loop verifies it like any plan; it is rarely dynamically exact)."""
         score, model, x, u = fallback
@@ -271,7 +299,7 @@ class NLPPlanner:
             u=u,
             initial_robustness=initial_robustness,
             robustness=score,
-            planning_time=elapsed,
+            planning_time=0.0,
             status="time limit reached before an NLP solve (best screened path)",
             success=False,
             evaluations=0,

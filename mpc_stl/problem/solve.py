@@ -264,15 +264,17 @@ class SolveLoop:
                 for zc, lx, lg in ((z, lam_x, lam_g), (z0, lam_x0, lam_g0))
             ]
             best = max(candidates, key=lambda c: c.robustness)
-            best = replace(best, status=f"{status} (best verified rollout kept)")
+            status = f"{status} (best verified rollout kept)"
+            best = replace(best, status=status, iterate=(raw.z, raw.lam_x, raw.lam_g))
         return best
 
     def rollout_point(self, run: Run, z: np.ndarray) -> np.ndarray:
-        """``z`` with its states replaced by the model's response to its (clipped) inputs."""
-        pb = self.problem
+        """``z`` with its states replaced by the model's response to its free inputs after
+        the pinned history (rate-limited and clipped to the bounds)."""
+        m = run.fixed_u.shape[0]
         _, us = run.built.layout.trajectory(z)
-        us = np.clip(us, *pb.u_bounds)
-        return point(pb, run.built, run.p, pb.dynamics.simulate(run.x0, us), us)
+        xs, us = (a[0] for a in self.trajectories(us[m:][None]))
+        return point(self.problem, run.built, run.p, xs, us)
 
     def initial_point(self, run: Run, initial_guess, warm_start: Solution | None) -> tuple:
         """``(z0, lam_x0, lam_g0)`` from a warm start, a guess or the default (rest at x0)."""
@@ -286,14 +288,19 @@ class SolveLoop:
             # these are still feasible under the new parameters and drop to their natural
             # value (the min of their children) where not: a newly seen obstacle moves its
             # margins by hundreds of metres. min(previous, natural) is feasible at every level.
-            natural = point(pb, built, run.p, warm_start.x, warm_start.u)
-            z = warm_start.z.copy()
+            z, lam_x, lam_g = warm_start.iterate or (
+                warm_start.z,
+                warm_start.lam_x,
+                warm_start.lam_g,
+            )
+            natural = point(pb, built, run.p, *lay.trajectory(z))
+            z = z.copy()
             aux = lay.aux
             epigraph = np.isneginf(built.lbz[aux])
             z[aux] = np.where(epigraph, np.minimum(z[aux], natural[aux]), z[aux])
             z[: aux.start] = natural[: aux.start]
             z[-1] = min(z[-1], natural[-1])
-            return z, warm_start.lam_x.copy(), warm_start.lam_g.copy()
+            return z, lam_x.copy(), lam_g.copy()
         if initial_guess is None:
             u = np.zeros((n, dyn.nu))
             xs = np.tile(run.x0, (n + 1, 1))
