@@ -167,6 +167,7 @@ class CycleLog:
     evaluations: int
     planned: np.ndarray = field(repr=False)  # (n_samples, 3) the executed plan
     rejected: Rejected | None = None
+    timed_out: bool = False  # the planner stopped at the step's budget (Plan.timed_out)
     trigger: str | None = None  # None: a scheduled step; else the monitor's event cause
     stop_verified: bool | None = None  # a brake: its rollout clears every predicted obstacle
 
@@ -199,6 +200,7 @@ class CycleLog:
             "solver_status": self.solver_status,
             "solver_success": self.solver_success,
             "fallback": self.fallback,
+            "timed_out": self.timed_out,
             "rejected": None if self.rejected is None else self.rejected.to_dict(),
             "trigger": self.trigger,
             "stop_verified": self.stop_verified,
@@ -468,6 +470,7 @@ def run(
                     evaluations=plan.evaluations,
                     planned=policy.executing[0][:, : scenario.ego.vehicle.nx].copy(),
                     rejected=decision.rejected,
+                    timed_out=plan.timed_out,
                     trigger=None if event is None else event[0],
                     stop_verified=decision.stop_verified,
                 )
