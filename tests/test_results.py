@@ -69,6 +69,7 @@ CYCLE_KEYS = {
     "solver_success",
     "fallback",
     "rejected",
+    "timed_out",
     "trigger",
     "stop_verified",
 }
