@@ -260,6 +260,7 @@ def test_rows_and_result_carry_the_run(clear):
         "solver_status": "scripted",
         "solver_success": True,
         "fallback": None,
+        "timed_out": False,
         "rejected": None,
         "trigger": None,
         "stop_verified": None,
