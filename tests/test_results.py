@@ -67,6 +67,7 @@ CYCLE_KEYS = {
     "solver_status",
     "solver_success",
     "fallback",
+    "timed_out",
     "rejected",
 }
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
