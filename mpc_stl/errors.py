@@ -53,3 +53,7 @@ class ProblemError(MpcStlError):
 
 class DataError(MpcStlError):
     """A data file (CSV, saved model) that cannot be read as expected."""
+
+
+class DependencyError(MpcStlError):
+    """An optional extra that a command needs is not installed (says how to install it)."""

@@ -2,13 +2,35 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Iterable, Mapping
 
+from mpc_stl.errors import ProblemError
 from mpc_stl.planners import configuration, planner_entry
 from mpc_stl.receding import RunResult, RunSettings, run
 from mpc_stl.references import fit_demonstrations
+from mpc_stl.world import World
 
 DEFAULT_STATES = 8
+WORLDS = ("builtin", "irsim")
+"""The simulators a run can use (``--world``): this project's ``World`` or IR-SIM's."""
+
+
+def world_factory(name: str = "builtin", *, render: bool = False) -> Callable[..., World]:
+    """The world ``name`` as ``(scenario, seed=...) -> World``; ``irsim`` needs the extra
+    (``DependencyError`` says how to install it) and may ``render`` IR-SIM's own view."""
+    if name not in WORLDS:
+        raise ProblemError(f"unknown world {name!r:.40}; choose one of {', '.join(WORLDS)}")
+    if render and name != "irsim":
+        raise ProblemError("render draws IR-SIM's own view: it needs world 'irsim'")
+    if name == "builtin":
+        return World
+    from mpc_stl.irsim import require
+
+    require("irsim", "--world irsim")
+    from mpc_stl.irsim.world import IrsimWorld
+
+    return functools.partial(IrsimWorld, render=render)
 
 
 def run_scenario(
@@ -20,13 +42,18 @@ def run_scenario(
     n_states: int = DEFAULT_STATES,
     progress: Callable[[Iterable], Iterable] | None = None,
     overrides: Mapping[str, str] | None = None,
+    world: str = "builtin",
+    render: bool = False,
 ) -> RunResult:
     """Learn from the scenario's demonstrations and simulate it with ``planner``, its settings
     changed by ``overrides`` (``--set key=value`` texts, checked before any work).
 
     ``settings.seed`` seeds the demonstrations, the HSMM, the planner's search and the world's
     sensor noise, so a run is reproducible. The result records the planner's configuration.
+    ``world`` picks the simulator (``WORLDS``; ``render``: IR-SIM's own view, see
+    ``world_factory``).
     """
+    make_world = world_factory(world, render=render)
     settings = settings or RunSettings()
     entry = planner_entry(planner)
     knobs = entry.make_settings(overrides, solver=solver, seed=settings.seed)
@@ -34,4 +61,6 @@ def run_scenario(
     model = fit_demonstrations(demos, n_states, seed=settings.seed)
     chosen = entry.factory(scenario, model, knobs)
     config = configuration(entry, knobs)
-    return run(scenario, chosen, settings, progress=progress, config=config)
+    return run(
+        scenario, chosen, settings, progress=progress, config=config, world_factory=make_world
+    )

@@ -178,6 +178,8 @@ class RunResult:
     geometry: GeometryReport
     reference_trajectory: np.ndarray  # (n_samples, nx): before optimisation (first candidate)
     config: dict = field(default_factory=dict)  # planner, solver (or None), settings
+    world: dict = field(default_factory=lambda: {"name": "builtin"})  # World.describe()
+    world_files: dict[str, bytes] = field(default_factory=dict, repr=False)  # World.finish()
 
     @property
     def spec_satisfied(self) -> bool:
@@ -211,9 +213,11 @@ def run(
     *,
     progress: Callable[[Iterable], Iterable] | None = None,
     config: dict | None = None,
+    world_factory: Callable[..., World] = World,
 ) -> RunResult:
     """Simulate ``scenario`` with ``planner`` in receding horizon; see the module docstring.
-    ``config`` (``planners.configuration``) is recorded in the result."""
+    ``config`` (``planners.configuration``) is recorded in the result; ``world_factory``
+    ``(scenario, seed=...)`` makes the simulated world (``World``, or IR-SIM's)."""
     settings = settings or RunSettings()
     dt, n = scenario.dt, scenario.n_samples
     n_steps = n - 1
@@ -226,7 +230,7 @@ def run(
     edges = _boundaries(n_steps, settings.mode, cycles, period_steps)
     formula = scenario.formula()
     vehicle = scenario.ego.vehicle  # the world's ego model: a braking plan is its rollout
-    world = World(scenario, seed=settings.seed)
+    world = world_factory(scenario, seed=settings.seed)
     executing: tuple[np.ndarray, np.ndarray] | None = None  # (x, u) of the plan being driven
     logs: list[CycleLog] = []
     reference = None
@@ -290,6 +294,7 @@ def run(
     trajectory = world.trajectory()
     times = np.arange(n) * dt
     truth = world.true_signals(n)
+    world_files = world.finish()
     return RunResult(
         scenario=scenario,
         planner=planner.name,
@@ -297,11 +302,13 @@ def run(
         cycles=logs,
         times=times,
         trajectory=trajectory,
-        obstacles={o.id: o.poses(times) for o in scenario.obstacles},
+        obstacles=world.obstacle_tracks(n),
         spec_robustness=whole_task_robustness(formula, trajectory, truth, dt, scenario.ego),
         geometry=check_trajectory(scenario, times, trajectory),
         reference_trajectory=reference,
         config=dict(config or {"planner": planner.name}),
+        world=world.describe(),
+        world_files=world_files,
     )
 
 

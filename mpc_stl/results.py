@@ -15,7 +15,9 @@ Files:
   rejected plan's reason and verification under ``rejected``),
   ``result`` (``reached_goal``, ``collision``, ``min_clearance_m``, ``spec_robustness``,
   ``spec_satisfied``, ``worst_cycle_share``), ``verification`` (``GeometryReport.to_dict()``:
-  collision time / obstacle, clearance per obstacle, forbidden and red-light entries) and
+  collision time / obstacle, clearance per obstacle, forbidden and red-light entries),
+  ``world`` (the simulator that ran: ``name`` ``builtin`` or ``irsim``, and for IR-SIM its
+  version, substeps, the measured obstacle gap and IR-SIM's own collision times) and
   ``files``. Non-finite numbers (a failed solve's -inf robustness, the clearance without
   obstacles) are written as ``null`` so that the file is strict JSON.
 - ``trajectory.csv``: ``t,x,y,theta,v`` and the vehicle model's other inputs (``omega`` for the
@@ -23,7 +25,8 @@ Files:
 - ``obstacles.csv``: ``t,id,x,y,theta,length,width``, the true simulated poses, one row per
   sample and obstacle (sample-major, obstacles in scenario order).
 - ``map.png``, ``distances.png``, ``robustness.png``, ``light.png`` (scenarios with lights) and,
-  on request, ``run.gif``.
+  on request, ``run.gif``; with ``--world irsim --render``, IR-SIM's own view ``irsim.gif`` and
+  ``irsim.png``.
 
 Writing is atomic: everything goes into a hidden folder next to the target, which is renamed
 into place at the end, so an interrupted or failed write leaves no partial folder behind and an
@@ -131,6 +134,7 @@ def summary(result: RunResult, *, files: list[str] | None = None) -> dict:
             "worst_cycle_share": result.worst_cycle_share,
         },
         "verification": geometry.to_dict(),
+        "world": result.world,
         "files": files or [],
     }
     return _finite_or_none(content)
@@ -180,6 +184,9 @@ def _write_files(result: RunResult, folder: Path, *, animate: bool) -> list[str]
     if animate:
         write_animation(result, folder / "run.gif")
         files.append("run.gif")
+    for name, content in result.world_files.items():
+        (folder / name).write_bytes(content)
+        files.append(name)
     files.append("summary.json")
     text = json.dumps(summary(result, files=files), indent=2, allow_nan=False)
     (folder / "summary.json").write_text(text + "\n", encoding="utf-8")

@@ -50,8 +50,17 @@ def true_signals(scenario: Scenario, n_samples: int | None = None) -> dict[str, 
     """Ground-truth obstacle and light signals for samples ``0 .. n_samples - 1``."""
     n = scenario.n_samples if n_samples is None else int(n_samples)
     times = np.arange(n) * scenario.dt
+    return track_signals(scenario, {o.id: o.poses(times) for o in scenario.obstacles})
+
+
+def track_signals(scenario: Scenario, tracks: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Obstacle bound and light signals from obstacle poses ``id -> (n, 3)`` (samples from 0)."""
+    n = len(next(iter(tracks.values()))) if tracks else scenario.n_samples
+    times = np.arange(n) * scenario.dt
     radius = scenario.ego.disc_radius
-    bounds = np.array([o.bounds(times, radius) for o in scenario.obstacles]).reshape(-1, n, 4)
+    bounds = np.array(
+        [bounds_from_poses(tracks[o.id], o.length, o.width, radius) for o in scenario.obstacles]
+    ).reshape(-1, n, 4)
     ids = tuple(o.id for o in scenario.obstacles)
     return _bounds_signals(ids, bounds, scenario.lights, times, scenario.dt)
 
@@ -149,7 +158,14 @@ class Perception:
 
 
 class World:
-    """The simulation: call ``step(u)`` every ``dt``; ``perceive()`` for the planner's view."""
+    """The simulation: call ``step(u)`` every ``dt``; ``perceive()`` for the planner's view.
+
+    This is the world interface the receding loop drives (``--world builtin``): the ego moved by
+    its vehicle model, the obstacles on the scenario's motion. Another simulator implements it
+    by overriding ``_advance`` (the ego's step), ``_truth`` (obstacle poses and velocities now),
+    ``obstacle_tracks``, ``describe`` and ``finish``; sensing, noise, perception and the
+    signals stay here (``mpc_stl.irsim.world.IrsimWorld``, ``--world irsim``).
+    """
 
     def __init__(self, scenario: Scenario, *, seed: int | None = None) -> None:
         self.scenario = scenario
@@ -187,16 +203,30 @@ class World:
         self._history = history
         self._capacity = capacity
 
+    def _reserve(self, k: int) -> None:
+        """Make sample ``k`` of the precomputed true motion available."""
+        while k >= self._capacity:
+            self._grow(2 * self._capacity)
+
+    def _truth(self) -> tuple[np.ndarray, np.ndarray]:
+        """True obstacle poses ``(n_obstacles, 3)`` and velocities ``(n_obstacles, 2)`` now:
+        here the scenario's motion; a world that simulates the obstacles reports its own."""
+        self._reserve(self._k)
+        return self._true[:, self._k], self._true_velocity[:, self._k]
+
+    def _advance(self, u: np.ndarray) -> np.ndarray:
+        """The ego's state one ``dt`` after applying the limited input ``u`` (here: the vehicle
+        model's RK4 step; a world that simulates the ego integrates it its own way)."""
+        return self._vehicle.dynamics.next_state(self._state, u)
+
     def _sense(self) -> None:
         k = self._k
-        if k >= self._capacity:
-            self._grow(2 * self._capacity)
-        pose = self._true[:, k]
+        pose, true_velocity = self._truth()
         self._visible = np.hypot(*(pose[:, :2] - self._state[:2]).T) <= self.scenario.sensor_range
         if not self._visible.any():
             return
         noisy = pose[self._visible].copy()
-        velocity = self._true_velocity[self._visible, k].copy()
+        velocity = true_velocity[self._visible].copy()
         if self.scenario.position_noise > 0:
             noisy[:, :2] += self._rng.normal(0.0, self.scenario.position_noise, noisy[:, :2].shape)
         if self.scenario.speed_noise > 0:
@@ -245,7 +275,7 @@ class World:
                 f"World.step needs a finite input ({', '.join(vehicle.input_names)}), got {u!r}"
             )
         self._u = vehicle.limit(u, self._u)
-        self._state = vehicle.dynamics.next_state(self._state, self._u)
+        self._state = np.asarray(self._advance(self._u), dtype=float)
         self._inputs.append(self._u.copy())
         self._states.append(self._state.copy())
         self._k += 1
@@ -258,7 +288,17 @@ class World:
 
     def obstacle_poses(self) -> dict[str, np.ndarray]:
         """True obstacle poses ``(x, y, theta)`` now."""
-        return {oid: self._true[j, self._k].copy() for j, oid in enumerate(self._ids)}
+        pose = self._truth()[0]
+        return {oid: pose[j].copy() for j, oid in enumerate(self._ids)}
+
+    def obstacle_tracks(self, n_samples: int) -> dict[str, np.ndarray]:
+        """True obstacle poses ``(n_samples, 3)`` by id for samples ``0 .. n_samples - 1``."""
+        times = np.arange(int(n_samples)) * self.scenario.dt
+        return {o.id: o.poses(times) for o in self.scenario.obstacles}
+
+    def describe(self) -> dict:
+        """What ``summary.json`` records about the world that ran (``world``)."""
+        return {"name": "builtin"}
 
     def perceive(self) -> Perception:
         """A snapshot of what the sensor has seen so far, with constant-velocity predictions."""
@@ -278,4 +318,9 @@ class World:
 
     def true_signals(self, n_samples: int | None = None) -> dict[str, np.ndarray]:
         """Ground-truth obstacle and light signals (for verification and demonstrations)."""
-        return true_signals(self.scenario, n_samples)
+        n = self.scenario.n_samples if n_samples is None else int(n_samples)
+        return track_signals(self.scenario, self.obstacle_tracks(n))
+
+    def finish(self) -> dict[str, bytes]:
+        """End the simulation; the files it produced (name -> content) for the run's folder."""
+        return {}

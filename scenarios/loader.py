@@ -115,6 +115,12 @@ def load(name_or_path: str | Path) -> Scenario:
     return _build(data, path)
 
 
+def from_data(data: dict, file: Path) -> Scenario:
+    """Validate parsed scenario tables as ``load`` does; errors name ``file`` and the key. Used
+    by readers of other formats (``mpc_stl.irsim.scenario``: an IR-SIM world + a spec file)."""
+    return _build(data, Path(file))
+
+
 def _show(value: Any, width: int = 60) -> str:
     """``repr`` of a value from a file, cut to ``width`` characters for messages."""
     text = repr(value)

@@ -14,8 +14,8 @@ from pathlib import Path
 
 from mpc_stl.backends import SOLVERS
 from mpc_stl.cli import options
-from mpc_stl.errors import DataError
-from mpc_stl.pipeline import run_scenario
+from mpc_stl.errors import DataError, ProblemError
+from mpc_stl.pipeline import WORLDS, run_scenario, world_factory
 from mpc_stl.planners import PLANNERS, planner_entry
 from mpc_stl.receding import MODES, RunSettings
 from mpc_stl.results import check_output, write_run
@@ -33,7 +33,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("scenario", help="built-in scenario name or path to a scenario TOML file")
+    p.add_argument(
+        "scenario",
+        help="built-in scenario name, path to a scenario TOML file, or an IR-SIM world YAML "
+        "(with --spec)",
+    )
+    p.add_argument(
+        "--spec",
+        type=Path,
+        metavar="FILE",
+        help="spec file of an IR-SIM world YAML (default: the one its custom.mpc_stl.spec "
+        "names, as 'mpc-stl scenarios export' writes it); docs/irsim.md",
+    )
+    p.add_argument(
+        "--world",
+        choices=WORLDS,
+        default="builtin",
+        help="the simulator: builtin, or irsim (IR-SIM, the paper's simulator; needs the "
+        "[irsim] extra) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--render",
+        action="store_true",
+        help="with --world irsim: record IR-SIM's own view into irsim.gif and irsim.png",
+    )
     p.add_argument(
         "--planner",
         choices=list(PLANNERS),
@@ -126,7 +149,15 @@ def execute(args: argparse.Namespace) -> int:
     entry = planner_entry(args.planner)
     overrides = dict(args.overrides)
     entry.make_settings(overrides, solver=args.solver, seed=args.seed)  # bad keys: before work
-    scenario = scenarios.load(args.scenario)
+    world_factory(args.world, render=args.render)  # a missing extra: before work
+    if args.scenario.endswith((".yaml", ".yml")):
+        from mpc_stl.irsim.scenario import load_world
+
+        scenario = load_world(Path(args.scenario), args.spec)
+    elif args.spec is not None:
+        raise ProblemError("--spec goes with an IR-SIM world file (.yaml)")
+    else:
+        scenario = scenarios.load(args.scenario)
     out = args.out or default_out(scenario.name, args.planner, args.seed)
     if args.seed:
         scenario = scenario.variant(args.seed)
@@ -140,12 +171,14 @@ def execute(args: argparse.Namespace) -> int:
         settings=settings,
         progress=_progress(args.quiet),
         overrides=overrides,
+        world=args.world,
+        render=args.render,
     )
     files = write_run(result, out, overwrite=args.overwrite, animate=args.animate)
     timing = "" if settings.timed else ", untimed"
     solver = f", solver {args.solver}" if entry.uses_solver else ""
     print(
-        f"{scenario.name}, planner {args.planner}{solver}, mode {args.mode}, "
+        f"{scenario.name}, world {args.world}, planner {args.planner}{solver}, mode {args.mode}, "
         f"seed {args.seed}{timing}: {len(result.cycles)} planning steps"
     )
     print(cycle_table(result.cycles))

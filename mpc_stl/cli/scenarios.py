@@ -1,4 +1,5 @@
-"""``mpc-stl scenarios``: list the built-in scenarios; ``show`` validates one and draws it."""
+"""``mpc-stl scenarios``: list the built-in scenarios; ``show`` validates one and draws it;
+``export`` writes one as an IR-SIM world file and its sidecar (docs/irsim.md)."""
 
 from __future__ import annotations
 
@@ -17,12 +18,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="list the built-in scenarios, or validate and draw one",
         description="Without arguments: list the built-in scenarios. 'show NAME|FILE': validate "
         "the scenario, print a summary and write scenario_NAME.png (map, regions, obstacles, "
-        "start, goal, demonstrations) to --out (default: runs, the folder of run outputs).",
+        "start, goal, demonstrations) to --out (default: runs, the folder of run outputs). "
+        "'export NAME|FILE --format irsim': write NAME.yaml (an IR-SIM world: irsim.make "
+        "loads it) and NAME.toml (spec, regions, lights, timing) to --out.",
     )
-    p.add_argument("action", nargs="?", choices=["show"], help="show one scenario")
+    p.add_argument(
+        "action", nargs="?", choices=["show", "export"], help="show or export one scenario"
+    )
     p.add_argument("scenario", nargs="?", metavar="NAME|FILE", help="built-in name or TOML file")
     p.add_argument(
         "--out", type=Path, default=Path("runs"), help="folder for the figure (default: runs)"
+    )
+    p.add_argument(
+        "--format", choices=["irsim"], default="irsim", help="export format (default: irsim)"
     )
     p.set_defaults(func=execute)
 
@@ -71,7 +79,13 @@ def execute(args: argparse.Namespace) -> int:
             print(f"{name:<12} {scenarios.load(name).description}")
         return 0
     if args.scenario is None:
-        raise ScenarioError("'scenarios show' needs a built-in name or a scenario file")
+        raise ScenarioError(f"'scenarios {args.action}' needs a built-in name or a scenario file")
+    if args.action == "export":
+        from mpc_stl.irsim.export import export
+
+        for path in export(args.scenario, args.out):
+            print(path)
+        return 0
     scenario = scenarios.load(args.scenario)
     demos = scenario.demonstrations()
     print(_summary(scenario, demos))
