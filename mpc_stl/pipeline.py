@@ -7,6 +7,7 @@ from collections.abc import Callable, Iterable, Mapping
 
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners import configuration, planner_entry
+from mpc_stl.planners.base import Planner
 from mpc_stl.receding import RunResult, RunSettings, run
 from mpc_stl.references import fit_demonstrations
 from mpc_stl.world import World
@@ -33,6 +34,24 @@ def world_factory(name: str = "builtin", *, render: bool = False) -> Callable[..
     return functools.partial(IrsimWorld, render=render)
 
 
+def learn_planner(
+    scenario,
+    *,
+    planner: str = "nlp",
+    solver: str = "ipopt",
+    seed: int = 0,
+    n_states: int = DEFAULT_STATES,
+    overrides: Mapping[str, str] | None = None,
+) -> tuple[Planner, dict]:
+    """The planner ``planner`` for ``scenario``, learned from its demonstrations (seeded), and
+    its configuration (``summary.json``'s ``config``)."""
+    entry = planner_entry(planner)
+    knobs = entry.make_settings(overrides, solver=solver, seed=seed)
+    demos = scenario.demonstrations(seed=seed)
+    model = fit_demonstrations(demos, n_states, seed=seed)
+    return entry.factory(scenario, model, knobs), configuration(entry, knobs)
+
+
 def run_scenario(
     scenario,
     *,
@@ -55,12 +74,14 @@ def run_scenario(
     """
     make_world = world_factory(world, render=render)
     settings = settings or RunSettings()
-    entry = planner_entry(planner)
-    knobs = entry.make_settings(overrides, solver=solver, seed=settings.seed)
-    demos = scenario.demonstrations(seed=settings.seed)
-    model = fit_demonstrations(demos, n_states, seed=settings.seed)
-    chosen = entry.factory(scenario, model, knobs)
-    config = configuration(entry, knobs)
+    chosen, config = learn_planner(
+        scenario,
+        planner=planner,
+        solver=solver,
+        seed=settings.seed,
+        n_states=n_states,
+        overrides=overrides,
+    )
     return run(
         scenario, chosen, settings, progress=progress, config=config, world_factory=make_world
     )

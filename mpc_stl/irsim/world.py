@@ -14,6 +14,7 @@ IR-SIM's obstacle poses and the scenario's motion is measured every sample and r
 from __future__ import annotations
 
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -30,8 +31,56 @@ def _wrap(angle: np.ndarray | float) -> np.ndarray:
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
-class IrsimWorld(World):
-    """The world interface of ``mpc_stl.world.World`` stepped by IR-SIM (module docstring).
+class EnvView(World):
+    """The world interface over an IR-SIM environment someone else steps: the ego's state and
+    the obstacles' poses and velocities are read from IR-SIM's objects (the ego is the robot
+    named ``ego``, else IR-SIM's first robot; obstacles by their scenario ids). ``step(u)``
+    records one sample after ``dt`` of IR-SIM time has passed (the caller stepped the env)."""
+
+    def __init__(self, scenario: Scenario, env, *, seed: int | None = None) -> None:
+        self._env = env
+        self._ego_object = env.get_object_by_name(EGO) or env.robot
+        self._objects = []
+        for obs in scenario.obstacles:
+            obj = env.get_object_by_name(obs.id)
+            if obj is None:
+                raise SignalError(f"the IR-SIM world has no obstacle named {obs.id!r}")
+            self._objects.append(obj)
+        self._moving = [j for j, o in enumerate(scenario.obstacles) if not o.is_static]
+        self._tracks: list[np.ndarray] = []
+        self._read()
+        super().__init__(scenario, seed=seed)
+        self._state = self._ego_object.state[:3, 0].astype(float)
+        self._states = [self._state.copy()]
+
+    def _read(self) -> None:
+        """Record IR-SIM's obstacle poses and world-frame velocities now."""
+        poses = np.array([obj.state[:3, 0] for obj in self._objects]).reshape(-1, 3)
+        velocity = np.zeros((len(self._objects), 2))
+        for j in self._moving:
+            obj = self._objects[j]
+            velocity[j] = obj.kf.velocity_to_xy(obj.state, obj.velocity)[:, 0]
+        self._now = (poses, velocity)
+        self._tracks.append(poses.copy())
+
+    def _truth(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._now
+
+    def _advance(self, u: np.ndarray) -> np.ndarray:
+        self._read()
+        return self._ego_object.state[:3, 0].copy()
+
+    def obstacle_tracks(self, n_samples: int) -> dict[str, np.ndarray]:
+        """IR-SIM's obstacle poses ``(n_samples, 3)`` by id, as simulated."""
+        n = int(n_samples)
+        if n > len(self._tracks):
+            raise SignalError(f"IR-SIM simulated {len(self._tracks)} samples, not {n}")
+        tracks = np.array(self._tracks[:n]).reshape(n, -1, 3)
+        return {o.id: tracks[:, j] for j, o in enumerate(self.scenario.obstacles)}
+
+
+class IrsimWorld(EnvView):
+    """The closed loop's world stepped by IR-SIM (module docstring).
 
     ``render``: draw IR-SIM's own view of the run (one frame per ``dt``, off screen) and hand
     its animation and last frame to the run's files; ``False`` (the default) runs headless
@@ -53,7 +102,7 @@ class IrsimWorld(World):
         path = folder / f"{scenario.name}.yaml"
         write_text(path, yaml.safe_dump(world_file(scenario, "", substeps), sort_keys=False))
         self._render = bool(render)
-        self._env = irsim.make(
+        env = irsim.make(
             str(path),
             display=False,
             disable_all_plot=not self._render,
@@ -61,34 +110,16 @@ class IrsimWorld(World):
             log_level="ERROR",
         )
         if self._render:
-            paths = self._env.path_param
+            paths = env.path_param
             paths.ani_buffer_path = str(folder / "frames")
             paths.ani_path = paths.fig_path = str(folder)
         self._version = irsim.__version__
         self._substeps = int(substeps)
-        self._ego_object = self._env.get_object_by_name(EGO)
-        self._objects = [self._env.get_object_by_name(o.id) for o in scenario.obstacles]
-        self._moving = [j for j, o in enumerate(scenario.obstacles) if not o.is_static]
-        self._tracks: list[np.ndarray] = []
-        self._read()
         self._gap = 0.0
         self._collisions: list[int] = []
-        super().__init__(scenario, seed=seed)
+        super().__init__(scenario, env, seed=seed)
         if self._render:
             self._env.render()
-
-    def _read(self) -> None:
-        """Record IR-SIM's obstacle poses and world-frame velocities now."""
-        poses = np.array([obj.state[:3, 0] for obj in self._objects]).reshape(-1, 3)
-        velocity = np.zeros((len(self._objects), 2))
-        for j in self._moving:
-            obj = self._objects[j]
-            velocity[j] = obj.kf.velocity_to_xy(obj.state, obj.velocity)[:, 0]
-        self._now = (poses, velocity)
-        self._tracks.append(poses.copy())
-
-    def _truth(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._now
 
     def _advance(self, u: np.ndarray) -> np.ndarray:
         k, n = self._k, self._substeps
@@ -111,7 +142,7 @@ class IrsimWorld(World):
                 actions[obj.name] = np.array([[c * vx + s * vy], [-s * vx + c * vy], [turn]])
             self._env.step(actions)
             collided |= bool(self._ego_object.collision_flag)
-        self._read()
+        state = super()._advance(u)
         if collided:
             self._collisions.append(k + 1)
         if len(self._objects):
@@ -119,15 +150,7 @@ class IrsimWorld(World):
             self._gap = max(self._gap, float(gap))
         if self._render:
             self._env.render()
-        return self._ego_object.state[:3, 0].copy()
-
-    def obstacle_tracks(self, n_samples: int) -> dict[str, np.ndarray]:
-        """IR-SIM's obstacle poses ``(n_samples, 3)`` by id, as simulated."""
-        n = int(n_samples)
-        if n > len(self._tracks):
-            raise SignalError(f"IR-SIM simulated {len(self._tracks)} samples, not {n}")
-        tracks = np.array(self._tracks[:n]).reshape(n, -1, 3)
-        return {o.id: tracks[:, j] for j, o in enumerate(self.scenario.obstacles)}
+        return state
 
     def describe(self) -> dict:
         dt = self.scenario.dt
@@ -147,7 +170,9 @@ class IrsimWorld(World):
         folder = Path(self._folder.name)
         if self._render:
             self._env.save_figure("irsim.png")
-        self._env.end(0, ani_name="irsim")
+        with warnings.catch_warnings():  # IR-SIM's GIF writer calls a deprecated imageio API
+            warnings.simplefilter("ignore", DeprecationWarning)
+            self._env.end(0, ani_name="irsim")
         for name in ("irsim.png", "irsim.gif"):
             if self._render and (folder / name).is_file():
                 files[name] = (folder / name).read_bytes()
