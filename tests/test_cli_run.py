@@ -48,7 +48,17 @@ def stub_run(cli_run, monkeypatch):
     ``progress`` like the real loop does)."""
     calls = []
 
-    def stub(scenario, *, planner, solver, settings, progress=None, overrides=None):
+    def stub(
+        scenario,
+        *,
+        planner,
+        solver,
+        settings,
+        progress=None,
+        overrides=None,
+        world="builtin",
+        render=False,
+    ):
         calls.append(
             {
                 "scenario": scenario.name,
@@ -56,6 +66,7 @@ def stub_run(cli_run, monkeypatch):
                 "solver": solver,
                 "settings": settings,
                 "overrides": overrides,
+                "world": world,
             }
         )
         if progress is not None:

@@ -26,6 +26,7 @@ from mpc_stl.receding import RunResult, RunSettings
 from mpc_stl.verify import check_trajectory
 
 SUMMARY_KEYS = {
+    "world",
     "scenario",
     "scenario_file",
     "planner",
