@@ -102,7 +102,7 @@ def test_same_inputs_same_trajectory_within_1cm_and_same_verdicts(source):
         report = check_trajectory(scenario, scenario.times, trajectory)
         verdicts.append((rho > 0, report.ok, report.collision, report.reached_goal, rho))
     assert verdicts[0][:4] == verdicts[1][:4]
-    assert verdicts[0][4] == pytest.approx(verdicts[1][4], abs=0.02)
+    assert verdicts[0][4] == pytest.approx(verdicts[1][4], abs=1e-3)
     collided = ir.describe()["irsim_collision_times_s"]
     assert bool(collided) == verdicts[0][2]  # IR-SIM's own collision check agrees
     ir.finish()
