@@ -50,12 +50,15 @@ def true_signals(scenario: Scenario, n_samples: int | None = None) -> dict[str, 
     """Ground-truth obstacle and light signals for samples ``0 .. n_samples - 1``."""
     n = scenario.n_samples if n_samples is None else int(n_samples)
     times = np.arange(n) * scenario.dt
-    return track_signals(scenario, {o.id: o.poses(times) for o in scenario.obstacles})
+    return track_signals(scenario, {o.id: o.poses(times) for o in scenario.obstacles}, n)
 
 
-def track_signals(scenario: Scenario, tracks: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Obstacle bound and light signals from obstacle poses ``id -> (n, 3)`` (samples from 0)."""
-    n = len(next(iter(tracks.values()))) if tracks else scenario.n_samples
+def track_signals(
+    scenario: Scenario, tracks: dict[str, np.ndarray], n_samples: int
+) -> dict[str, np.ndarray]:
+    """Obstacle bound and light signals for samples ``0 .. n_samples - 1`` from obstacle poses
+    ``id -> (n_samples, 3)``."""
+    n = int(n_samples)
     times = np.arange(n) * scenario.dt
     radius = scenario.ego.disc_radius
     bounds = np.array(
@@ -319,7 +322,7 @@ class World:
     def true_signals(self, n_samples: int | None = None) -> dict[str, np.ndarray]:
         """Ground-truth obstacle and light signals (for verification and demonstrations)."""
         n = self.scenario.n_samples if n_samples is None else int(n_samples)
-        return track_signals(self.scenario, self.obstacle_tracks(n))
+        return track_signals(self.scenario, self.obstacle_tracks(n), n)
 
     def finish(self) -> dict[str, bytes]:
         """End the simulation; the files it produced (name -> content) for the run's folder."""

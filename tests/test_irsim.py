@@ -320,3 +320,25 @@ def test_cli_export_and_missing_extra(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert 'pip install "mpc-stl[irsim]"' in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--spec", "s.toml"], "--spec goes with an IR-SIM world file"),
+        (["--render"], "render draws IR-SIM's own view: it needs world 'irsim'"),
+    ],
+)
+def test_cli_run_option_errors_exit_2(argv, message, tmp_path, capsys):
+    assert main(["run", "valet-a", *argv, "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_cli_run_of_an_unsupported_world_exits_2_naming_the_entry(tmp_path, capsys):
+    bad = WORLD.replace("{name: rectangle, length: 0.5, width: 0.5}", "{name: circle, radius: 1}")
+    world, spec = _files(tmp_path, bad)
+    assert main(["run", str(world), "--spec", str(spec), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert f"{world}: obstacle[0] 'cone': shape 'circle' is not supported" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "r").exists()
