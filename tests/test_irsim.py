@@ -279,6 +279,7 @@ def test_a_users_world_and_spec_load_as_a_scenario(tmp_path):
             r"robot\[0\] 'ego': state: expected a list of 3 finite numbers",
         ),
         ("    vel_max: [3, 1]\n", "    vel_max: [3, 1]\n  - name: second\n", r"exactly one robot"),
+        ("offset: [-5, -5]", "offset: [-5]", r"world.offset: expected \[x, y\]"),
     ],
 )
 def test_unsupported_or_malformed_entries_are_one_line_naming_file_and_entry(

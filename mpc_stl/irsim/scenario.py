@@ -249,13 +249,20 @@ def load_world(world: Path | str, spec: Path | str | None = None) -> Scenario:
             raise ScenarioError(
                 f"{world}: world.{key}: grid-map obstacles are not supported (rectangles only)"
             )
-    bounds = _Entry(world, "world", 0, {"name": env.get("name", "world")}, {"name"})
-    size = {k: env.get(k, 10) for k in ("width", "height")}
+    size = {k: env.get(k, 10) for k in ("width", "height")}  # IR-SIM's defaults
     for key, value in size.items():
         if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
-            bounds.fail(f"{key}: expected a positive number in m, got {value!r:.40}")
-    bounds.data = {"offset": env.get("offset", [0.0, 0.0])}
-    x0, y0 = bounds.numbers("offset", 2)
+            raise ScenarioError(
+                f"{world}: world.{key}: expected a positive number in m, got {value!r:.40}"
+            )
+    offset = env.get("offset", [0.0, 0.0])
+    if not (
+        isinstance(offset, list)
+        and len(offset) == 2
+        and all(isinstance(v, int | float) and not isinstance(v, bool) for v in offset)
+    ):
+        raise ScenarioError(f"{world}: world.offset: expected [x, y] in m, got {offset!r:.40}")
+    x0, y0 = (float(v) for v in offset)
     robots = data.get("robot") or []
     robots = robots if isinstance(robots, list) else [robots]
     if len(robots) != 1:
