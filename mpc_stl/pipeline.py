@@ -8,6 +8,7 @@ from collections.abc import Callable, Iterable, Mapping
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners import configuration, planner_entry
 from mpc_stl.planners.base import Planner
+from mpc_stl.problem.backends import INTERRUPTIBLE
 from mpc_stl.receding import RunResult, RunSettings, run
 from mpc_stl.references import fit_demonstrations
 from mpc_stl.world import World
@@ -39,16 +40,18 @@ def learn_planner(
     *,
     planner: str = "nlp",
     solver: str = "ipopt",
-    seed: int = 0,
+    settings: RunSettings | None = None,
     n_states: int = DEFAULT_STATES,
     overrides: Mapping[str, str] | None = None,
 ) -> tuple[Planner, dict]:
-    """The planner ``planner`` for ``scenario``, learned from its demonstrations (seeded), and
-    its configuration (``summary.json``'s ``config``)."""
+    """The planner ``planner`` for ``scenario`` (settings checked by ``check_run``), learned
+    from its demonstrations seeded by ``settings.seed``, and its configuration
+    (``summary.json``'s ``config``)."""
+    settings = settings or RunSettings()
+    knobs = check_run(planner, solver, settings, overrides)
     entry = planner_entry(planner)
-    knobs = entry.make_settings(overrides, solver=solver, seed=seed)
-    demos = scenario.demonstrations(seed=seed)
-    model = fit_demonstrations(demos, n_states, seed=seed)
+    demos = scenario.demonstrations(seed=settings.seed)
+    model = fit_demonstrations(demos, n_states, seed=settings.seed)
     return entry.factory(scenario, model, knobs), configuration(entry, knobs)
 
 
@@ -78,10 +81,26 @@ def run_scenario(
         scenario,
         planner=planner,
         solver=solver,
-        seed=settings.seed,
+        settings=settings,
         n_states=n_states,
         overrides=overrides,
     )
     return run(
         scenario, chosen, settings, progress=progress, config=config, world_factory=make_world
     )
+
+
+def check_run(
+    planner: str, solver: str, settings: RunSettings, overrides: Mapping[str, str] | None = None
+):
+    """The planner's settings for this run, or one clear error before any work: unknown
+    planner or setting, or a solver that cannot honour the timed run's planning budget."""
+    entry = planner_entry(planner)
+    knobs = entry.make_settings(overrides, solver=solver, seed=settings.seed)
+    chosen = getattr(knobs, "solver", None)
+    if settings.timed and entry.uses_solver and chosen not in INTERRUPTIBLE:
+        raise ProblemError(
+            f"solver {chosen!r} cannot be stopped at the planning budget (it has no iteration "
+            f"callback); use --solver {' or '.join(sorted(INTERRUPTIBLE))}, or run --untimed"
+        )
+    return knobs

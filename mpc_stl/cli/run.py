@@ -12,11 +12,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from mpc_stl.backends import SOLVERS
 from mpc_stl.cli import options
 from mpc_stl.errors import DataError, ProblemError
-from mpc_stl.pipeline import WORLDS, run_scenario, world_factory
+from mpc_stl.pipeline import WORLDS, check_run, run_scenario, world_factory
 from mpc_stl.planners import PLANNERS, planner_entry
+from mpc_stl.problem.backends import SOLVERS
 from mpc_stl.receding import MODES, RunSettings
 from mpc_stl.results import check_output, write_run
 from mpc_stl.table import cycle_table, result_block
@@ -148,7 +148,7 @@ def execute(args: argparse.Namespace) -> int:
     )
     entry = planner_entry(args.planner)
     overrides = dict(args.overrides)
-    entry.make_settings(overrides, solver=args.solver, seed=args.seed)  # bad keys: before work
+    check_run(args.planner, args.solver, settings, overrides)  # bad settings: before work
     world_factory(args.world, render=args.render)  # a missing extra: before work
     if args.scenario.endswith((".yaml", ".yml")):
         from mpc_stl.irsim.scenario import load_world

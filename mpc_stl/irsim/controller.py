@@ -62,7 +62,7 @@ class Controller:
                 scenario,
                 planner=planner,
                 solver=solver,
-                seed=self.settings.seed,
+                settings=self.settings,
                 overrides=overrides,
             )
         else:  # a planner already built for this scenario
