@@ -306,6 +306,9 @@ def test_spec_file_errors_name_the_key(tmp_path):
     world, spec = _files(tmp_path, spec=SPEC_ONLY + "\n[obstacles.ghost]\nknown = true\n")
     with pytest.raises(ScenarioError, match=r"obstacles.ghost: no obstacle of that name"):
         load_world(world, spec)
+    world, spec = _files(tmp_path, spec=SPEC_ONLY.replace("[ego]", "[ego]\nv = [0.0, 2.0]"))
+    with pytest.raises(ScenarioError, match=r"s.toml: ego.v: the world file sets it"):
+        load_world(world, spec)
 
 
 def test_cli_export_and_missing_extra(tmp_path, monkeypatch, capsys):

@@ -35,13 +35,18 @@ WORLD_KEYS = ("map", "obstacles")
 """Top-level scenario tables that the world file holds instead of the sidecar."""
 
 
+KINEMATICS = {"unicycle": "diff", "bicycle": "acker"}
+"""Each vehicle model's IR-SIM kinematics (the same equations, see docs/irsim.md)."""
+
+
 def kinematics(vehicle) -> dict[str, Any]:
-    """IR-SIM's ``kinematics`` block for a vehicle model (same equations, see docs/irsim.md)."""
-    if vehicle.name == "unicycle":
-        return {"name": "diff"}
-    if vehicle.name == "bicycle":
-        return {"name": "acker", "mode": "steer", "wheelbase": float(vehicle.wheelbase)}
-    raise ScenarioError(f"vehicle model {vehicle.name!r} has no IR-SIM counterpart")
+    """IR-SIM's ``kinematics`` block for a vehicle model."""
+    name = KINEMATICS.get(vehicle.name)
+    if name is None:
+        raise ScenarioError(f"vehicle model {vehicle.name!r} has no IR-SIM counterpart")
+    if name == "acker":
+        return {"name": name, "mode": "steer", "wheelbase": float(vehicle.wheelbase)}
+    return {"name": name}
 
 
 def robot_state(vehicle, pose: np.ndarray) -> list[float]:

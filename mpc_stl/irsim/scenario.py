@@ -22,7 +22,9 @@ from typing import Any
 
 from mpc_stl.errors import ScenarioError
 from mpc_stl.irsim import require
+from mpc_stl.irsim.export import KINEMATICS
 from mpc_stl.validate import MAX_SCENARIO_BYTES
+from mpc_stl.vehicles import MODELS as VEHICLES
 from scenarios.loader import from_data
 from scenarios.model import Scenario
 
@@ -33,9 +35,8 @@ ROBOT_KEYS = {"name", "kinematics", "shape", "state", "goal", "vel_min", "vel_ma
 ROBOT_KEYS |= {"sensors"}  # the ego's lidar is IR-SIM's; the planner perceives object states
 OBSTACLE_KEYS = {"name", "kinematics", "shape", "state", "goal", "vel_min", "vel_max", "acce"}
 OBSTACLE_KEYS |= {"behavior", "velocity"}
-MODELS = {"diff": "unicycle", "acker": "bicycle"}
-RATE_KEYS = {"unicycle": ("accel", "omega_rate"), "bicycle": ("accel", "steer_rate")}
-INPUT_KEYS = {"unicycle": ("v", "omega"), "bicycle": ("v", "steer")}
+MODELS = {irsim: model for model, irsim in KINEMATICS.items()}
+"""IR-SIM's robot kinematics -> this project's vehicle model (the inverse of the export's)."""
 
 
 def _read(path: Path, what: str) -> str:
@@ -137,7 +138,7 @@ def pose(values: list[float]) -> dict[str, float]:
     return {"x": values[0], "y": values[1], "heading_deg": math.degrees(values[2])}
 
 
-def _ego(entry: _Entry, spec_ego: dict[str, Any]) -> dict[str, Any]:
+def _ego(entry: _Entry, spec_ego: dict[str, Any], spec: Path) -> dict[str, Any]:
     kin = entry.kinematics()
     model = MODELS.get(kin.get("name"))
     if model is None:
@@ -158,18 +159,22 @@ def _ego(entry: _Entry, spec_ego: dict[str, Any]) -> dict[str, Any]:
     ego["goal"] = pose(entry.numbers("goal", 3))
     low = entry.numbers("vel_min", 2, [-1.0, -1.0])
     high = entry.numbers("vel_max", 2, [1.0, 1.0])
-    for i, key in enumerate(INPUT_KEYS[model]):
+    vehicle = VEHICLES[model]
+    for i, key in enumerate(vehicle.input_keys):
         ego[key] = [low[i], high[i]]
     if "acce" in entry.data:
         acce = entry.numbers("acce", 2)
-        for i, key in enumerate(RATE_KEYS[model]):
+        for i, key in enumerate(vehicle.rate_keys):
             if math.isfinite(acce[i]):
                 ego[key] = [-acce[i], acce[i]]
-    if model == "bicycle":
-        ego["wheelbase"] = kin.get("wheelbase", 1.0)
-    for key in ("model", "length", "width", "start", "goal", *INPUT_KEYS[model], "wheelbase"):
+    scalars = [p.key for p in vehicle.parameters if not p.interval]  # the bicycle's wheelbase
+    for key in scalars:
+        ego[key] = kin.get(key, 1.0)  # IR-SIM's default wheelbase
+    if not isinstance(spec_ego, dict):
+        raise ScenarioError(f"{spec}: ego: expected a table, got {type(spec_ego).__name__}")
+    for key in ("model", "length", "width", "start", "goal", *vehicle.input_keys, *scalars):
         if key in spec_ego:
-            raise ScenarioError(f"ego.{key}: the world file sets it (remove it from the spec file)")
+            raise ScenarioError(f"{spec}: ego.{key}: the world file sets it; remove it here")
     return ego | spec_ego
 
 
@@ -279,7 +284,9 @@ def load_world(world: Path | str, spec: Path | str | None = None) -> Scenario:
     tables["map"] = {
         "bounds": {"xmin": x0, "xmax": x0 + size["width"], "ymin": y0, "ymax": y0 + size["height"]}
     }
-    tables["ego"] = _ego(_Entry(world, "robot", 0, robots[0], ROBOT_KEYS), tables.get("ego", {}))
+    tables["ego"] = _ego(
+        _Entry(world, "robot", 0, robots[0], ROBOT_KEYS), tables.get("ego", {}), spec
+    )
     tables["obstacles"] = [_obstacle(e, extras.get(e.data.get("name"), {})) for e in entries]
     tables.setdefault("name", world.stem)
     scenario = from_data(tables, Path(f"{world} + {spec.name}"))
