@@ -153,6 +153,11 @@ def _controller_loop(valet_a_planner, tmp_path, irsim, cycles):
         env.step(controller.action())
     controller.action()  # observes the sample the last env.step reached
     assert np.allclose(controller.world.ego_state, env.robot.state[:3, 0])
+    # the obstacles moved by IR-SIM's own dash behaviour follow the scenario's motion
+    k = controller.world.k
+    tracks = controller.world.obstacle_tracks(k + 1)
+    for obs in imported.obstacles:
+        assert _wrapped(tracks[obs.id], obs.poses(imported.times[: k + 1])).max() < 1e-6
     env.end(0)
     return imported, controller
 

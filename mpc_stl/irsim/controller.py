@@ -18,6 +18,7 @@ still-valid previous plan.) ``log`` records each planning step.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,6 +28,9 @@ from mpc_stl.pipeline import learn_planner
 from mpc_stl.planners.base import Planner, PlanRequest
 from mpc_stl.receding import RunSettings, _boundaries, verify
 from scenarios.model import Scenario
+
+if TYPE_CHECKING:
+    from irsim.env import EnvBase
 
 
 class Controller:
@@ -39,7 +43,7 @@ class Controller:
     def __init__(
         self,
         scenario: Scenario,
-        env,
+        env: EnvBase,
         *,
         planner: str | Planner = "nlp",
         solver: str = "ipopt",

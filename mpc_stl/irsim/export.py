@@ -25,6 +25,7 @@ from mpc_stl.atomic import write_text
 from mpc_stl.errors import ScenarioError
 from mpc_stl.irsim import EGO, SUBSTEPS, require
 from mpc_stl.validate import integer
+from mpc_stl.vehicles import VehicleModel
 from scenarios.model import Obstacle, Scenario
 from scenarios.motion import ConstantVelocity, Static, Waypoints
 
@@ -39,7 +40,7 @@ KINEMATICS = {"unicycle": "diff", "bicycle": "acker"}
 """Each vehicle model's IR-SIM kinematics (the same equations, see docs/irsim.md)."""
 
 
-def kinematics(vehicle) -> dict[str, Any]:
+def kinematics(vehicle: VehicleModel) -> dict[str, Any]:
     """IR-SIM's ``kinematics`` block for a vehicle model."""
     name = KINEMATICS.get(vehicle.name)
     if name is None:
@@ -49,7 +50,7 @@ def kinematics(vehicle) -> dict[str, Any]:
     return {"name": name}
 
 
-def robot_state(vehicle, pose: np.ndarray) -> list[float]:
+def robot_state(vehicle: VehicleModel, pose: np.ndarray) -> list[float]:
     """IR-SIM's state of the ego at ``pose``: ``x, y, theta`` (and the steer angle 0 for
     ``acker``, whose state carries it)."""
     state = [float(v) for v in pose]

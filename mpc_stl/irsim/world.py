@@ -16,6 +16,7 @@ from __future__ import annotations
 import tempfile
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,6 +26,9 @@ from mpc_stl.irsim import EGO, SUBSTEPS, require
 from mpc_stl.irsim.export import world_file
 from mpc_stl.world import World
 from scenarios.model import Scenario
+
+if TYPE_CHECKING:
+    from irsim.env import EnvBase
 
 
 def _wrap(angle: np.ndarray | float) -> np.ndarray:
@@ -37,7 +41,7 @@ class EnvView(World):
     named ``ego``, else IR-SIM's first robot; obstacles by their scenario ids). ``step(u)``
     records one sample after ``dt`` of IR-SIM time has passed (the caller stepped the env)."""
 
-    def __init__(self, scenario: Scenario, env, *, seed: int | None = None) -> None:
+    def __init__(self, scenario: Scenario, env: EnvBase, *, seed: int | None = None) -> None:
         self._env = env
         self._ego_object = env.get_object_by_name(EGO) or env.robot
         self._objects = []
