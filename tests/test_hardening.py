@@ -264,7 +264,7 @@ def test_bad_command_lines_exit_2_with_one_line(no_planning, argv, fragment):
 def test_run_untimed_reaches_planning_with_no_budget(no_planning, monkeypatch):
     seen = []
 
-    def stub(scenario, *, planner, solver, settings, progress=None, overrides=None):
+    def stub(scenario, *, planner, solver, settings, progress=None, overrides=None, **world):
         seen.append(settings)
         raise Planned
 
