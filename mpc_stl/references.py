@@ -79,17 +79,23 @@ def reproduce(
     input_weight: float = 10.0,
     n_iter: int = 30,
     tol: float = 1e-4,
+    rate_limits: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The HSMM reproduction (paper Sec. 2.1) as the vehicle would execute it.
 
     The model's reference over ``n_steps`` samples, conditioned on the current pose, is tracked
     by iLQR from ``x_now`` within the vehicle's input bounds, starting from the inputs along the
-    reference's poses; iLQR knows no rate limits, so its inputs are passed through the vehicle's
-    limits (from ``u_prev``) and rolled out. Returns states ``(n_steps, nx)`` and inputs
-    ``(n_steps - 1, nu)`` that the world reproduces exactly.
+    reference's poses. ``rate_limits``: the iLQR also enforces the vehicle's rate limits from
+    ``u_prev`` (``tracking.track(du_bounds=...)``), so the tracked plan is what the vehicle
+    drives; ``False``: the earlier reproduction, whose iLQR knows no rate limits. Either way the
+    inputs are passed through the vehicle's limits (from ``u_prev``; a no-op for the rate-aware
+    tracker) and rolled out: states ``(n_steps, nx)`` and inputs ``(n_steps - 1, nu)`` that the
+    world reproduces exactly.
     """
     means, precisions = soft_reference(model, n_steps, x_now, min_std)
     x_now = np.asarray(x_now, dtype=float)
+    previous = vehicle.rest() if u_prev is None else np.asarray(u_prev, dtype=float)
+    rates = {"du_bounds": vehicle.du_bounds, "u_prev": previous} if rate_limits else {}
     poses = vehicle.pose(means)
     poses[:, 2] = np.unwrap(poses[:, 2])
     tracked = track(
@@ -103,9 +109,9 @@ def reproduce(
         u_init=vehicle.inputs_along(poses),
         n_iter=n_iter,
         tol=tol,
+        **rates,
     ).u
     u = np.empty_like(tracked)
-    previous = vehicle.rest() if u_prev is None else np.asarray(u_prev, dtype=float)
     for k, u_k in enumerate(tracked):
         previous = u[k] = vehicle.limit(u_k, previous)
     return vehicle.dynamics.simulate(x_now, u), u

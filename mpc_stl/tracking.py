@@ -132,14 +132,7 @@ def _check_inputs(dynamics, x0, means, precisions, R, u_bounds, u_init):
     if u_bounds is None:
         lb, ub = np.full(nu, -np.inf), np.full(nu, np.inf)
     else:
-        try:
-            lo, hi = u_bounds
-        except (TypeError, ValueError) as err:
-            raise ProblemError("u_bounds must be a pair (lower, upper)") from err
-        lb = np.broadcast_to(np.asarray(lo, dtype=float), (nu,)).copy()
-        ub = np.broadcast_to(np.asarray(hi, dtype=float), (nu,)).copy()
-        if np.isnan(lb).any() or np.isnan(ub).any() or (lb > ub).any():
-            raise ProblemError(f"u_bounds need lower <= upper, got {lb.tolist()} / {ub.tolist()}")
+        lb, ub = _pair(u_bounds, nu, "u_bounds")
     n = n1 - 1
     if u_init is None:
         u0 = np.zeros((n, nu))
@@ -162,6 +155,9 @@ def track(
     n_iter: int = 100,
     tol: float = 1e-6,
     u_init: np.ndarray | None = None,
+    du_bounds: tuple[np.ndarray | float, np.ndarray | float] | None = None,
+    u_prev: np.ndarray | None = None,
+    rate_weight: float = 1e-3,
 ) -> TrackingResult:
     """Track ``means`` (N+1, D) weighted by ``precisions`` (N+1, D, D) from ``x0``.
 
@@ -174,11 +170,31 @@ def track(
     zeros (iLQR is a local method: from standstill it can stall in a poor local minimum, so
     vehicles start it from ``VehicleModel.inputs_along`` the reference). Converged means the
     relative cost decrease (or
-    the predicted one) fell below ``tol``.
+    the predicted one) fell below ``tol``. ``du_bounds``: ``(lower, upper)`` per-step input
+    changes (containing 0), enforced exactly from ``u_prev`` (default: zeros, at rest) by the
+    augmented formulation of the module docstring; ``rate_weight`` weighs the squared changes.
     """
     x0, means, prec, r, lb, ub, u = _check_inputs(
         dynamics, x0, means, precisions, R, u_bounds, u_init
     )
+    if du_bounds is not None:
+        return _track_rates(
+            dynamics,
+            x0,
+            means,
+            prec,
+            features,
+            r,
+            (lb, ub),
+            du_bounds,
+            u_prev,
+            rate_weight,
+            u,
+            n_iter,
+            tol,
+        )
+    if u_prev is not None:
+        raise ProblemError("u_prev is the start of the rate limits: give du_bounds with it")
     n, nx, nu = means.shape[0] - 1, dynamics.nx, dynamics.nu
     key = features if features is None or callable(features) else tuple(features)
     fns = _compile(dynamics, key, n)
@@ -245,6 +261,101 @@ def track(
     return TrackingResult(x=x, u=u, cost=cost, iterations=iterations, converged=converged)
 
 
+def _pair(bounds, nu: int, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)`` broadcast to ``nu`` entries, lower <= upper, no NaN."""
+    try:
+        lo, hi = bounds
+    except (TypeError, ValueError) as err:
+        raise ProblemError(f"{name} must be a pair (lower, upper)") from err
+    lb = np.broadcast_to(np.asarray(lo, dtype=float), (nu,)).copy()
+    ub = np.broadcast_to(np.asarray(hi, dtype=float), (nu,)).copy()
+    if np.isnan(lb).any() or np.isnan(ub).any() or (lb > ub).any():
+        raise ProblemError(f"{name} need lower <= upper, got {lb.tolist()} / {ub.tolist()}")
+    return lb, ub
+
+
+@functools.lru_cache(maxsize=16)
+def _augmented(
+    dynamics: Dynamics, features, lb: tuple, ub: tuple
+) -> tuple[Dynamics, Callable[[ca.SX], ca.SX]]:
+    """The rate-augmented model ``(x, u_applied), w -> (f(x, u), u)`` with
+    ``u = clip(u_applied + w, lb, ub)``, and its features ``(phi(x), u_applied)``."""
+    nx, nu = dynamics.nx, dynamics.nu
+    z, w = ca.SX.sym("z", nx + nu), ca.SX.sym("w", nu)
+    u = ca.fmin(ca.fmax(z[nx:] + w, ca.DM(lb)), ca.DM(ub))
+    step = ca.Function("rate_step", [z, w], [ca.vertcat(dynamics.step(z[:nx], u), u)])
+    names = dynamics.state_names + tuple(f"applied_{n}" for n in dynamics.input_names)
+    augmented = Dynamics.from_casadi(
+        step, names, tuple(f"change_{n}" for n in dynamics.input_names), dynamics.dt
+    )
+
+    def augmented_features(state: ca.SX) -> ca.SX:
+        return ca.vertcat(_feature_map(dynamics, features, state[:nx]), state[nx:])
+
+    return augmented, augmented_features
+
+
+def _track_rates(
+    dynamics,
+    x0,
+    means,
+    prec,
+    features,
+    r,
+    u_bounds,
+    du_bounds,
+    u_prev,
+    rate_weight,
+    u_guess,
+    n_iter,
+    tol,
+) -> TrackingResult:
+    """``track`` with exact rate limits (module docstring): iLQR on the augmented model."""
+    nx, nu = dynamics.nx, dynamics.nu
+    lb, ub = u_bounds
+    dlb, dub = _pair(du_bounds, nu, "du_bounds")
+    if (dlb > 0).any() or (dub < 0).any():
+        raise ProblemError(f"du_bounds must contain 0, got {dlb.tolist()} / {dub.tolist()}")
+    prev = np.zeros(nu) if u_prev is None else np.asarray(u_prev, dtype=float).ravel()
+    if prev.shape != (nu,) or not np.isfinite(prev).all():
+        raise ProblemError(f"u_prev must be {nu} finite numbers, got {prev.tolist()}")
+    if (prev < lb - 1e-9).any() or (prev > ub + 1e-9).any():
+        raise ProblemError(f"u_prev {prev.tolist()} lies outside the input bounds")
+    if not (isinstance(rate_weight, int | float) and np.isfinite(rate_weight) and rate_weight > 0):
+        raise ProblemError(f"rate_weight must be a positive number, got {rate_weight!r}")
+    key = features if features is None or callable(features) else tuple(features)
+    augmented, augmented_features = _augmented(dynamics, key, tuple(lb), tuple(ub))
+    changes = np.empty_like(u_guess)  # the guess made feasible: the clip a vehicle applies
+    applied = prev
+    for k, u_k in enumerate(u_guess):
+        nxt = np.clip(applied + np.clip(u_k - applied, dlb, dub), lb, ub)
+        changes[k], applied = nxt - applied, nxt
+    n1, d = means.shape
+    means_z = np.hstack([means, np.zeros((n1, nu))])
+    prec_z = np.zeros((n1, d + nu, d + nu))
+    prec_z[:, :d, :d] = prec
+    prec_z[:, d:, d:] = r
+    result = track(
+        augmented,
+        np.concatenate([x0, prev]),
+        means_z,
+        prec_z,
+        features=augmented_features,
+        R=float(rate_weight),
+        u_bounds=(dlb, dub),
+        n_iter=n_iter,
+        tol=tol,
+        u_init=changes,
+    )
+    return TrackingResult(
+        x=result.x[:, :nx],
+        u=result.x[1:, nx:],
+        cost=result.cost - float(prev @ r @ prev),  # the constant term of the given u_prev
+        iterations=result.iterations,
+        converged=result.converged,
+    )
+
+
 def _backward(a, b, lx, lxx, lu, luu, at_lb, at_ub, mu):
     """Riccati sweep; returns gains ``kff (N, nu)``, ``kfb (N, nu, nx)`` and the predicted
     cost change terms, or ``None`` when a regularised ``Q_uu`` is not positive definite."""
@@ -264,13 +375,14 @@ def _backward(a, b, lx, lxx, lu, luu, at_lb, at_ub, mu):
         qux = bk.T @ vxx_a
         free = ~((at_lb[k] & (qu > 0)) | (at_ub[k] & (qu < 0)))
         if free.any():
-            f = np.flatnonzero(free)
-            q_ff = quu[np.ix_(f, f)] + reg[np.ix_(f, f)]
+            # all free (the common case): no fancy indexing, which dominated this loop's cost
+            f = slice(None) if free.all() else np.flatnonzero(free)
+            q_ff = (quu + reg) if free.all() else (quu + reg)[f][:, f]
             try:
                 np.linalg.cholesky(q_ff)
             except np.linalg.LinAlgError:
                 return None
-            sol = np.linalg.solve(q_ff, np.column_stack([qu[f], qux[f]]))
+            sol = np.linalg.solve(q_ff, np.concatenate([qu[f, None], qux[f]], axis=1))
             kff[k, f] = -sol[:, 0]
             kfb[k, f] = -sol[:, 1:]
         kk, kk_fb = kff[k], kfb[k]

@@ -53,7 +53,8 @@ def test_linear_model_is_exact_lqr():
     np.testing.assert_allclose(res.x, dyn.simulate(x0, res.u), atol=1e-12)
 
 
-def _ipopt_cost(dyn, x0, means, prec, r, lb, ub):
+def _ipopt_cost(dyn, x0, means, prec, r, lb, ub, rates=None):
+    """The tracking optimum by IPOPT; ``rates = (dlb, dub, u_prev)`` adds the rate limits."""
     n = len(means) - 1
     xs = ca.SX.sym("x", 3, n + 1)
     us = ca.SX.sym("u", 2, n)
@@ -64,6 +65,12 @@ def _ipopt_cost(dyn, x0, means, prec, r, lb, ub):
         if k < n:
             cost += ca.mtimes([us[:, k].T, r, us[:, k]])
             g.append(xs[:, k + 1] - dyn.step(xs[:, k], us[:, k]))
+    lbg, ubg = [np.zeros(3 * (n + 1))], [np.zeros(3 * (n + 1))]
+    if rates is not None:
+        dlb, dub, u_prev = rates
+        g.append(ca.vec(us - ca.horzcat(ca.DM(u_prev), us[:, :-1])))
+        lbg.append(np.tile(dlb, n))
+        ubg.append(np.tile(dub, n))
     solver = ca.nlpsol(
         "s",
         "ipopt",
@@ -72,7 +79,8 @@ def _ipopt_cost(dyn, x0, means, prec, r, lb, ub):
     )
     lbx = np.concatenate([np.full(3 * (n + 1), -np.inf), np.tile(lb, n)])
     ubx = np.concatenate([np.full(3 * (n + 1), np.inf), np.tile(ub, n)])
-    return float(solver(lbg=0, ubg=0, lbx=lbx, ubx=ubx)["f"])
+    out = solver(lbg=np.concatenate(lbg), ubg=np.concatenate(ubg), lbx=lbx, ubx=ubx)
+    return float(out["f"])
 
 
 @pytest.mark.parametrize("bounds", [None, ([0.0, -0.2], [1.5, 0.2])])
@@ -149,3 +157,68 @@ def test_bad_input():
         track(dyn, [0, 0, 0], means, prec, R=0.0)
     with pytest.raises(ProblemError, match="u_init"):
         track(dyn, [0, 0, 0], means, prec, u_init=np.zeros((3, 2)))
+
+
+def test_rate_aware_tracking_is_executed_as_planned():
+    """With ``du_bounds`` the iLQR's inputs keep both limits, so a rate-limited vehicle applies
+    them unchanged and drives exactly the tracked states; without, the same reference needs
+    input jumps that the vehicle cannot make (the plain iLQR's plan is not what is driven)."""
+    dyn = Unicycle(0.1)
+    n = 60
+    th = np.concatenate([np.zeros(20), np.linspace(0, 1.2, n + 1 - 20)])
+    pos = np.cumsum(np.column_stack([np.cos(th), np.sin(th)]) * 0.3, axis=0)
+    means = np.column_stack([pos, np.cos(th), np.sin(th)])
+    prec = np.tile(np.diag([50.0, 50.0, 5.0, 5.0]), (n + 1, 1, 1))
+    lb, ub = np.array([0.0, -1.0]), np.array([4.0, 1.0])
+    dlb, dub = np.array([-0.3, -0.2]), np.array([0.2, 0.2])  # per step (3 / 2 m/s^2 ...)
+    u_prev = np.array([0.5, 0.0])
+
+    def applied(u):
+        out, prev = np.empty_like(u), u_prev
+        for k, u_k in enumerate(u):
+            prev = out[k] = np.clip(prev + np.clip(u_k - prev, dlb, dub), lb, ub)
+        return out
+
+    x0 = np.array([0.0, 0.0, 0.0])
+    plain = track(dyn, x0, means, prec, R=1e-2, u_bounds=(lb, ub))
+    rated = track(
+        dyn,
+        x0,
+        means,
+        prec,
+        R=1e-2,
+        u_bounds=(lb, ub),
+        du_bounds=(dlb, dub),
+        u_prev=u_prev,
+        n_iter=300,  # active rate boxes: linear convergence, about 110 iterations here
+    )
+    assert rated.converged
+    assert rated.x.shape == (n + 1, 3) and rated.u.shape == (n, 2)
+    np.testing.assert_allclose(applied(rated.u), rated.u, atol=1e-12)
+    np.testing.assert_allclose(dyn.simulate(x0, rated.u), rated.x, atol=1e-9)
+    steps = np.diff(np.vstack([u_prev, rated.u]), axis=0)
+    assert (steps >= dlb - 1e-12).all() and (steps <= dub + 1e-12).all()
+    driven = dyn.simulate(x0, applied(plain.u))
+    assert np.abs(applied(plain.u) - plain.u).max() > 0.1
+    assert np.hypot(*(driven[:, :2] - plain.x[:, :2]).T).max() > 0.1
+    # the rate-limited optimum: IPOPT on the same constrained problem, and above the free one
+    optimum = _ipopt_cost(dyn, x0, means, prec, 1e-2 * np.eye(2), lb, ub, (dlb, dub, u_prev))
+    assert rated.cost <= optimum * 1.01 + 1e-6
+    assert plain.cost <= rated.cost
+
+
+def test_rate_aware_tracking_bad_input():
+    dyn = Unicycle(0.1)
+    means = np.zeros((5, 4))
+    means[:, 2] = 1.0
+    prec = np.tile(np.eye(4), (5, 1, 1))
+    with pytest.raises(ProblemError, match="contain 0"):
+        track(dyn, [0, 0, 0], means, prec, du_bounds=([0.1, -1], [1, 1]))
+    with pytest.raises(ProblemError, match="du_bounds"):
+        track(dyn, [0, 0, 0], means, prec, du_bounds=(1.0, -1.0))
+    with pytest.raises(ProblemError, match="u_prev"):
+        track(dyn, [0, 0, 0], means, prec, u_bounds=(0, 1), du_bounds=(-1, 1), u_prev=[2, 0])
+    with pytest.raises(ProblemError, match="u_prev"):
+        track(dyn, [0, 0, 0], means, prec, u_prev=[0, 0])
+    with pytest.raises(ProblemError, match="rate_weight"):
+        track(dyn, [0, 0, 0], means, prec, du_bounds=(-1, 1), rate_weight=0.0)

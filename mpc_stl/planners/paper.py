@@ -10,10 +10,11 @@ random modifications of delta ("we initially modify the parameters delta_1 rando
 follows the GP's upper confidence bound until the budget of reproductions is spent, the reward
 reaches the target, or the request's time budget runs out.
 
-Every reproduction is made executable before it is scored: iLQR bounds the inputs but not their
-rates, so its inputs are passed through the ego's rate limits from the last executed input (as
-``World.step`` does) and the states are the vehicle model's rollout of those inputs. The plan is
-therefore exactly what the vehicle drives, and its ``robustness`` is the exact space robustness
+Every reproduction is executable as planned: the iLQR enforces the ego's input bounds and its
+rate limits from the last executed input (``tracking.track(du_bounds=...)``, the previous input
+as augmented state), and the states are the vehicle model's rollout of those inputs (with
+``rate_limits = False``, the earlier tracker, the inputs of an iLQR without rate limits are
+clipped afterwards as ``World.step`` does). The plan is therefore exactly what the vehicle drives, and its ``robustness`` is the exact space robustness
 of that rollout (the reward is only the search's objective, reported in ``info``).
 """
 
@@ -48,6 +49,8 @@ class PaperSettings:
     then distort. ``track_iterations`` / ``track_tol``: iLQR's cap and relative tolerance
     (modified models can take 100 iterations to meet 1e-6 for a cost change in the 5th digit).
     ``acquisition_samples``: random points on which the acquisition is maximised.
+    ``rate_limits``: the iLQR enforces the input-rate limits (``False``: it ignores them and
+    the reproduction is rate-limited afterwards, as before issue 16).
     """
 
     budget: int = 40
@@ -62,6 +65,7 @@ class PaperSettings:
     track_iterations: int = 30
     track_tol: float = 1e-4
     acquisition_samples: int = 2000
+    rate_limits: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -87,6 +91,8 @@ class PaperSettings:
             problems.append(
                 f"acquisition_samples must be an integer >= 1, got {self.acquisition_samples!r}"
             )
+        if not isinstance(self.rate_limits, bool):
+            problems.append(f"rate_limits must be true or false, got {self.rate_limits!r}")
         if not problems and self.max_translation == 0 and self.max_shift == 0 and not self.skips:
             problems.append("nothing to optimise: max_translation = 0, max_shift = 0, skips off")
         if problems:
@@ -275,6 +281,7 @@ class PaperPlanner:
             input_weight=s.input_weight,
             n_iter=s.track_iterations,
             tol=s.track_tol,
+            rate_limits=s.rate_limits,
         )
         return np.vstack([request.x_history[:-1], x_future]), np.vstack([request.u_history, u])
 
