@@ -5,6 +5,14 @@ Modes
   cycles; the plan for cycle m+1 is made with what is perceived at the end of cycle m and must
   take less than a cycle's duration (overruns are logged, not hidden).
 - ``periodic``: replan every ``period`` seconds with the latest perception (budget = period).
+- ``single`` (the paper's single-cycle planning, Sec. 3 and 4): one plan at t = 0 with full
+  observation (the obstacles' true motion, ``World.true_signals``), no wall-clock budget (it is
+  made before the vehicle moves), executed open loop: the plan runs whatever its verification
+  says (recorded in the row), only a plan with no finite trajectory is replaced by the brake.
+
+Budgets (``RunSettings.budget``): ``cycle`` gives each plan its step's duration; ``paper`` gives
+the plans of a 4-cycle run the paper's Table 1 timing, ``PAPER_BUDGETS_S``; ``budget_scale``
+multiplies either (``4``: the study's "4x its budget").
 
 Planning is simulated as instantaneous in world time; its measured wall time is what the table
 reports against the budget (the step's actual duration).
@@ -38,7 +46,13 @@ from mpc_stl.validate import MAX_SEED, MAX_STEPS, describe, integer, number
 from mpc_stl.verify import GeometryReport, check_trajectory
 from mpc_stl.world import World, ego_signals
 
-MODES = ("cycles", "periodic")
+MODES = ("cycles", "periodic", "single")
+BUDGETS = ("cycle", "paper")
+PAPER_BUDGETS_S = (None, 7.65, 8.172, 9.412)
+"""The paper's Table 1 (Sec. 4, M = 4 cycles of scenario (a)): plan m must finish within the
+simulation time of the cycle it runs in. Cycle 1 is optimised before the start (6.73 s, no
+simulation time: no limit); the plans for cycles 2, 3, 4 run during simulated cycles of
+7.65, 8.172 and 9.412 s."""
 
 
 @dataclass(frozen=True)
@@ -56,10 +70,20 @@ class RunSettings:
     timed: bool = True  # False: planners get no wall-clock budget (reproducible studies)
     accept_threshold: float = 0.0  # executed plans need exact robustness above this
     feasibility_tol_m: float = 0.05  # planned positions vs the rollout of the planned inputs
+    budget: str = "cycle"  # "cycle" (the step's duration) or "paper" (PAPER_BUDGETS_S)
+    budget_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ProblemError(f"unknown mode {self.mode!r:.40}; choose one of {MODES}")
+        if self.budget not in BUDGETS:
+            raise ProblemError(f"unknown budget {self.budget!r:.40}; choose one of {BUDGETS}")
+        number(self.budget_scale, "budget_scale", positive=True)
+        if self.budget == "paper" and (self.mode != "cycles" or self.cycles not in (None, 4)):
+            raise ProblemError(
+                "budget 'paper' is the timing of the paper's 4 cycles: use mode 'cycles' with "
+                f"4 cycles, got mode {self.mode!r} with cycles {self.cycles}"
+            )
         if self.cycles is not None:
             integer(self.cycles, "cycles", minimum=1, maximum=MAX_STEPS)
         number(self.period, "period", positive=True, unit="s")
@@ -68,6 +92,13 @@ class RunSettings:
             raise ProblemError(f"timed must be True or False, got {describe(self.timed)}")
         number(self.accept_threshold, "accept_threshold")
         number(self.feasibility_tol_m, "feasibility_tol_m", positive=True, unit="m")
+
+    def budget_s(self, index: int, duration: float) -> float | None:
+        """Wall-clock budget of plan ``index`` (0-based) over a step of ``duration`` seconds."""
+        if not self.timed or self.mode == "single":
+            return None
+        base = PAPER_BUDGETS_S[index] if self.budget == "paper" else duration
+        return None if base is None else base * self.budget_scale
 
 
 @dataclass(frozen=True)
@@ -146,6 +177,12 @@ class CycleLog:
     planned: np.ndarray = field(repr=False)  # (n_samples, 3) the executed plan
     rejected: Rejected | None = None
     timed_out: bool = False  # the planner stopped at the step's budget (Plan.timed_out)
+    budget_s: float | None = None  # the wall-clock budget the planner had (None: no limit)
+
+    @property
+    def share(self) -> float:
+        """Planning time over its budget (over the step's duration when it had none)."""
+        return self.optimization_time_s / (self.budget_s or self.cycle_duration_s)
 
     def row(self) -> dict:
         """The JSON row of ``summary.json``."""
@@ -157,6 +194,7 @@ class CycleLog:
             "optimized_robustness": self.optimized_robustness,
             "optimization_time_s": self.optimization_time_s,
             "cycle_duration_s": self.cycle_duration_s,
+            "budget_s": self.budget_s,
             "solver_status": self.solver_status,
             "solver_success": self.solver_success,
             "fallback": self.fallback,
@@ -190,11 +228,13 @@ class RunResult:
     @property
     def worst_cycle_share(self) -> float:
         """Largest planning time as a share of its budget (cycle duration / period)."""
-        return max((c.optimization_time_s / c.cycle_duration_s for c in self.cycles), default=0)
+        return max((c.share for c in self.cycles), default=0)
 
 
 def _boundaries(n_steps: int, mode: str, cycles: int, period_steps: int) -> list[int]:
     """Sample indices where a new plan starts (the last entry is the end of the task)."""
+    if mode == "single":
+        return [0, n_steps]
     if mode == "cycles":
         edges = np.linspace(0, n_steps, cycles + 1).round().astype(int)
     else:
@@ -230,6 +270,9 @@ def run(
     if cycles > n_steps:
         raise ProblemError(f"{cycles} cycles do not fit in {n_steps} steps")
     edges = _boundaries(n_steps, settings.mode, cycles, period_steps)
+    if settings.budget == "paper" and len(edges) != len(PAPER_BUDGETS_S) + 1:
+        raise ProblemError(f"budget 'paper' needs 4 cycles; {scenario.name} has {cycles}")
+    open_loop = settings.mode == "single"
     formula = scenario.formula()
     vehicle = scenario.ego.vehicle  # the world's ego model: a braking plan is its rollout
     world = world_factory(scenario, seed=settings.seed)
@@ -239,9 +282,9 @@ def run(
     segments = list(itertools.pairwise(edges))
     for index, (k0, k1) in enumerate(progress(segments) if progress else segments):
         duration = (k1 - k0) * dt
-        signals = world.perceive().signals(n)
+        signals = world.true_signals(n) if open_loop else world.perceive().signals(n)
         request = PlanRequest(
-            k0, world.states, world.inputs, signals, budget_s=duration if settings.timed else None
+            k0, world.states, world.inputs, signals, budget_s=settings.budget_s(index, duration)
         )
         started = time.perf_counter()
         plan = planner.plan(request)
@@ -252,7 +295,7 @@ def run(
             reference = _reference_of(planner, plan)
         check = verify(formula, world, plan.x, plan.u, signals, settings)
         fallback, rejected = None, None
-        if check.verified:
+        if check.verified or (open_loop and np.isfinite(check.deviation_m)):
             executing = (plan.x, plan.u)
         else:
             rejected = Rejected(
@@ -292,6 +335,7 @@ def run(
                 planned=executing[0][:, : vehicle.nx].copy(),
                 rejected=rejected,
                 timed_out=plan.timed_out,
+                budget_s=request.budget_s,
             )
         )
     trajectory = world.trajectory()

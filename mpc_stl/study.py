@@ -296,7 +296,7 @@ def _record(cell: Cell, outcome: dict, wall: float, result: RunResult | None = N
         "cell": asdict(cell),
         "row": row,
         "cycle_times_s": [c.optimization_time_s for c in cycles],
-        "cycle_budgets_s": [c.cycle_duration_s for c in cycles],
+        "cycle_budgets_s": [c.budget_s or c.cycle_duration_s for c in cycles],
         "traceback": None,
     }
 

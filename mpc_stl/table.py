@@ -32,7 +32,7 @@ _RIGHT = 7  # the first seven columns are right-aligned numbers
 
 
 def _cells(cycle: CycleLog) -> tuple[str, ...]:
-    share = cycle.optimization_time_s / cycle.cycle_duration_s
+    share = cycle.share
     status = cycle.solver_status
     if cycle.timed_out:
         status = f"budget hit: {status}"

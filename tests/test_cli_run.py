@@ -160,6 +160,22 @@ def test_set_passes_planner_settings(stub_run, tmp_path):
     assert stub_run[0]["overrides"] == {"k": "5", "skips": "yes"}
 
 
+@pytest.mark.parametrize(
+    ("extra", "expected"),
+    [
+        (["--mode", "single"], {"mode": "single", "budget": "cycle", "budget_scale": 1.0}),
+        (
+            ["--budget", "paper", "--budget-scale", "4"],
+            {"mode": "cycles", "budget": "paper", "budget_scale": 4.0},
+        ),
+    ],
+)
+def test_mode_and_budget_reach_the_run(stub_run, tmp_path, extra, expected):
+    assert main(["run", "valet-a", "--out", str(tmp_path / "m"), "--quiet", *extra]) == 0
+    settings = stub_run[0]["settings"]
+    assert {key: getattr(settings, key) for key in expected} == expected
+
+
 def test_animate_writes_a_gif(stub_run, tmp_path, monkeypatch):
     original = results.write_animation  # a few frames only, to keep the test fast
     monkeypatch.setattr(results, "write_animation", lambda r, p: original(r, p, every=50, dpi=30))
@@ -183,6 +199,9 @@ def test_animate_writes_a_gif(stub_run, tmp_path, monkeypatch):
         (["--set", "solver=fatrop"], "it has its own option --solver"),
         (["--set", "encoding=cubic"], "unknown encoding 'cubic'"),
         (["--planner", "paper", "--set", "target=x"], "expected a finite float or none"),
+        (["--budget", "paper", "--mode", "single"], "use mode 'cycles' with 4 cycles"),
+        (["--budget", "paper", "--cycles", "5"], "use mode 'cycles' with 4 cycles"),
+        (["--budget-scale", "0"], "argument --budget-scale: must be positive"),
     ],
 )
 def test_bad_options_exit_2_with_one_line(stub_run, extra, message, tmp_path, capsys):

@@ -250,6 +250,7 @@ def test_rows_and_result_carry_the_run(clear):
         "optimized_robustness": first.optimized_robustness,
         "optimization_time_s": first.optimization_time_s,
         "cycle_duration_s": 4.0,
+        "budget_s": 4.0,
         "solver_status": "scripted",
         "solver_success": True,
         "fallback": None,
@@ -338,3 +339,55 @@ def test_the_seed_fixes_the_sensor_noise(tmp_path_factory):
     runs = [run(noisy, Scripted(noisy), RunSettings(seed=seed)) for seed in (5, 5, 6)]
     values = [r.cycles[1].rejected.verification.robustness for r in runs]
     assert values[0] == values[1] != values[2]
+
+
+def test_single_mode_plans_once_with_the_true_motion_and_runs_open_loop(blocked):
+    """The paper's single-cycle planning: one plan at t = 0 that sees the box the sensor cannot
+    see yet (full observation), no wall-clock budget, executed whatever its verification says:
+    the scripted plan drives into the box, and the row records its negative robustness."""
+    planner = Scripted(blocked)
+    result = run(blocked, planner, RunSettings(mode="single"))
+    assert [r.step for r in planner.requests] == [0] and planner.budgets == [None]
+    truth = World(blocked).true_signals(blocked.n_samples)
+    perceived = World(blocked).perceive().signals(blocked.n_samples)
+    seen = planner.requests[0].signals
+    np.testing.assert_array_equal(seen["box_xlb"], truth["box_xlb"])
+    assert not np.array_equal(perceived["box_xlb"], truth["box_xlb"])  # unseen at t = 0
+    (row,) = result.cycles
+    assert (row.t_start, row.t_end) == (0.0, pytest.approx((blocked.n_samples - 1) * blocked.dt))
+    assert row.fallback is None and row.rejected is None and row.budget_s is None
+    assert row.optimized_robustness == pytest.approx(result.spec_robustness)
+    assert result.spec_robustness < 0 and result.geometry.collision
+    np.testing.assert_allclose(result.trajectory[:, :3], row.planned, atol=1e-9)  # open loop
+    # the same plan in cycles mode is not executed into the box: the loop brakes
+    assert not run(blocked, Scripted(blocked), RunSettings(mode="cycles")).geometry.collision
+
+
+def test_paper_budget_gives_the_plans_the_papers_timing(clear):
+    planner = Scripted(clear)
+    run(clear, planner, RunSettings(cycles=4, budget="paper"))
+    assert planner.budgets == [None, 7.65, 8.172, 9.412]
+    planner = Scripted(clear)
+    result = run(clear, planner, RunSettings(cycles=4, budget="paper", budget_scale=4))
+    assert planner.budgets == [None, *(pytest.approx(4 * b) for b in (7.65, 8.172, 9.412))]
+    assert [c.budget_s for c in result.cycles] == planner.budgets
+    planner = Scripted(clear)
+    run(clear, planner, RunSettings(cycles=4, budget="paper", timed=False))
+    assert planner.budgets == [None] * 4
+    with pytest.raises(ProblemError, match="4 cycles"):
+        run(clear, Scripted(clear), RunSettings(budget="paper"))  # the road has 2 cycles
+
+
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        ({"budget": "paper", "mode": "periodic"}, "use mode 'cycles' with 4 cycles"),
+        ({"budget": "paper", "cycles": 3}, "use mode 'cycles' with 4 cycles"),
+        ({"budget": "soon"}, "unknown budget"),
+        ({"budget_scale": 0.0}, "budget_scale"),
+        ({"mode": "twice"}, "single"),
+    ],
+)
+def test_bad_budget_settings(settings, message):
+    with pytest.raises(ProblemError, match=message):
+        RunSettings(**settings)

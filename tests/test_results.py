@@ -65,6 +65,7 @@ CYCLE_KEYS = {
     "optimized_robustness",
     "optimization_time_s",
     "cycle_duration_s",
+    "budget_s",
     "solver_status",
     "solver_success",
     "fallback",

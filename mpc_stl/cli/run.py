@@ -17,7 +17,7 @@ from mpc_stl.errors import DataError, ProblemError
 from mpc_stl.pipeline import WORLDS, check_run, run_scenario, world_factory
 from mpc_stl.planners import PLANNERS, planner_entry
 from mpc_stl.problem.backends import SOLVERS
-from mpc_stl.receding import MODES, RunSettings
+from mpc_stl.receding import BUDGETS, MODES, RunSettings
 from mpc_stl.results import check_output, write_run
 from mpc_stl.table import cycle_table, result_block
 from mpc_stl.validate import MAX_SEED, MAX_STEPS
@@ -74,7 +74,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         choices=MODES,
         default="cycles",
         help="cycles: the task cut into --cycles planning cycles; periodic: replan every "
-        "--period seconds (default: %(default)s)",
+        "--period seconds; single: one plan at t = 0 with the obstacles' true motion, executed "
+        "open loop (the paper's single-cycle planning) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--budget",
+        choices=BUDGETS,
+        default="cycle",
+        help="cycle: each plan may take its step's duration; paper: the paper's Table 1 timing "
+        "for 4 cycles (no limit for cycle 1, then 7.65, 8.172, 9.412 s) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--budget-scale",
+        type=options.real(positive=True),
+        default=1.0,
+        metavar="F",
+        help="multiply the wall-clock budgets by F (default: %(default)s)",
     )
     p.add_argument(
         "--cycles",
@@ -145,6 +160,8 @@ def execute(args: argparse.Namespace) -> int:
         period=args.period,
         seed=args.seed,
         timed=not args.untimed,
+        budget=args.budget,
+        budget_scale=args.budget_scale,
     )
     entry = planner_entry(args.planner)
     overrides = dict(args.overrides)
@@ -176,6 +193,8 @@ def execute(args: argparse.Namespace) -> int:
     )
     files = write_run(result, out, overwrite=args.overwrite, animate=args.animate)
     timing = "" if settings.timed else ", untimed"
+    if settings.budget != "cycle" or settings.budget_scale != 1:
+        timing += f", budget {settings.budget} x {settings.budget_scale:g}"
     solver = f", solver {args.solver}" if entry.uses_solver else ""
     print(
         f"{scenario.name}, world {args.world}, planner {args.planner}{solver}, mode {args.mode}, "
