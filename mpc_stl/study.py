@@ -88,6 +88,8 @@ class Cell:
     cycles: int | None = None
     timed: bool = True  # False: no wall-clock budget, so the result does not depend on load
     overrides: tuple[tuple[str, str], ...] = ()  # the planner's --set key=value pairs
+    budget: str = "cycle"  # RunSettings.budget
+    budget_scale: float = 1.0
 
     def __post_init__(self) -> None:  # JSON gives lists back
         object.__setattr__(self, "overrides", tuple((k, v) for k, v in self.overrides))
@@ -101,9 +103,11 @@ class Cell:
         if self.overrides:
             text = json.dumps(self.overrides).encode()
             knobs = "_set" + hashlib.sha256(text).hexdigest()[:8]
+        budget = "" if self.budget == "cycle" else f"_b{self.budget}"
+        budget += "" if self.budget_scale == 1 else f"_x{self.budget_scale:g}"
         stem = (
-            f"{self.scenario}_{self.planner}_{self.solver}_{self.mode}{cycles}{timed}{knobs}"
-            f"_s{self.seed}"
+            f"{self.scenario}_{self.planner}_{self.solver}_{self.mode}{cycles}{timed}{budget}"
+            f"{knobs}_s{self.seed}"
         )
         return "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in stem)
 
@@ -145,6 +149,8 @@ def make_grid(
     cycles: int | None = None,
     timed: bool = True,
     overrides: Mapping[str, str] | None = None,
+    budget: str = "cycle",
+    budget_scale: float = 1.0,
 ) -> Grid:
     """The grid scenarios x planners x solvers x seeds ``seed_offset .. seed_offset+seeds-1``;
     bad names, counts or planner settings raise one ``MpcStlError`` naming the option."""
@@ -162,6 +168,7 @@ def make_grid(
         integer(cycles, "--cycles", minimum=1, maximum=MAX_STEPS)
     if not isinstance(timed, bool):
         raise ProblemError(f"timed must be True or False, got {describe(timed)}")
+    RunSettings(mode=mode, cycles=cycles, budget=budget, budget_scale=budget_scale)  # checks
     n_cells = len(set(scenario_names)) * len(set(planners)) * len(set(solvers)) * seeds
     if n_cells > MAX_CELLS:
         raise ProblemError(f"the grid has {n_cells} cells; a study may have at most {MAX_CELLS}")
@@ -183,7 +190,19 @@ def make_grid(
         )
     )
     cells = tuple(
-        Cell(name, digests[name], planner, solver, seed, mode, cycles, timed, knobs[planner])
+        Cell(
+            name,
+            digests[name],
+            planner,
+            solver,
+            seed,
+            mode,
+            cycles,
+            timed,
+            knobs[planner],
+            budget,
+            float(budget_scale),
+        )
         for name in loaded
         for planner, solver in configs
         for seed in range(seed_offset, seed_offset + seeds)
@@ -237,7 +256,12 @@ def run_cell(cell: Cell, scenario) -> dict:
         with threadpool_limits(limits=1):
             variant = scenario if cell.seed == 0 else scenario.variant(cell.seed)
             settings = RunSettings(
-                seed=cell.seed, mode=cell.mode, cycles=cell.cycles, timed=cell.timed
+                seed=cell.seed,
+                mode=cell.mode,
+                cycles=cell.cycles,
+                timed=cell.timed,
+                budget=cell.budget,
+                budget_scale=cell.budget_scale,
             )
             result = run_scenario(
                 variant,

@@ -140,6 +140,8 @@ def test_a_changed_scenario_file_is_not_mixed_with_old_cells(tmp_path, monkeypat
         (["--solvers", "fatrop"], "solver 'fatrop' cannot be stopped at the planning budget"),
         (["--set", "nope=1"], "--set nope: not a setting of planner nlp; known: "),
         (["--set", "k=soft"], "--set k: expected a finite float, got 'soft'"),
+        (["--budget", "paper", "--cycles", "2"], "use mode 'cycles' with 4 cycles"),
+        (["--budget-scale", "-4"], "argument --budget-scale: must be positive"),
     ],
 )
 def test_cli_bad_input_exits_2_with_one_line(change, message, tmp_path, capsys):
@@ -172,6 +174,26 @@ def test_set_goes_to_the_planners_that_have_the_setting(tmp_path, monkeypatch):
     assert calls == [("nlp", {"k": "5"}), ("paper", {"budget": "3"})]
     stored = json.loads((tmp_path / "cells" / f"{grid.cells[0].key}.json").read_text())
     assert study.Cell(**stored["cell"]) == grid.cells[0]
+
+
+def test_budget_reaches_the_runs_and_makes_its_own_cells(tmp_path, monkeypatch):
+    calls = []
+
+    def record(scenario, **kwargs):
+        calls.append(kwargs["settings"])
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(study, "run_scenario", record)
+    args = (["valet-a"], ["paper"], ["ipopt"], 1)
+    grid = make_grid(*args, mode="cycles", budget="paper", budget_scale=4)
+    (cell,) = grid.cells
+    assert (cell.budget, cell.budget_scale) == ("paper", 4.0)
+    assert cell.key != make_grid(*args).cells[0].key
+    assert cell.key != make_grid(*args, budget="paper").cells[0].key
+    run_study(grid, tmp_path, progress=False)
+    assert [(s.budget, s.budget_scale) for s in calls] == [("paper", 4.0)]
+    stored = json.loads((tmp_path / "cells" / f"{cell.key}.json").read_text())
+    assert study.Cell(**stored["cell"]) == cell
 
 
 def test_cli_unwritable_out_exits_2_with_one_line(tmp_path, capsys):

@@ -15,7 +15,7 @@ import os
 from mpc_stl.cli import options
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners import SOLVER_FREE
-from mpc_stl.receding import MODES
+from mpc_stl.receding import BUDGETS, MODES
 from mpc_stl.report import write_report
 from mpc_stl.study import NO_SOLVER, make_grid, run_study
 from mpc_stl.validate import MAX_CELLS, MAX_JOBS, MAX_SEED, MAX_STEPS
@@ -55,6 +55,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=options.integer(1, MAX_STEPS),
         metavar="M",
         help="cycles per run (default: the scenario's)",
+    )
+    p.add_argument(
+        "--budget",
+        choices=BUDGETS,
+        default="cycle",
+        help="cycle: a plan may take its step's duration; paper: the paper's Table 1 timing "
+        "(default: %(default)s)",
+    )
+    p.add_argument(
+        "--budget-scale",
+        type=options.real(positive=True),
+        default=1.0,
+        metavar="F",
+        help="multiply the wall-clock budgets by F (default: %(default)s)",
     )
     p.add_argument(
         "--untimed",
@@ -98,6 +112,8 @@ def command(args: argparse.Namespace, baseline: str) -> list[str]:
     argv += ["--seeds", str(args.seeds), "--seed-offset", str(args.seed_offset)]
     argv += ["--mode", args.mode] + (["--cycles", str(args.cycles)] if args.cycles else [])
     argv += ["--untimed"] if args.untimed else []
+    argv += [] if args.budget == "cycle" else ["--budget", args.budget]
+    argv += [] if args.budget_scale == 1 else ["--budget-scale", f"{args.budget_scale:g}"]
     argv += [f"--set={key}={value}" for key, value in args.overrides]
     argv += ["--dask", args.dask] if args.dask else ["--jobs", str(args.jobs)]
     return [*argv, "--baseline", baseline, "--out", str(args.out)]
@@ -114,6 +130,8 @@ def execute(args: argparse.Namespace) -> int:
         cycles=args.cycles,
         timed=not args.untimed,
         overrides=dict(args.overrides),
+        budget=args.budget,
+        budget_scale=args.budget_scale,
     )
     baseline = _baseline(args.baseline, grid.configs())
     outcome = run_study(
