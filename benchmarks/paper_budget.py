@@ -45,6 +45,7 @@ def search(name: str, seed: int, settings: PaperSettings, budgets: list[int]) ->
     budget, checked."""
     base = scenarios.load(name)
     scenario = base.variant(seed) if seed else base
+    name = base.name  # a file path becomes the scenario's name
     model = fit_demonstrations(scenario.demonstrations(seed=seed), 8, seed=seed)
     planner = PaperPlanner(
         scenario, model, replace(settings, budget=max(budgets), target=None, seed=seed)
@@ -143,7 +144,8 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     rows = [row for d in done for row in d["rows"]]
     timing = {
-        f"{n}_s{s}": d["seconds_per_evaluation"] for (n, s), d in zip(cases, done, strict=True)
+        f"{d['rows'][0]['scenario']}_s{d['rows'][0]['seed']}": d["seconds_per_evaluation"]
+        for d in done
     }
     write_text(
         args.out / "results.json",

@@ -1,12 +1,14 @@
 """Figures of docs/paper.md from ``benchmarks/paper_budget.py``'s output.
 
-    python benchmarks/paper_figures.py [--data runs/paper-budget] [--out docs/images]
+    python benchmarks/paper_figures.py [--data runs/paper-budget ...] [--out docs/images]
 
 ``paper-budget.png``: the plan's exact spec robustness against the evaluation budget (filled
 markers: success) and the best reward of the search against the evaluations made.
 ``paper-crossing.png``: valet-a as written (seed 0): the ego's x over time for every candidate
-of the 640-reproduction search (grey) and the plan of each budget, over the band where an ego
-in the aisle meets the crossing car; and when each candidate enters that band.
+of the largest search (grey) and the plan of each budget, over the band where an ego in the
+aisle meets the crossing car; and when each candidate enters and leaves that band. Also printed:
+the conflict in numbers (the band, the car's window, the HSMM's state means and nominal state
+entry times, the fastest the vehicle can clear the band from rest).
 """
 
 from __future__ import annotations
@@ -23,7 +25,45 @@ import numpy as np
 
 import scenarios
 from mpc_stl.atomic import save_figure
+from mpc_stl.references import fit_demonstrations
 from mpc_stl.world import true_signals
+
+
+def conflict(scenario) -> dict:
+    """Where (ego centre x) and when an ego in the lane meets the crossing car."""
+    signals = true_signals(scenario)
+    t = scenario.times
+    lane_y = scenario.ego.start[1]
+    reach = float(np.max(np.abs(scenario.ego.vehicle.disc_offsets)))
+    inside = (signals["crossing_ylb"] < lane_y) & (lane_y < signals["crossing_yub"])
+    return {
+        "window_s": [float(t[inside][0]), float(t[inside][-1])],
+        "band_m": [
+            float(np.min(signals["crossing_xlb"][inside])) - reach,
+            float(np.max(signals["crossing_xub"][inside])) + reach,
+        ],
+    }
+
+
+def conflict_analysis() -> dict:
+    """valet-a's conflict in numbers: band, window, HSMM states, the fastest clearing."""
+    scenario = scenarios.load("valet-a")
+    out = conflict(scenario)
+    model = fit_demonstrations(scenario.demonstrations(seed=0), 8, seed=0)
+    start = scenario.ego.vehicle.features(scenario.ego.start[:3])
+    seq = model.state_sequence(scenario.n_samples, start=start)
+    entries = np.flatnonzero(np.diff(seq)) + 1
+    vehicle, dt = scenario.ego.vehicle, scenario.dt
+    x, u, k = scenario.ego.start[:3].copy(), vehicle.rest(), 0
+    while x[0] <= out["band_m"][1]:  # full acceleration along the lane from rest
+        u = vehicle.limit(np.array([vehicle.u_bounds[1][0], 0.0]), u)
+        x, k = vehicle.dynamics.next_state(x, u), k + 1
+    return out | {
+        "state_mean_x_m": np.round(model.means_[:, 0], 2).tolist(),
+        "state_duration_s": np.round(model.duration_means_ * dt, 2).tolist(),
+        "state_entry_s": {int(seq[e]): round(float(e * dt), 1) for e in entries},
+        "fastest_clear_s": round(k * dt, 1),
+    }
 
 
 def budget_figure(rows: list[dict], traces, out: Path) -> None:
@@ -70,20 +110,14 @@ def budget_figure(rows: list[dict], traces, out: Path) -> None:
 
 def crossing_figure(rows: list[dict], traces, out: Path) -> None:
     scenario = scenarios.load("valet-a")
-    signals = true_signals(scenario)
     t = scenario.times
-    lane_y = scenario.ego.start[1]
-    reach = float(np.max(np.abs(scenario.ego.vehicle.disc_offsets)))
-    inside = (signals["crossing_ylb"] < lane_y) & (lane_y < signals["crossing_yub"])
-    window = t[inside]
-    x_lo = float(np.min(signals["crossing_xlb"][inside])) - reach
-    x_hi = float(np.max(signals["crossing_xub"][inside])) + reach
+    where = conflict(scenario)
+    window = where["window_s"]
+    x_lo, x_hi = where["band_m"]
     xy = traces["valet-a_s0_xy"]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [3, 2]})
     ax = axes[0]
-    ax.fill_between(
-        [window[0], window[-1]], x_lo, x_hi, color="red", alpha=0.25, label="meets the crossing car"
-    )
+    ax.fill_between(window, x_lo, x_hi, color="red", alpha=0.25, label="meets the crossing car")
     for path in xy:
         ax.plot(t, path[:, 0], color="0.6", lw=0.3, alpha=0.3)
     for j, r in enumerate(r for r in rows if r["scenario"] == "valet-a" and r["seed"] == 0):
@@ -108,7 +142,7 @@ def crossing_figure(rows: list[dict], traces, out: Path) -> None:
     bins = np.arange(0, 20.25, 0.25)
     ax.hist(entry[np.isfinite(entry)], bins=bins, color="C0", alpha=0.7, label="enters the band")
     ax.hist(leave[np.isfinite(leave)], bins=bins, color="C1", alpha=0.7, label="leaves the band")
-    ax.axvspan(window[0], window[-1], color="red", alpha=0.2, label="crossing car in the aisle")
+    ax.axvspan(*window, color="red", alpha=0.2, label="crossing car in the aisle")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(f"candidates (of {len(xy)})")
     ax.legend(fontsize=8)
@@ -117,8 +151,6 @@ def crossing_figure(rows: list[dict], traces, out: Path) -> None:
     save_figure(fig, out / "paper-crossing.png", dpi=110)
     plt.close(fig)
     stats = {
-        "window_s": [float(window[0]), float(window[-1])],
-        "band_m": [x_lo, x_hi],
         "entry_s": [float(np.nanmin(entry)), float(np.nanmax(entry))],
         "leave_s": [float(np.nanmin(leave)), float(np.nanmax(leave))],
         "clear_before": int(np.sum(leave < window[0])),
@@ -130,11 +162,12 @@ def crossing_figure(rows: list[dict], traces, out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, default=Path("runs/paper-budget"))
+    parser.add_argument("--data", type=Path, nargs="+", default=[Path("runs/paper-budget")])
     parser.add_argument("--out", type=Path, default=Path("docs/images"))
     args = parser.parse_args()
-    rows = json.loads((args.data / "results.json").read_text())["rows"]
-    traces = np.load(args.data / "traces.npz")
+    rows = [r for d in args.data for r in json.loads((d / "results.json").read_text())["rows"]]
+    print(json.dumps(conflict_analysis()))
+    traces = {k: v for d in args.data for k, v in np.load(d / "traces.npz").items()}
     budget_figure(rows, traces, args.out)
     if "valet-a_s0_xy" in traces:
         crossing_figure(rows, traces, args.out)
