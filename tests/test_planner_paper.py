@@ -14,6 +14,7 @@ from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import PlanRequest
 from mpc_stl.planners.paper import PaperPlanner, PaperSettings
+from mpc_stl.receding import RunSettings, run
 from mpc_stl.references import fit_demonstrations
 from mpc_stl.stl.semantics import robustness
 from mpc_stl.world import ego_signals, true_signals
@@ -175,3 +176,15 @@ def test_bad_requests_and_models_raise_problem_error(setup):
     xy_model = HSMM(4).fit([d[:, :2] for d in scenario.demonstrations(seed=0)])
     with pytest.raises(ProblemError, match="pose features"):
         PaperPlanner(scenario, xy_model)
+
+
+def test_single_mode_drives_the_plan_as_planned(setup):
+    """``--mode single``: the one plan, made on the true obstacle motion, is what the world
+    executes, and the run's robustness is the plan's."""
+    scenario, model, _ = setup
+    planner = PaperPlanner(scenario, model, dataclasses.replace(SMALL, budget=2))
+    result = run(scenario, planner, RunSettings(mode="single"))
+    (row,) = result.cycles
+    np.testing.assert_allclose(result.trajectory[:, :3], row.planned, atol=1e-9)
+    assert row.budget_s is None and row.fallback is None
+    assert row.optimized_robustness == pytest.approx(result.spec_robustness)
