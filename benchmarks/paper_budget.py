@@ -104,7 +104,7 @@ def search(name: str, seed: int, settings: PaperSettings, budgets: list[int]) ->
                 "conjuncts": parts[best].tolist(),
                 "collision": bool(report.collision),
                 "collision_obstacle": report.collision_obstacle,
-                "forbidden": sorted(report.forbidden_entries),
+                "forbidden": sorted(k for k, v in report.forbidden_entries.items() if v),
                 "reached_goal": bool(report.reached_goal),
                 "success": bool(
                     report.reached_goal and not report.collision and chosen.robustness > 0
