@@ -13,6 +13,7 @@ import pytest
 
 from mpc_stl import study
 from mpc_stl.cli import main
+from mpc_stl.receding import MODES
 from mpc_stl.study import COLUMNS, NO_SOLVER, TIMING_COLUMNS, make_grid, run_study
 from scenarios.loader import builtin_dir
 
@@ -222,7 +223,7 @@ def test_dask_runs_the_same_cells_as_joblib(tmp_path):
     assert outcome.ran == 4
     local = _rows(tmp_path / "joblib" / "results.csv")
     assert {r["error"] for r in local} == {
-        "ProblemError: unknown mode 'sometimes'; choose one of ('cycles', 'periodic')"
+        f"ProblemError: unknown mode 'sometimes'; choose one of {MODES}"
     }
     assert _without_timing(_rows(tmp_path / "dask" / "results.csv")) == _without_timing(local)
 
