@@ -5,6 +5,14 @@ Modes
   cycles; the plan for cycle m+1 is made with what is perceived at the end of cycle m and must
   take less than a cycle's duration (overruns are logged, not hidden).
 - ``periodic``: replan every ``period`` seconds with the latest perception (budget = period).
+- ``single`` (the paper's single-cycle planning, Sec. 3 and 4): one plan at t = 0 with full
+  observation (the obstacles' true motion, ``World.true_signals``), no wall-clock budget (it is
+  made before the vehicle moves), executed open loop: the plan runs whatever its verification
+  says (recorded in the row), only a plan with no finite trajectory is replaced by the brake.
+
+Budgets (``RunSettings.budget``): ``cycle`` gives each plan its step's duration; ``paper`` gives
+the plans of a 4-cycle run the paper's Table 1 timing, ``PAPER_BUDGETS_S``; ``budget_scale``
+multiplies either (``4``: the study's "4x its budget").
 
 Planning is simulated as instantaneous in world time; its measured wall time is what the table
 reports against the budget (the step's actual duration).
@@ -31,6 +39,7 @@ late as the budget; a plan that is not verified, or late (timed runs), is replac
 emergency stop (the brake above), whose rollout is checked with shapely against the predicted
 obstacle footprints (``stop_verified``). While braking, the loop retries every
 ``retry_period``. Event rows carry their ``trigger``; ``RunResult.events`` lists them.
+The ``single`` mode runs open loop, without the monitor.
 """
 
 from __future__ import annotations
@@ -48,9 +57,15 @@ from mpc_stl.validate import MAX_SEED, MAX_STEPS, describe, integer, number
 from mpc_stl.verify import GeometryReport, check_trajectory, clearance_to
 from mpc_stl.world import Perception, World, ego_signals
 
-MODES = ("cycles", "periodic")
+MODES = ("cycles", "periodic", "single")
 RETRY = "retry after braking"
 """The monitor's event while braking: a new plan may replace the brake, nothing waits for it."""
+BUDGETS = ("cycle", "paper")
+PAPER_BUDGETS_S = (None, 7.65, 8.172, 9.412)
+"""The paper's Table 1 (Sec. 4, M = 4 cycles of scenario (a)): plan m must finish within the
+simulation time of the cycle it runs in. Cycle 1 is optimised before the start (6.73 s, no
+simulation time: no limit); the plans for cycles 2, 3, 4 run during simulated cycles of
+7.65, 8.172 and 9.412 s."""
 
 
 @dataclass(frozen=True)
@@ -72,10 +87,20 @@ class RunSettings:
     monitor_horizon: float = 3.0  # s of the executing plan whose clearance is checked
     clearance_threshold: float = 0.0  # m: disc centres vs the predicted (grown) boxes
     retry_period: float = 0.5  # s between replans while braking
+    budget: str = "cycle"  # "cycle" (the step's duration) or "paper" (PAPER_BUDGETS_S)
+    budget_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ProblemError(f"unknown mode {self.mode!r:.40}; choose one of {MODES}")
+        if self.budget not in BUDGETS:
+            raise ProblemError(f"unknown budget {self.budget!r:.40}; choose one of {BUDGETS}")
+        number(self.budget_scale, "budget_scale", positive=True)
+        if self.budget == "paper" and (self.mode != "cycles" or self.cycles not in (None, 4)):
+            raise ProblemError(
+                "budget 'paper' is the timing of the paper's 4 cycles: use mode 'cycles' with "
+                f"4 cycles, got mode {self.mode!r} with cycles {self.cycles}"
+            )
         if self.cycles is not None:
             integer(self.cycles, "cycles", minimum=1, maximum=MAX_STEPS)
         number(self.period, "period", positive=True, unit="s")
@@ -89,6 +114,13 @@ class RunSettings:
         number(self.monitor_horizon, "monitor_horizon", positive=True, unit="s")
         number(self.clearance_threshold, "clearance_threshold", unit="m")
         number(self.retry_period, "retry_period", positive=True, unit="s")
+
+    def budget_s(self, index: int, duration: float) -> float | None:
+        """Wall-clock budget of plan ``index`` (0-based) over a step of ``duration`` seconds."""
+        if not self.timed or self.mode == "single":
+            return None
+        base = PAPER_BUDGETS_S[index] if self.budget == "paper" else duration
+        return None if base is None else base * self.budget_scale
 
 
 @dataclass(frozen=True)
@@ -168,6 +200,7 @@ class CycleLog:
     planned: np.ndarray = field(repr=False)  # (n_samples, 3) the executed plan
     rejected: Rejected | None = None
     timed_out: bool = False  # the planner stopped at the step's budget (Plan.timed_out)
+    budget_s: float | None = None  # the wall-clock budget the planner had (None: no limit)
     trigger: str | None = None  # None: a scheduled step; else the monitor's event cause
     stop_verified: bool | None = None  # a brake: its rollout clears every predicted obstacle
 
@@ -187,6 +220,11 @@ class CycleLog:
             "stop_verified": self.stop_verified,
         }
 
+    @property
+    def share(self) -> float:
+        """Planning time over its budget (over the step's duration when it had none)."""
+        return self.optimization_time_s / (self.budget_s or self.cycle_duration_s)
+
     def row(self) -> dict:
         """The JSON row of ``summary.json``."""
         return {
@@ -197,6 +235,7 @@ class CycleLog:
             "optimized_robustness": self.optimized_robustness,
             "optimization_time_s": self.optimization_time_s,
             "cycle_duration_s": self.cycle_duration_s,
+            "budget_s": self.budget_s,
             "solver_status": self.solver_status,
             "solver_success": self.solver_success,
             "fallback": self.fallback,
@@ -222,6 +261,8 @@ class RunResult:
     geometry: GeometryReport
     reference_trajectory: np.ndarray  # (n_samples, nx): before optimisation (first candidate)
     config: dict = field(default_factory=dict)  # planner, solver (or None), settings
+    world: dict = field(default_factory=lambda: {"name": "builtin"})  # World.describe()
+    world_files: dict[str, bytes] = field(default_factory=dict, repr=False)  # World.finish()
 
     @property
     def spec_satisfied(self) -> bool:
@@ -235,11 +276,13 @@ class RunResult:
     @property
     def worst_cycle_share(self) -> float:
         """Largest planning time as a share of its budget (cycle duration / period)."""
-        return max((c.optimization_time_s / c.cycle_duration_s for c in self.cycles), default=0)
+        return max((c.share for c in self.cycles), default=0)
 
 
 def _boundaries(n_steps: int, mode: str, cycles: int, period_steps: int) -> list[int]:
     """Sample indices where a new plan starts (the last entry is the end of the task)."""
+    if mode == "single":
+        return [0, n_steps]
     if mode == "cycles":
         edges = np.linspace(0, n_steps, cycles + 1).round().astype(int)
     else:
@@ -296,14 +339,22 @@ class _Policy:
         self._bounds = bounds
         self.braking_since = self.world.k if braking else None
 
-    def decide(self, plan: Plan, perception: Perception, late: str | None) -> _Decision:
-        """Verify ``plan`` on ``perception`` and choose what runs (``late``: why an event's
-        plan came too late, or ``None``)."""
+    def decide(
+        self,
+        plan: Plan,
+        perception: Perception,
+        late: str | None,
+        *,
+        signals: dict[str, np.ndarray],
+        open_loop: bool = False,
+    ) -> _Decision:
+        """Verify ``plan`` on ``signals`` (this step's: ``perception``'s, or the truth in the
+        ``single`` mode) and choose what runs. ``late``: why an event's plan came too late, or
+        ``None``; ``open_loop``: run any finite plan (the ``single`` mode)."""
         world, settings = self.world, self.settings
         bounds = perception.bounds(self.n)
-        signals = perception.signals(self.n)
         check = verify(self.formula, world, plan.x, plan.u, signals, settings)
-        if check.verified and late is None:
+        if (check.verified and late is None) or (open_loop and np.isfinite(check.deviation_m)):
             self._execute(plan.x, plan.u, check, bounds, braking=False)
             return _Decision(None, check)
         rejected = Rejected(
@@ -409,9 +460,11 @@ def run(
     *,
     progress: Callable[[Iterable], Iterable] | None = None,
     config: dict | None = None,
+    world_factory: Callable[..., World] = World,
 ) -> RunResult:
     """Simulate ``scenario`` with ``planner`` in receding horizon; see the module docstring.
-    ``config`` (``planners.configuration``) is recorded in the result."""
+    ``config`` (``planners.configuration``) is recorded in the result; ``world_factory``
+    ``(scenario, seed=...)`` makes the simulated world (``World``, or IR-SIM's)."""
     settings = settings or RunSettings()
     dt, n = scenario.dt, scenario.n_samples
     n_steps = n - 1
@@ -422,31 +475,35 @@ def run(
     if cycles > n_steps:
         raise ProblemError(f"{cycles} cycles do not fit in {n_steps} steps")
     edges = _boundaries(n_steps, settings.mode, cycles, period_steps)
-    world = World(scenario, seed=settings.seed)
+    if settings.budget == "paper" and len(edges) != len(PAPER_BUDGETS_S) + 1:
+        raise ProblemError(f"budget 'paper' needs 4 cycles; {scenario.name} has {cycles}")
+    open_loop = settings.mode == "single"
+    monitored = settings.monitor and not open_loop
+    world = world_factory(scenario, seed=settings.seed)
     policy = _Policy(scenario.formula(), world, settings)
     logs: list[CycleLog] = []
     reference = None
+    segment = -1  # index of the scheduled step (cycle) the loop is in
     steps = range(n_steps)
     for k in progress(steps) if progress else steps:
         scheduled = k in edges
-        event = None if scheduled or not settings.monitor else policy.watch()
+        segment += scheduled
+        event = None if scheduled or not monitored else policy.watch()
         if scheduled or event is not None:
             next_edge = next(e for e in edges if e > k)
             urgent = event is not None and event[0] != RETRY
-            if event is None:
-                budget = (next_edge - k) * dt  # the step's duration
-            elif urgent:
-                budget = event[1] * dt  # the time left before braking would be too late
-            else:  # a retry while braking: nothing waits for it, it gets its cycle's duration
-                budget = (next_edge - max(e for e in edges if e <= k)) * dt
+            if event is None:  # the step's duration (or the paper's timing)
+                budget = settings.budget_s(segment, (next_edge - k) * dt)
+                duration = (next_edge - k) * dt
+            elif urgent:  # the time left before braking would be too late
+                duration = event[1] * dt
+                budget = duration if settings.timed else None
+            else:  # a retry while braking: nothing waits for it, it gets its cycle's budget
+                duration = (next_edge - edges[segment]) * dt
+                budget = settings.budget_s(segment, duration)
             perception = world.perceive()
-            request = PlanRequest(
-                k,
-                world.states,
-                world.inputs,
-                perception.signals(n),
-                budget_s=budget if settings.timed else None,
-            )
+            signals = world.true_signals(n) if open_loop else perception.signals(n)
+            request = PlanRequest(k, world.states, world.inputs, signals, budget_s=budget)
             started = time.perf_counter()
             plan = planner.plan(request)
             if len(logs) in settings.inject_failures:
@@ -455,9 +512,9 @@ def run(
             if reference is None:
                 reference = _reference_of(planner, plan)
             late = None
-            if urgent and settings.timed and elapsed > budget:
+            if urgent and budget is not None and elapsed > budget:
                 late = f"late: {elapsed:.3g} s of planning, {budget:.3g} s left"
-            decision = policy.decide(plan, perception, late)
+            decision = policy.decide(plan, perception, late, signals=signals, open_loop=open_loop)
             if logs:
                 logs[-1] = replace(logs[-1], t_end=k * dt)
             logs.append(
@@ -468,7 +525,7 @@ def run(
                     initial_robustness=plan.initial_robustness,
                     optimized_robustness=decision.check.robustness,
                     optimization_time_s=elapsed,
-                    cycle_duration_s=budget,
+                    cycle_duration_s=duration,
                     solver_status=plan.status,
                     solver_success=plan.success,
                     fallback=decision.fallback,
@@ -476,6 +533,7 @@ def run(
                     planned=policy.executing[0][:, : scenario.ego.vehicle.nx].copy(),
                     rejected=decision.rejected,
                     timed_out=plan.timed_out,
+                    budget_s=budget,
                     trigger=None if event is None else event[0],
                     stop_verified=decision.stop_verified,
                 )
@@ -484,6 +542,7 @@ def run(
     trajectory = world.trajectory()
     times = np.arange(n) * dt
     truth = world.true_signals(n)
+    world_files = world.finish()
     return RunResult(
         scenario=scenario,
         planner=planner.name,
@@ -491,11 +550,13 @@ def run(
         cycles=logs,
         times=times,
         trajectory=trajectory,
-        obstacles={o.id: o.poses(times) for o in scenario.obstacles},
+        obstacles=world.obstacle_tracks(n),
         spec_robustness=whole_task_robustness(policy.formula, trajectory, truth, dt, scenario.ego),
         geometry=check_trajectory(scenario, times, trajectory),
         reference_trajectory=reference,
         config=dict(config or {"planner": planner.name}),
+        world=world.describe(),
+        world_files=world_files,
     )
 
 

@@ -27,6 +27,7 @@ from mpc_stl.verify import check_trajectory
 
 SUMMARY_KEYS = {
     "events",
+    "world",
     "scenario",
     "scenario_file",
     "planner",
@@ -65,11 +66,12 @@ CYCLE_KEYS = {
     "optimized_robustness",
     "optimization_time_s",
     "cycle_duration_s",
+    "budget_s",
     "solver_status",
     "solver_success",
     "fallback",
-    "rejected",
     "timed_out",
+    "rejected",
     "trigger",
     "stop_verified",
 }

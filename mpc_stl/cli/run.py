@@ -13,11 +13,11 @@ import sys
 from pathlib import Path
 
 from mpc_stl.cli import options
-from mpc_stl.errors import DataError
-from mpc_stl.pipeline import check_run, run_scenario
+from mpc_stl.errors import DataError, ProblemError
+from mpc_stl.pipeline import WORLDS, check_run, run_scenario, world_factory
 from mpc_stl.planners import PLANNERS, planner_entry
 from mpc_stl.problem.backends import SOLVERS
-from mpc_stl.receding import MODES, RunSettings
+from mpc_stl.receding import BUDGETS, MODES, RunSettings
 from mpc_stl.results import check_output, write_run
 from mpc_stl.table import cycle_table, result_block
 from mpc_stl.validate import MAX_SEED, MAX_STEPS
@@ -33,7 +33,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("scenario", help="built-in scenario name or path to a scenario TOML file")
+    p.add_argument(
+        "scenario",
+        help="built-in scenario name, path to a scenario TOML file, or an IR-SIM world YAML "
+        "(with --spec)",
+    )
+    p.add_argument(
+        "--spec",
+        type=Path,
+        metavar="FILE",
+        help="spec file of an IR-SIM world YAML (default: the one its custom.mpc_stl.spec "
+        "names, as 'mpc-stl scenarios export' writes it); docs/irsim.md",
+    )
+    p.add_argument(
+        "--world",
+        choices=WORLDS,
+        default="builtin",
+        help="the simulator: builtin, or irsim (IR-SIM, the paper's simulator; needs the "
+        "[irsim] extra) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--render",
+        action="store_true",
+        help="with --world irsim: record IR-SIM's own view into irsim.gif and irsim.png",
+    )
     p.add_argument(
         "--planner",
         choices=list(PLANNERS),
@@ -51,7 +74,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         choices=MODES,
         default="cycles",
         help="cycles: the task cut into --cycles planning cycles; periodic: replan every "
-        "--period seconds (default: %(default)s)",
+        "--period seconds; single: one plan at t = 0 with the obstacles' true motion, executed "
+        "open loop (the paper's single-cycle planning) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--budget",
+        choices=BUDGETS,
+        default="cycle",
+        help="cycle: each plan may take its step's duration; paper: the paper's Table 1 timing "
+        "for 4 cycles (no limit for cycle 1, then 7.65, 8.172, 9.412 s) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--budget-scale",
+        type=options.real(positive=True),
+        default=1.0,
+        metavar="F",
+        help="multiply the wall-clock budgets by F (default: %(default)s)",
     )
     p.add_argument(
         "--cycles",
@@ -129,11 +167,21 @@ def execute(args: argparse.Namespace) -> int:
         seed=args.seed,
         timed=not args.untimed,
         monitor=not args.no_monitor,
+        budget=args.budget,
+        budget_scale=args.budget_scale,
     )
     entry = planner_entry(args.planner)
     overrides = dict(args.overrides)
     check_run(args.planner, args.solver, settings, overrides)  # bad settings: before work
-    scenario = scenarios.load(args.scenario)
+    world_factory(args.world, render=args.render)  # a missing extra: before work
+    if args.scenario.endswith((".yaml", ".yml")):
+        from mpc_stl.irsim.scenario import load_world
+
+        scenario = load_world(Path(args.scenario), args.spec)
+    elif args.spec is not None:
+        raise ProblemError("--spec goes with an IR-SIM world file (.yaml)")
+    else:
+        scenario = scenarios.load(args.scenario)
     out = args.out or default_out(scenario.name, args.planner, args.seed)
     if args.seed:
         scenario = scenario.variant(args.seed)
@@ -147,13 +195,17 @@ def execute(args: argparse.Namespace) -> int:
         settings=settings,
         progress=_progress(args.quiet),
         overrides=overrides,
+        world=args.world,
+        render=args.render,
     )
     files = write_run(result, out, overwrite=args.overwrite, animate=args.animate)
     timing = "" if settings.timed else ", untimed"
     timing += "" if settings.monitor else ", monitor off"
+    if settings.budget != "cycle" or settings.budget_scale != 1:
+        timing += f", budget {settings.budget} x {settings.budget_scale:g}"
     solver = f", solver {args.solver}" if entry.uses_solver else ""
     print(
-        f"{scenario.name}, planner {args.planner}{solver}, mode {args.mode}, "
+        f"{scenario.name}, world {args.world}, planner {args.planner}{solver}, mode {args.mode}, "
         f"seed {args.seed}{timing}: {len(result.cycles)} planning steps "
         f"({len(result.events)} triggered by the monitor)"
     )
