@@ -89,7 +89,7 @@ def test_crosswalk_with_defaults_is_clean():
     assert result.events and result.events[0].trigger.startswith("clearance")
 
 
-@pytest.mark.slow  # an untimed nlp run of crosswalk, about 2 minutes
+@pytest.mark.slow  # an untimed nlp run of crosswalk: 95 s here
 def test_crosswalk_with_the_monitor_off_collides():
     """The contrast for the test above: the same variant, the monitor off (the paper's fixed
     cycles): cycle 2's stale plan drives into ped2."""
@@ -98,7 +98,7 @@ def test_crosswalk_with_the_monitor_off_collides():
     assert result.events == []
 
 
-@pytest.mark.slow  # untimed nlp runs, 1 - 3 minutes each
+@pytest.mark.slow  # untimed nlp runs, 10 - 35 s each here
 @pytest.mark.parametrize("mode", ["cycles", "periodic"])
 @pytest.mark.parametrize("name", ["occluded", "pullout"])
 def test_the_harder_builtins_with_defaults_are_clean(name, mode):
