@@ -7,6 +7,7 @@ rate, and lists the surviving mutants (``--show`` prints their diffs). Long (min
 per module on 2 cores), so it is not part of the test suite or CI; see docs/testing.md.
 
     python tools/mutation.py mpc_stl/verify.py mpc_stl/receding.py --show
+    python tools/mutation.py mpc_stl/stl/encoding.py --sample 3   # 3/10 of the mutants
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from collections import Counter
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -33,6 +35,17 @@ MODULES: dict[str, list[str]] = {
     "mpc_stl/stl/semantics.py": ["tests/test_stl_semantics.py", "tests/test_stl_rtamt.py"],
     "mpc_stl/stl/encoding.py": ["tests/test_stl_encoding.py"],
     "mpc_stl/stl/parser.py": ["tests/test_stl_parser.py"],
+    # the formula tree and the window arithmetic serve the parser, the semantics and the encoding
+    "mpc_stl/stl/ast.py": [
+        "tests/test_stl_parser.py",
+        "tests/test_stl_semantics.py",
+        "tests/test_stl_rtamt.py",
+    ],
+    "mpc_stl/stl/windows.py": [
+        "tests/test_stl_semantics.py",
+        "tests/test_stl_rtamt.py",
+        "tests/test_stl_encoding.py",
+    ],
     "mpc_stl/milp.py": ["tests/test_milp.py"],
     "mpc_stl/problem.py": ["tests/test_problem.py"],
     "hsmm/*": ["tests/test_hsmm.py", "tests/test_hsmm_durations.py"],
@@ -82,18 +95,36 @@ def _results(copy: Path) -> dict[str, str]:
     return {name: status for name, status in pairs}
 
 
-def mutate(module: str, max_children: int, show: bool, keep: Path | None) -> dict[str, str]:
-    """Run mutmut on ``module`` in a scratch copy; returns its mutants' statuses."""
+def sample_patterns(tenths: int) -> list[str]:
+    """mutmut name patterns that select the mutants whose number ends in ``0 .. tenths-1``.
+
+    mutmut numbers the mutants of each function 1, 2, 3, ... in source order, so the last digit
+    picks a systematic sample of ``tenths / 10`` of every function's mutants, the same on every
+    run; ``tenths=10`` selects them all (no pattern).
+    """
+    if not 1 <= tenths <= 10:
+        raise SystemExit(f"--sample must be 1..10 (tenths of the mutants), got {tenths}")
+    return [] if tenths == 10 else [f"*__mutmut_*{digit}" for digit in range(tenths)]
+
+
+def mutate(
+    module: str, max_children: int, tenths: int, show: bool, keep: Path | None
+) -> dict[str, str]:
+    """Run mutmut on ``module`` in a scratch copy; returns the tested mutants' statuses."""
     tests = [t for t in MODULES[module] if (ROOT / t.split("::")[0]).exists()]
     copy = Path(tempfile.mkdtemp(prefix="mutation-", dir=keep))
     _copy_repository(copy)
     _configure(copy, module, tests)
     subprocess.run(
-        [sys.executable, "-m", "mutmut", "run", "--max-children", str(max_children)],
+        [
+            sys.executable,
+            *("-m", "mutmut", "run", "--max-children", str(max_children)),
+            *sample_patterns(tenths),
+        ],
         cwd=copy,
         check=False,
     )
-    statuses = _results(copy)
+    statuses = {name: status for name, status in _results(copy).items() if status != "not checked"}
     survivors = [name for name, status in statuses.items() if status != "killed"]
     if show:
         for name in survivors:
@@ -109,21 +140,32 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("modules", nargs="*", default=list(MODULES), choices=list(MODULES))
     parser.add_argument("--max-children", type=int, default=2, help="parallel mutant workers")
+    parser.add_argument(
+        "--sample",
+        type=int,
+        default=10,
+        metavar="TENTHS",
+        help="test TENTHS/10 of each function's mutants (by their number's last digit; default all)",
+    )
     parser.add_argument("--show", action="store_true", help="print the surviving mutants' diffs")
     parser.add_argument("--keep", type=Path, help="keep the scratch copies under this folder")
     args = parser.parse_args()
+    sample_patterns(args.sample)  # reject a bad value before any copy is made
     summary = {}
     for module in args.modules:
-        statuses = mutate(module, args.max_children, args.show, args.keep)
-        killed = sum(status == "killed" for status in statuses.values())
-        summary[module] = (killed, len(statuses))
+        statuses = mutate(module, args.max_children, args.sample, args.show, args.keep)
+        summary[module] = Counter(statuses.values())
         for name, status in statuses.items():
             if status != "killed":
                 print(f"  {status:10} {name}")
-    print("\nmodule                      killed / mutants   kill rate")
-    for module, (killed, total) in summary.items():
-        rate = f"{100 * killed / total:.0f} %" if total else "-"
-        print(f"{module:28}{killed:>7} / {total:<10}{rate:>8}")
+    # mutmut's own score counts a timed-out mutant as killed; both rates are printed
+    print("\nmodule                      tested  killed timeout survived  other   kill rate")
+    for module, counts in summary.items():
+        tested = sum(counts.values())
+        killed, timeout, survived = counts["killed"], counts["timeout"], counts["survived"]
+        other = tested - killed - timeout - survived
+        rate = f"{100 * (killed + timeout) / tested:.0f} %" if tested else "-"
+        print(f"{module:28}{tested:>6}{killed:>8}{timeout:>8}{survived:>9}{other:>7}{rate:>12}")
 
 
 if __name__ == "__main__":
