@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -104,17 +106,25 @@ def test_definitions_in_text_any_order_and_expressions() -> None:
         ("a := a and x > 0\na", None, "cyclic definitions: a -> a"),
         ("a", {"a": "b", "b": "a"}, "cyclic definitions: a -> b -> a"),
         ("a := x > 0\na := y > 0\na", None, "'a' is already defined earlier"),
-        ("a := x > 0\na", {"a": "y > 0"}, "already defined in the definitions argument"),
+        ("a := x > 0\na", {"a": "y > 0"}, "'a' is already defined in the definitions argument"),
         ("a", {"a": "x > "}, "definition 'a': unexpected end of text"),
         ("a", {"and": "x > 0"}, "invalid definition name 'and'"),
-        ("a", {"a": 3}, "must be text or a formula"),
-        ("a := x > 0", None, "ends with a definition"),
-        ("d := x + 1\nd", None, "found the arithmetic expression 'x \\+ 1.0'"),
+        ("a", {"a b": "x > 0"}, "invalid definition name 'a b'"),
+        ("a", {"1a": "x > 0"}, "invalid definition name '1a'"),
+        ("a", {3: "x > 0"}, "invalid definition name 3: use letters, digits, '_'; no keyword$"),
+        ("a", {"a": 3}, "definition 'a' must be text or a formula, got int$"),
+        ("a := x > 0", None, "the text ends with a definition"),
+        (
+            "d := x + 1\nd",
+            None,
+            "expected a formula .*, found the arithmetic expression 'x \\+ 1.0'$",
+        ),
     ],
 )
 def test_definition_errors(text, definitions, match) -> None:
-    with pytest.raises(SpecError, match=match):
+    with pytest.raises(SpecError) as info:
         parse(text, definitions)
+    assert re.match(match, info.value.reason), info.value.reason
 
 
 # --------------------------------------------------------------------------- round trips
@@ -175,10 +185,10 @@ def test_release_prints_as_negated_until() -> None:
         ("(x > 0))", 1, 8, "unexpected '\\)'"),
         ("always[0,5(x > 0)", 1, 11, "unexpected '\\('"),
         ("always[5,0](x > 0)", 1, 7, "empty interval \\[5,0\\]"),
-        ("always[-1,2](x > 0)", 1, 8, "bounds must be >= 0"),
-        ("always[1](x > 0)", 1, 7, "needs two bounds"),
+        ("always[-1,2](x > 0)", 1, 8, "interval bounds must be >= 0$"),
+        ("always[1](x > 0)", 1, 7, "an interval needs two bounds"),
         ("x > ", 1, 5, "unexpected end of text; expected an operand"),
-        ("x > 0 and", 1, 10, "expected an operand"),
+        ("x > 0 and", 1, 10, "unexpected end of text; expected an operand"),
         ("and x > 0", 1, 1, "unexpected 'and'"),
         ("x > 0 y > 0", 1, 7, "unexpected 'y'"),
         ("x > 0 xor y > 0", 1, 7, "unexpected 'xor'"),
@@ -187,7 +197,7 @@ def test_release_prints_as_negated_until() -> None:
         ("1 < x < 2", 1, 7, "comparison chains are not supported"),
         ("x > 0 U y > 0 U z > 0", 1, 15, "chained 'until'"),
         ("x > 1.2.3", 1, 8, "unexpected '.3'"),
-        ("x > 1e999", 1, 5, "out of range"),
+        ("x > 1e999", 1, 5, "number 1e999 is out of range$"),
         ("(x > 0) + 1 > 0", 1, 2, "expected an arithmetic expression, found the formula"),
         ("abs(x > 0) > 1", 1, 5, "expected an arithmetic expression"),
         ("x + 1", 1, 1, "expected a formula"),
@@ -198,10 +208,11 @@ def test_release_prints_as_negated_until() -> None:
     ],
 )
 def test_malformed_text(text: str, line: int, column: int, match: str) -> None:
-    with pytest.raises(SpecError, match=match) as info:
+    with pytest.raises(SpecError) as info:
         parse(text)
     err = info.value
     assert isinstance(err, ValueError)
+    assert re.match(match, err.reason), err.reason  # the reason itself, from its first word
     assert (err.line, err.column) == (line, column)
     assert f"line {line}, column {column}" in str(err)
     assert str(err).splitlines()[-1] == "  " + " " * (column - 1) + "^"
@@ -224,3 +235,159 @@ def test_unbounded_interval_with_a_lower_bound_round_trips():
     assert robustness(parse("eventually[2,inf](x > 0)"), {"x": -x}, dt=1.0) == -1.0
     with pytest.raises(SpecError, match="lower bound"):
         parse("always[inf,inf](x > 0)")
+
+
+# --------------------------------------------------------------------------- where errors point
+
+
+def _error(text: str, definitions=None) -> SpecError:
+    with pytest.raises(SpecError) as info:
+        parse(text, definitions)
+    return info.value
+
+
+@pytest.mark.parametrize(
+    ("text", "definitions", "where", "reason"),
+    [
+        # the second definition of a name, at its name
+        ("a := x > 0\na := y > 0\na", None, (2, 1), "'a' is already defined earlier"),
+        # a cycle at the reference that closes it, also when a finished definition comes first
+        ("a := b and x > 0\nb := a or y > 0\na", None, (2, 6), "cyclic definitions: a -> b -> a"),
+        ("c := x > 0\na := c and b\nb := a\na", None, (3, 6), "cyclic definitions: a -> b -> a"),
+        # inside a definition given as text: the position is in that text
+        (
+            "a",
+            {"a": "b := x > 0\nb"},
+            (1, 1),
+            "definition 'a' may not contain ':=' definitions",
+        ),
+        (
+            "a",
+            {"a": "(x > 0) + 1 > 0"},
+            (1, 2),
+            "expected an arithmetic expression, found the formula 'x > 0.0'",
+        ),
+        (
+            "a := (x > 0) + 1 > 0\na",
+            None,
+            (1, 7),
+            "expected an arithmetic expression, found the formula 'x > 0.0'",
+        ),
+        # interval errors of every operator
+        (
+            "x > 0 until[2,1] y > 0",
+            None,
+            (1, 12),
+            "empty interval [2,1]: the upper bound is below the lower",
+        ),
+        ("always[0,1e999](x > 0)", None, (1, 10), "number 1e999 is out of range"),
+        (
+            "always[1](x > 0)",
+            None,
+            (1, 7),
+            "an interval needs two bounds, [a,b] or [a:b]; omit it entirely for the rest of "
+            "the signal",
+        ),
+        # what the parser expected, in words
+        (
+            "always",
+            None,
+            (1, 7),
+            "unexpected end of text; expected an operand (a name, a number, '(', '-', 'abs', "
+            "'not', 'always', ...) or an interval [a,b]",
+        ),
+        ("always[0,5 x", None, (1, 12), "unexpected 'x'; expected ',', ':' or ']'"),
+        ("x > 0 until[", None, (1, 13), "unexpected end of text; expected '-', 'inf' or a number"),
+        ("x > 0)", None, (1, 6), "unexpected ')'; expected end of text"),
+        (
+            "x > 0 ]",
+            None,
+            (1, 7),
+            "unexpected ']'; expected an operator, ')' or the end of the text",
+        ),
+        (
+            "x > 0 U y > 0 U z > 0",
+            None,
+            (1, 15),
+            "chained 'until' is ambiguous: add parentheses, e.g. (a until b) until c",
+        ),
+    ],
+)
+def test_errors_point_at_the_culprit(text, definitions, where, reason) -> None:
+    """The whole reason, the line and column, and the caret under the culprit in its own text."""
+    err = _error(text, definitions)
+    assert err.reason == reason
+    assert (err.line, err.column) == where
+    source = definitions["a"] if definitions else text
+    line, column = where
+    assert str(err).splitlines()[-2:] == [
+        "  " + source.splitlines()[line - 1],
+        "  " + " " * (column - 1) + "^",
+    ]
+
+
+def test_long_expressions_are_cut_in_messages() -> None:
+    reason = _error("d := " + " + ".join(["x"] * 30) + "\nd").reason
+    quoted = reason.split("found the arithmetic expression ")[1]
+    assert quoted == "'" + ("x + " * 15)[:57] + "...'"
+    assert len(quoted) == 60 + 2
+
+
+def test_a_text_beyond_the_character_limit() -> None:
+    from mpc_stl.validate import MAX_SPEC_CHARS
+
+    reason = _error("x" * (MAX_SPEC_CHARS + 1)).reason
+    assert reason == (
+        f"specification too long: {MAX_SPEC_CHARS + 1} characters; the limit is {MAX_SPEC_CHARS}"
+    )
+
+
+@pytest.mark.parametrize(
+    ("make", "column"),
+    [
+        (lambda n: "not " * n + "x > 0", 401),
+        # parentheses and the ':=' line are no level of the formula
+        (lambda n: "not (" * n + "x > 0" + ")" * n, 500),
+        (lambda n: "a := " + "not " * n + "x > 0\na", 406),
+    ],
+)
+def test_the_depth_limit_of_the_text(make, column) -> None:
+    """98 nots around a comparison (depth 2) are the deepest formula; one more is refused,
+    before any formula is built, at the first node beyond the limit."""
+    parse(make(98))
+    err = _error(make(99))
+    assert err.reason == (
+        "formula nested too deeply: more than 100 levels of operators and arithmetic here"
+    )
+    assert (err.line, err.column) == (1, column)
+
+
+def test_the_depth_limit_with_definitions_expanded() -> None:
+    """A text within the limit can exceed it once a definition is expanded: the error points
+    at the node that does."""
+    definitions = {"a": "not " * 50 + "x > 0"}
+    parse("not " * 48 + "a", definitions)
+    err = _error("x > 0 and\n" + "not " * 49 + "a", definitions)
+    assert (err.line, err.column) == (2, 1)
+    assert err.reason.startswith("formula nested too deeply: 'not' at depth 101")
+
+
+def test_the_node_limit_of_the_text(monkeypatch) -> None:
+    """The text's node count is checked before building (lowered here: at the real limit the
+    character limit binds first)."""
+    import mpc_stl.stl.parser as parser_module
+
+    monkeypatch.setattr(parser_module, "MAX_FORMULA_NODES", 7)
+    parse("x > 0 and y > 0")  # and, 2 x (comparison, name, number): 7 nodes
+    err = _error("x > 0 and y > 1 and z > 2")
+    assert err.reason == "formula too large: more than 7 nodes"
+    assert (err.line, err.column) == (1, 1)
+
+
+def test_shared_definitions_are_walked_once() -> None:
+    """Forty definitions that each use the previous one twice: ordering them is linear (a walk
+    that revisits shared definitions would take 2**40 steps), and the formula is refused by its
+    size, counted with every use, when it is built."""
+    definitions = {"d0": "x > 0"} | {f"d{i}": f"d{i - 1} and d{i - 1}" for i in range(1, 41)}
+    err = _error("d40", definitions)
+    assert err.reason.startswith("formula too large")

@@ -195,7 +195,9 @@ def _references(name: str, defs: dict[str, _Definition]) -> Iterator[tuple[str, 
     if isinstance(value, str):
         tree = _tree(value, f"definition {name!r}")
         if len(tree.children) > 1:
-            raise SpecError(f"definition {name!r} may not contain ':=' definitions", value)
+            raise _Builder._error(
+                f"definition {name!r} may not contain ':=' definitions", tree.children[0], value
+            )
         body, source = tree.children[0], value
     elif isinstance(value, Tree):
         body = value
@@ -325,7 +327,7 @@ class _Builder:
         self.done: dict[str, Formula | Expr] = {}
 
     # --- names
-    def resolve(self, name: str, at: Tree | None = None, text: str = "") -> Formula | Expr:
+    def resolve(self, name: str) -> Formula | Expr:
         """The formula (or expression) a definition stands for, resolved once (``parse_all``
         resolves the definitions in dependency order, so a use never recurses into another
         definition's text)."""
@@ -414,7 +416,7 @@ class _Builder:
             return Const(self._number(kids[0], text))
         if kind == "name":
             name = str(kids[0])
-            return self.resolve(name, node, text) if name in self.defs else Var(name)
+            return self.resolve(name) if name in self.defs else Var(name)
         if kind == "neg":
             operand = expr(0)
             return Const(-operand.value) if isinstance(operand, Const) else Neg(operand)
@@ -475,10 +477,8 @@ class _Builder:
         return value
 
     @staticmethod
-    def _error(message: str, at: Tree | Token | None, text: str) -> SpecError:
+    def _error(message: str, at: Tree | Token, text: str) -> SpecError:
         """A :class:`SpecError` at ``at``, looking inside parentheses for the offending part."""
-        if at is None:
-            return SpecError(message)
         while isinstance(at, Tree) and at.data == "paren":
             at = at.children[0]
         pos = at if isinstance(at, Token) else at.meta
