@@ -216,6 +216,7 @@ def test_encoded_robustness_is_sound_at_random_feasible_points(case, combo, seed
     rob, g, w_guess = (np.asarray(v).ravel() for v in f(sig, np.zeros(enc.w.numel())))
     rob, g, _ = (np.asarray(v).ravel() for v in f(sig, w_guess))
     _check_feasible(enc, g, w_guess)
+    assert not ca.depends_on(enc.w_guess, enc.w)  # a warm start from the signals alone
     if combo == ("epigraph", "bilinear"):
         assert rob[0] == pytest.approx(exact, abs=1e-9)
     rng = np.random.default_rng(seed)
@@ -223,6 +224,37 @@ def test_encoded_robustness_is_sound_at_random_feasible_points(case, combo, seed
         w = _feasible_point(enc, f, sig, rng)
         rob, g, _ = (np.asarray(v).ravel() for v in f(sig, w))
         _check_feasible(enc, g, w)
+        assert rob[0] <= exact + 1e-9
+
+
+# release's inner max over a prefix of children that have auxiliary variables of their own
+NESTED_RELEASE = [
+    Release(Always(Var("a") > 0, 0.0, 0.3), Eventually(Var("b") < 0, 0.0, 0.2) & (Var("c") > 0)),
+    Release(Var("a") > 0.5, Always(Var("b") < 0.0, 0.0, 0.2), 0.1, 1.0),
+    Release(Always(Var("a") > 0, 0.0, 0.3) | (Var("c") < 0), Var("b") > 0, 0.0, 1.5),
+]
+
+
+@pytest.mark.parametrize("formula", NESTED_RELEASE, ids=range(len(NESTED_RELEASE)))
+@pytest.mark.parametrize("combo", COMBOS)
+def test_warm_start_of_nested_release(formula, combo):
+    """The warm start ``w_guess`` is a function of the signals only and feasible, also where
+    release's smooth inner max runs over children with auxiliary variables; with the exact
+    encodings it gives the exact robustness."""
+    rng = np.random.default_rng(3)
+    n, dt = 31, 0.1
+    values = {name: rng.normal(0.0, 1.0, n) for name in NAMES}
+    symbols = _symbols(n)
+    enc = encode(formula, symbols, dt, 0.2, min_encoding=combo[0], max_encoding=combo[1])
+    assert not ca.depends_on(enc.w_guess, enc.w)
+    f = _functions(enc, symbols)
+    w_guess = np.asarray(f(_stack(values), np.zeros(enc.w.numel()))[2]).ravel()
+    rob, g, _ = (np.asarray(v).ravel() for v in f(_stack(values), w_guess))
+    _check_feasible(enc, g, w_guess)
+    exact = robustness(formula, values, dt, 0.2)
+    if combo == ("epigraph", "bilinear"):
+        assert rob[0] == pytest.approx(exact, abs=1e-9)
+    else:
         assert rob[0] <= exact + 1e-9
 
 
@@ -298,6 +330,8 @@ def test_describe_names_the_encodings():
     spec = Eventually(Var("x") > 0, 0.0, 3.0) & Always(Var("x") < 2, 0.0, 3.0)
     text = encode(spec, {"x": x}, 1.0, max_encoding="smooth", smooth_max="lse", k=5).describe()
     assert text.startswith("min: epigraph, max: smooth (log-sum-exp, k=5)")
+    text = encode(spec, {"x": x}, 1.0).describe()
+    assert text.startswith("min: epigraph, max: smooth (Boltzmann, k=10); ")
     text = encode(spec, {"x": x}, 1.0, min_encoding="smooth", max_encoding="bilinear").describe()
     assert text.startswith("min: smooth (log-sum-exp, k=10), max: bilinear")
 

@@ -4,6 +4,7 @@ Varnai properties, hand-computed values, and bad-input errors."""
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -27,6 +28,15 @@ from mpc_stl.stl import (
     parse,
     robustness,
     trace,
+)
+from mpc_stl.stl.semantics import (
+    boltzmann_max,
+    lse_max,
+    soft_min,
+    space_max,
+    space_min,
+    varnai_and,
+    varnai_or,
 )
 from mpc_stl.stl.windows import until_extreme
 
@@ -369,3 +379,76 @@ def test_bad_input_errors(call, error, match) -> None:
     with pytest.raises(error, match=match) as info:
         call()
     assert isinstance(info.value, ValueError)
+
+
+# --------------------------------------------------------------------------- reducers and windows
+
+REDUCERS = [
+    (space_min, None),
+    (space_max, None),
+    (soft_min, 3.0),
+    (boltzmann_max, 3.0),
+    (lse_max, 3.0),
+    (varnai_and, 2.0),
+    (varnai_or, 2.0),
+]
+
+
+@st.composite
+def _masked_rows(draw):
+    """Rows of values, a mask with at least one entry kept per row, and values for the rest."""
+    rows, cols = draw(st.integers(1, 4)), draw(st.integers(1, 6))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    values = rng.normal(0.0, 2.0, (rows, cols))
+    valid = rng.random((rows, cols)) < 0.6
+    valid[np.arange(rows), rng.integers(0, cols, rows)] = True
+    # what the masked entries hold must not matter: far below and above the kept ones
+    values = np.where(valid, values, rng.choice([-15.0, 15.0], (rows, cols)))
+    return values, valid
+
+
+@settings(max_examples=60, deadline=None)
+@given(_masked_rows())
+@pytest.mark.parametrize(("reduce", "param"), REDUCERS, ids=[r[0].__name__ for r in REDUCERS])
+def test_masked_reducers_equal_the_reducer_of_the_kept_entries(reduce, param, rows) -> None:
+    """A window cut by the end of the signal is a masked row: each reducer over a masked row is
+    the same reducer over only the entries kept."""
+    values, valid = rows
+    call = (lambda v, m: reduce(v, m)) if param is None else (lambda v, m: reduce(v, m, param))
+    masked = call(values, valid)
+    for i in range(values.shape[0]):
+        kept = values[i][valid[i]][None, :]
+        assert masked[i] == pytest.approx(call(kept, None)[0], rel=1e-12, abs=1e-12)
+
+
+def test_varnai_at_a_zero_minimum_is_zero_without_warnings() -> None:
+    """Eq. 3-4 define the value 0 when ``r_min == 0`` (no division by it, no NaN on the way)."""
+    values = np.array([[0.0, 1.0, 2.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 3.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = varnai_and(values, None, 2.0)
+        dual = varnai_or(-values, None, 2.0)
+    assert out[:2].tolist() == [0.0, 0.0] and out[2] < 0
+    assert dual[:2].tolist() == [0.0, 0.0] and dual[2] > 0
+
+
+def test_the_last_sample_a_formula_may_start_at() -> None:
+    """``always[0,5]`` over 10 samples (0..9 s) can be evaluated up to t = 4 s, not at 5 s."""
+    x = np.arange(10.0)
+    assert robustness("always[0,5](x > 0)", {"x": x}, 1.0, t=4) == 4.0
+    with pytest.raises(SignalError) as info:
+        robustness("always[0,5](x > 0)", {"x": x}, 1.0, t=5)
+    assert str(info.value) == (
+        "signal too short: the formula needs 5 s after t = 5 s (11 samples), the signals cover "
+        "9 s (10 samples)"
+    )
+
+
+@pytest.mark.parametrize("t", [0, 2, 4])
+def test_unbounded_operators_read_to_the_end_of_the_signal(t) -> None:
+    """Only the last sample satisfies ``x > 8``: ``eventually`` without bounds sees it from any
+    start; ``always`` without bounds sees the last sample's low value."""
+    x = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 9.0, -1.0, 10.0])
+    assert robustness("eventually(x > 8)", {"x": x}, 1.0, t=t) == 2.0
+    assert robustness("always(x > -5)", {"x": x}, 1.0, t=t) == 4.0
+    assert robustness("eventually[0,2](always(x > -5))", {"x": x}, 1.0, t=t) == 4.0
