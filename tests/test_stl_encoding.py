@@ -299,6 +299,29 @@ def test_planner_spec_sizes_are_linear_and_sparse(combo):
     assert f"{enc.w.numel()} auxiliary variables" in enc.describe()
 
 
+@pytest.mark.parametrize(
+    ("spec", "combo", "per_sample"),
+    [
+        # a chain r(i) = min(x(i), r(i+1)): one epigraph variable, two rows per sample
+        ("always(x > 0)", ("epigraph", "smooth"), (1, 2)),
+        # r(i) = max(x(i), r(i+1)) with two simplex weights and one row per sample
+        ("eventually(x > 0)", ("epigraph", "bilinear"), (2, 1)),
+    ],
+)
+def test_unbounded_windows_with_exact_encodings_are_chains(spec, combo, per_sample):
+    """One flat node per sample over the rest of the signal would be quadratic in its length;
+    the exact encodings of unbounded windows are chains, linear in it, with the same value."""
+    rng = np.random.default_rng(5)
+    for n in (20, 40):
+        x = ca.SX.sym("x", n)
+        enc = encode(spec, {"x": x}, 1.0, min_encoding=combo[0], max_encoding=combo[1])
+        assert (enc.w.numel(), enc.g.numel()) == (per_sample[0] * (n - 1), per_sample[1] * (n - 1))
+        values = rng.normal(0.0, 1.0, n)
+        f = ca.Function("enc", [x, enc.w], [enc.robustness, enc.w_guess])
+        w_guess = f(values, np.zeros(enc.w.numel()))[1]
+        assert float(f(values, w_guess)[0]) == pytest.approx(robustness(spec, {"x": values}, 1.0))
+
+
 def test_only_the_samples_the_root_reads_are_built():
     x = ca.SX.sym("x", 100)
     enc = encode(Always(Var("x") > 0, 0.0, 2.0), {"x": x}, 1.0, t=5.0)
