@@ -348,6 +348,28 @@ def test_single_children_pass_through_and_constants_fold():
     assert enc.ubw.min() == pytest.approx(-0.5)
 
 
+def test_predicates_of_constants_inside_windows():
+    """A predicate of constants (``2 > 1``) has its margin at every sample, and bounds the
+    epigraph variable and its warm start: the guess stays feasible where the signal is larger."""
+    x = ca.SX.sym("x", 6)
+    spec = parse("always[1,4](x > 0 and 2 > 1) and eventually[0,5](3 > 1)")
+    values = np.array([0.0, 5.0, 6.0, 7.0, 8.0, 9.0])
+    for combo in COMBOS:
+        enc = encode(spec, {"x": x}, 1.0, min_encoding=combo[0], max_encoding=combo[1])
+        f = ca.Function("enc", [x, enc.w], [enc.robustness, enc.g, enc.w_guess])
+        w_guess = np.asarray(f(values, np.zeros(enc.w.numel()))[2]).ravel()
+        rob, g, _ = (np.asarray(v).ravel() for v in f(values, w_guess))
+        _check_feasible(enc, g, w_guess)
+        exact = robustness(spec, {"x": values}, 1.0)
+        assert exact == 1.0
+        if combo[0] == "epigraph":
+            assert rob[0] == pytest.approx(exact, abs=1e-9)
+        else:
+            assert rob[0] <= exact + 1e-9
+    # no signal at all: any length fits
+    assert float(encode("always[0,3](2 > 1)", {}, 1.0, t=2.0).robustness) == 1.0
+
+
 def test_describe_names_the_encodings():
     x = ca.SX.sym("x", 4)
     spec = Eventually(Var("x") > 0, 0.0, 3.0) & Always(Var("x") < 2, 0.0, 3.0)
@@ -381,11 +403,23 @@ def test_numeric_and_mixed_signals():
     [
         ({"y": np.zeros(5)}, {}, SignalError, r"unknown signal\(s\) x; known signals: y"),
         ({"x": np.zeros(3)}, {}, SignalError, "too short"),
-        ({"x": np.zeros(5)}, {"t": 2.0}, SignalError, "too short"),
+        (
+            {"x": np.zeros(9)},
+            {"t": 1.0, "dt": 0.5},
+            SignalError,
+            r"^signals too short: the formula needs samples up to t = 5 s \(evaluated at t = 1 s, "
+            r"horizon 4 s\), but they cover only \[0, 4\] s \(9 samples, dt = 0.5\)$",
+        ),
         ({"x": np.zeros(50)}, {"dt": 0.3}, SignalError, "not a multiple of dt"),
         ({"x": np.zeros(50)}, {"t": 0.5}, SignalError, "evaluation time"),
         ({"x": [0, 1, np.nan, 0, 0]}, {}, SignalError, "non-finite value at sample 2"),
         ({"x": ca.DM([0, 1, 0, np.inf, 0])}, {}, SignalError, "non-finite value at sample 3"),
+        (
+            {"x": ca.vertcat(ca.SX.sym("a", 2), np.nan, ca.SX.sym("b", 2))},
+            {},
+            SignalError,
+            "^signal 'x' has a non-finite value at sample 2$",
+        ),
         ({"x": np.zeros((5, 2))}, {}, SignalError, "must be 1-D"),
         ({"x": ["a"] * 5}, {}, SignalError, "not numeric"),
         ({"x": ca.MX.sym("x", 5)}, {}, SignalError, "MX"),
