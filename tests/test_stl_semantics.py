@@ -28,6 +28,7 @@ from mpc_stl.stl import (
     parse,
     robustness,
     trace,
+    windows,
 )
 from mpc_stl.stl.semantics import (
     boltzmann_max,
@@ -452,3 +453,38 @@ def test_unbounded_operators_read_to_the_end_of_the_signal(t) -> None:
     assert robustness("eventually(x > 8)", {"x": x}, 1.0, t=t) == 2.0
     assert robustness("always(x > -5)", {"x": x}, 1.0, t=t) == 4.0
     assert robustness("eventually[0,2](always(x > -5))", {"x": x}, 1.0, t=t) == 4.0
+
+
+@pytest.mark.parametrize("hi", [3, None])
+def test_chunked_window_reductions_equal_one_block(monkeypatch, hi) -> None:
+    """The generic kernels cut long signals into blocks of at most ``CHUNK`` window values;
+    with tiny blocks (a few rows each) the trace is the same."""
+    rng = np.random.default_rng(11)
+    x = rng.normal(0.0, 1.0, 40)
+    bounds = "" if hi is None else f"[1,{hi}]"
+    spec = f"eventually{bounds}(x > 0) and always{bounds}(x < 1)"
+    whole = trace(spec, {"x": x}, 1.0, semantics="smooth", k=4.0)
+    monkeypatch.setattr(windows, "CHUNK", 7)
+    assert trace(spec, {"x": x}, 1.0, semantics="smooth", k=4.0) == pytest.approx(
+        whole, rel=1e-12, abs=1e-12
+    )
+
+
+def test_the_window_work_limit(monkeypatch) -> None:
+    """The work of a generic window reduction is samples x window length, halved for an
+    unbounded window (it shrinks to one value at the end): 12 samples reduce 72 values, 15
+    reduce 112.5. The limit is checked before anything is allocated."""
+    monkeypatch.setattr(windows, "MAX_WINDOW_WORK", 100)
+    assert windows.window_reduce(np.arange(12.0), 0, None, space_min).tolist() == list(
+        np.arange(12.0)
+    )
+    with pytest.raises(SignalError) as info:
+        windows.window_reduce(np.arange(15.0), 0, None, space_min)
+    assert str(info.value) == (
+        "too much to evaluate: a temporal operator reduces 112 window values; the limit is 100 "
+        "(use the space semantics, or shorter windows or signals)"
+    )
+    with pytest.raises(
+        SignalError, match=r"^too much to evaluate: a temporal operator reduces 140 "
+    ):
+        windows.window_reduce(np.arange(20.0), 0, 6, space_min)  # 20 samples x 7
