@@ -35,17 +35,14 @@ MODULES: dict[str, list[str]] = {
     "mpc_stl/stl/semantics.py": ["tests/test_stl_semantics.py", "tests/test_stl_rtamt.py"],
     "mpc_stl/stl/encoding.py": ["tests/test_stl_encoding.py"],
     "mpc_stl/stl/parser.py": ["tests/test_stl_parser.py"],
-    # the formula tree and the window arithmetic serve the parser, the semantics and the encoding
+    # the formula tree serves the parser and every evaluator; the window kernels the numpy
+    # semantics only (the encoding's tests reach them through their numpy references: slow)
     "mpc_stl/stl/ast.py": [
         "tests/test_stl_parser.py",
         "tests/test_stl_semantics.py",
         "tests/test_stl_rtamt.py",
     ],
-    "mpc_stl/stl/windows.py": [
-        "tests/test_stl_semantics.py",
-        "tests/test_stl_rtamt.py",
-        "tests/test_stl_encoding.py",
-    ],
+    "mpc_stl/stl/windows.py": ["tests/test_stl_semantics.py", "tests/test_stl_rtamt.py"],
     "mpc_stl/milp.py": ["tests/test_milp.py"],
     "mpc_stl/problem.py": ["tests/test_problem.py"],
     "hsmm/*": ["tests/test_hsmm.py", "tests/test_hsmm_durations.py"],
