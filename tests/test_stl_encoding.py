@@ -412,7 +412,14 @@ def test_numeric_and_mixed_signals():
         ),
         ({"x": np.zeros(50)}, {"dt": 0.3}, SignalError, "not a multiple of dt"),
         ({"x": np.zeros(50)}, {"t": 0.5}, SignalError, "evaluation time"),
-        ({"x": [0, 1, np.nan, 0, 0]}, {}, SignalError, "non-finite value at sample 2"),
+        (
+            {"x": [0, 1, np.nan, 0, 0]},
+            {},
+            SignalError,
+            "^signal 'x' has a non-finite value at sample 2$",
+        ),
+        ({}, {}, SignalError, r"^unknown signal\(s\) x; known signals: none$"),
+        ({"x": np.zeros(0)}, {}, SignalError, "^signals are empty$"),
         ({"x": ca.DM([0, 1, 0, np.inf, 0])}, {}, SignalError, "non-finite value at sample 3"),
         (
             {"x": ca.vertcat(ca.SX.sym("a", 2), np.nan, ca.SX.sym("b", 2))},
