@@ -432,7 +432,25 @@ def test_numeric_and_mixed_signals():
         ({"x": ca.MX.sym("x", 5)}, {}, SignalError, "MX"),
         ({"x": ca.SX.sym("x", 5, 2)}, {}, SignalError, "must be a vector"),
         ({"x": np.zeros(5)}, {"dt": 0.0}, SignalError, "dt must be"),
-        ({"x": np.zeros(5)}, {"min_encoding": "bilinear"}, ProblemError, "min_encoding"),
+        (
+            {"x": np.zeros(5)},
+            {"dt": True},
+            SignalError,
+            "^dt must be a finite number > 0, got True$",
+        ),
+        ({"x": np.zeros(5)}, {"dt": "1"}, SignalError, "^dt must be a finite number > 0, got '1'$"),
+        (
+            {"x": np.zeros(5)},
+            {"t": -1.0},
+            SignalError,
+            "^t must be a finite number >= 0, got -1.0$",
+        ),
+        (
+            {"x": np.zeros(5)},
+            {"min_encoding": "bilinear"},
+            ProblemError,
+            "^unknown min_encoding 'bilinear'; choose one of epigraph, smooth$",
+        ),
         ({"x": np.zeros(5)}, {"max_encoding": "epigraph"}, ProblemError, "max_encoding"),
         ({"x": np.zeros(5)}, {"smooth_max": "softmax"}, ProblemError, "smooth_max"),
         ({"x": np.zeros(5)}, {"k": -1.0}, ProblemError, "k must be"),
@@ -443,6 +461,24 @@ def test_bad_input_raises_one_clear_error(signals, kwargs, error, match):
     kwargs = {"dt": 1.0, **kwargs}
     with pytest.raises(error, match=match):
         encode(spec, signals, **kwargs)
+
+
+def test_not_a_formula_and_the_size_limit(monkeypatch):
+    import mpc_stl.stl.encoding as encoding
+
+    x = np.zeros(5)
+    with pytest.raises(SpecError, match=r"^expected an STL formula or its text, got int$"):
+        encode(42, {"x": x}, 1.0)  # type: ignore[arg-type]
+    spec = Always(Var("x") > 0, 0.0, 4.0)  # 4 nodes (always, comparison, x, 0) on 5 samples
+    monkeypatch.setattr(encoding, "MAX_ENCODING_TERMS", 20)
+    assert float(encode(spec, {"x": x}, 1.0).robustness) == 0.0
+    monkeypatch.setattr(encoding, "MAX_ENCODING_TERMS", 19)
+    with pytest.raises(SignalError) as info:
+        encode(spec, {"x": x}, 1.0)
+    assert str(info.value) == (
+        "encoding too large: a formula of 4 nodes on 5 samples; the limit is 19 node-samples "
+        "(shorten the horizon or the formula)"
+    )
 
 
 def test_spec_text_is_parsed_and_bad_arguments_rejected():
