@@ -74,6 +74,9 @@ def _configure(copy: Path, module: str, tests: list[str]) -> None:
         f"pytest_add_cli_args_test_selection = {json.dumps(tests)}\n"
         'pytest_add_cli_args = ["-p", "no:cacheprovider", "-m", "not slow"]\n'
         'also_copy = ["hsmm", "scenarios"]\n'
+        # a mutant gets (its tests' time + 1 s) x 2 x this in CPU seconds (mutmut's default 15
+        # lets one hanging mutant hold a worker for many minutes); a timeout counts as killed
+        "timeout_multiplier = 3.0\n"
     )
     with (copy / "pyproject.toml").open("a", encoding="utf-8") as handle:
         handle.write(table)
