@@ -100,15 +100,24 @@ GRID_SPECS = [
     "always[0,1](eventually[0,2](x > 0.2) or vx < -0.5)",
     "(x > -0.1 and ax < 0.5) until[1,3] (x < -0.3)",
     "eventually[1,3](always[0,1](x > 0.1)) and always[0,4](abs(vx) < 0.9)",
+    # until and release evaluated after t = 0: their prefixes start at the evaluation time
+    "always[1,2]((x < 0.5) until[0,2] (x > 0.1))",
+    "eventually[1,2](not ((x > -0.2) until[0,1] (vx > 0.4)))",
+    # a known signal: predicates of it alone are constants inside the min / max nodes
+    "always[0,4](red < 0.5 or x > 0.2) and eventually[0,4](red > 0.5 and vx > 0.1)",
 ]
+RED = np.array([0.0, 1.0, 1.0, 0.0, 0.0])
 
 
+@pytest.mark.parametrize("encoding", ["one-sided", "two-sided"])
 @pytest.mark.parametrize("spec", GRID_SPECS)
-def test_matches_brute_force_over_an_input_grid(spec):
-    """Two-sided: the root equals the exact robustness at every point, so a gap would show."""
+def test_matches_brute_force_over_an_input_grid(spec, encoding):
+    """The MILP's optimum is exact (two-sided: the root equals the exact robustness at every
+    point; one-sided: at the optimum) and at least the best point of a 5^4 input grid."""
     dyn = DoubleIntegrator(1, dt=1.0)
     n = 4
-    prob = MILPProblem(dyn, spec, [0, 0], n, u_bounds=([-1], [1]), encoding="two-sided")
+    known = {"red": RED} if "red" in spec else None
+    prob = MILPProblem(dyn, spec, [0, 0], n, u_bounds=([-1], [1]), signals=known, encoding=encoding)
     sol = prob.solve()
     assert sol.success
     assert sol.robustness == pytest.approx(sol.encoded_robustness, abs=TOL)
@@ -117,7 +126,7 @@ def test_matches_brute_force_over_an_input_grid(spec):
     for inputs in itertools.product(levels, repeat=n):
         u = np.asarray(inputs)[:, None]
         x = dyn.simulate([0, 0], u)
-        sig = {"x": x[:, 0], "vx": x[:, 1], "ax": np.append(u[:, 0], u[-1, 0])}
+        sig = {"x": x[:, 0], "vx": x[:, 1], "ax": np.append(u[:, 0], u[-1, 0]), "red": RED}
         best = max(best, robustness(spec, sig, dt=1.0))
     assert sol.robustness >= best - TOL
 
@@ -177,8 +186,13 @@ def test_user_big_m_same_optimum_and_too_small_rejected():
     ref = _reach_avoid(REACH_AVOID).solve()
     big = _reach_avoid(REACH_AVOID, big_m=1e3).solve()
     assert big.robustness == pytest.approx(ref.robustness, abs=1e-4)
-    with pytest.raises(ProblemError, match=r"big_m = 0\.5 is below"):
+    with pytest.raises(ProblemError) as info:
         _reach_avoid(REACH_AVOID, big_m=0.5).solve()
+    assert str(info.value) == (
+        "big_m = 0.5 is below the M = 5 that the bounds require for "
+        "'(x <= 2.0) or (x >= 3.0) or (y <= 1.5) or (y >= 3.5)'; it would cut off feasible "
+        "trajectories (use big_m=None)"
+    )
 
 
 def test_input_cost_breaks_ties_towards_small_inputs():
