@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -74,9 +75,6 @@ def _configure(copy: Path, module: str, tests: list[str]) -> None:
         f"pytest_add_cli_args_test_selection = {json.dumps(tests)}\n"
         'pytest_add_cli_args = ["-p", "no:cacheprovider", "-m", "not slow"]\n'
         'also_copy = ["hsmm", "scenarios"]\n'
-        # a mutant gets (its tests' time + 1 s) x 2 x this in CPU seconds (mutmut's default 15
-        # lets one hanging mutant hold a worker for many minutes); a timeout counts as killed
-        "timeout_multiplier = 3.0\n"
     )
     with (copy / "pyproject.toml").open("a", encoding="utf-8") as handle:
         handle.write(table)
@@ -115,6 +113,10 @@ def mutate(
     copy = Path(tempfile.mkdtemp(prefix="mutation-", dir=keep))
     _copy_repository(copy)
     _configure(copy, module, tests)
+    # one BLAS / OpenMP thread per worker: the workers are the parallelism, and a thread pool
+    # inherited through mutmut's fork can spin, burning the CPU-time budget that decides a
+    # timeout (mutmut counts a timeout as a kill)
+    threads = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
     subprocess.run(
         [
             sys.executable,
@@ -123,6 +125,7 @@ def mutate(
         ],
         cwd=copy,
         check=False,
+        env={**os.environ, **threads},
     )
     statuses = {name: status for name, status in _results(copy).items() if status != "not checked"}
     survivors = [name for name, status in statuses.items() if status != "killed"]
