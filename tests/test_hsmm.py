@@ -255,3 +255,87 @@ def test_bad_input_errors():
     with pytest.raises(HSMMError, match="n_steps"):
         model.forward_variable(0)
     assert issubclass(HSMMError, ValueError)
+
+
+def test_duration_truncation_and_far_means():
+    """The automatic truncation keeps all but ~3e-7 of each Gaussian duration (and no more
+    than it needs); a mean far beyond the truncation still gives a valid distribution, all of
+    its mass at the longest duration."""
+    from scipy.stats import norm
+
+    from hsmm.durations import auto_max_duration, duration_pmf
+
+    means, stds = np.array([10.0, 40.0]), np.array([2.0, 3.0])
+    d_max = auto_max_duration(means, stds)
+    tail = norm.sf((d_max - means) / stds)
+    assert tail.max() <= 3e-7 and norm.sf((d_max - 1 - means[1]) / stds[1]) > 1e-7
+    pmf = duration_pmf(np.array([3.0, 1000.0]), np.array([1.0, 1.0]), 20)
+    np.testing.assert_allclose(pmf.sum(axis=1), 1.0)
+    assert pmf[1, -1] == 1.0 and pmf[0].argmax() == 2
+
+
+def test_skipping_a_dead_end_makes_a_terminal_state():
+    from hsmm.timing import bypass
+
+    # 0 -> 1 (a terminal state) or 2; 2 -> 1: skipping 1 leaves 0 -> 2 and 2 with no exit
+    trans = np.array([[0.0, 0.5, 0.5], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    new_trans, new_start = bypass(trans, np.array([1.0, 0.0, 0.0]), np.array([False, True, False]))
+    np.testing.assert_array_equal(new_trans, [[0, 0, 1], [0, 0, 0], [0, 0, 0]])
+    np.testing.assert_array_equal(new_start, [1, 0, 0])
+
+
+def test_a_skipped_state_gets_no_mass_when_conditioning_on_it(truth):
+    """Conditioning on an observation at a skipped state's mean puts the first step on the
+    other states (the skipped one has probability 0 throughout)."""
+    skipped = truth.with_timing(skip=[1])
+    alpha = skipped.forward_variable(30, start=truth.means_[1])
+    np.testing.assert_allclose(alpha[:, 1], 0.0)
+    np.testing.assert_allclose(alpha.sum(axis=1), 1.0)
+
+
+def test_messages_name_the_input(truth, tmp_path):
+    def reason(call) -> str:
+        with pytest.raises(HSMMError) as info:
+            call()
+        return str(info.value)
+
+    assert reason(lambda: truth.with_timing(skip=[7])) == (
+        "skip must be state indices in 0..3, got [7]"
+    )
+    assert reason(lambda: truth.with_timing(skip=[0.5])).startswith("skip must be state indices")
+    assert reason(lambda: truth.with_means(np.zeros((3, 2)))) == (
+        "means must have shape (4, 2), got (3, 2)"
+    )
+    assert reason(lambda: pose_to_features(np.zeros((5, 2)))) == (
+        "xy_theta must have 3 columns, got shape (5, 2)"
+    )
+    assert reason(lambda: unwrap_heading(np.zeros((5, 4)))) == (
+        "xy_theta must have 3 columns, got shape (5, 4)"
+    )
+    assert reason(lambda: features_to_pose(np.zeros(3))) == (
+        "features must have 4 columns, got shape (3,)"
+    )
+    cyclic = HSMM.from_params(
+        means=np.zeros((2, 1)),
+        covariances=np.ones((2, 1, 1)),
+        transmat=np.array([[0.0, 1.0], [1.0, 0.0]]),
+        startprob=np.array([1.0, 0.0]),
+        duration_means=np.array([3.0, 3.0]),
+        duration_stds=np.array([1.0, 1.0]),
+    )
+    assert reason(lambda: cyclic.sample(random_state=0)) == (
+        "sample: n_steps is required for a model without a terminal state"
+    )
+    np.save(tmp_path / "array.npy", np.zeros(3))
+    assert reason(lambda: HSMM.load(tmp_path / "array.npy")).endswith(
+        "not an HSMM .npz file (a single array, not an archive)"
+    )
+    assert repr(HSMM(3)) == "HSMM(n_states=3, left_to_right=True, init='time', not fitted)"
+    assert repr(truth).endswith(", fitted)")
+
+
+def test_single_poses_convert_too():
+    np.testing.assert_allclose(
+        pose_to_features([1.0, 2.0, np.pi / 2]), [1.0, 2.0, 0.0, 1.0], atol=1e-12
+    )
+    np.testing.assert_allclose(features_to_pose([1.0, 2.0, 0.0, 1.0]), [1.0, 2.0, np.pi / 2])
