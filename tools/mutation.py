@@ -75,6 +75,8 @@ def _configure(copy: Path, module: str, tests: list[str]) -> None:
         f"pytest_add_cli_args_test_selection = {json.dumps(tests)}\n"
         'pytest_add_cli_args = ["-p", "no:cacheprovider", "-m", "not slow"]\n'
         'also_copy = ["hsmm", "scenarios"]\n'
+        # figure styling (colours, font sizes): nothing a test could assert
+        'do_not_mutate = ["hsmm/plot.py"]\n'
     )
     with (copy / "pyproject.toml").open("a", encoding="utf-8") as handle:
         handle.write(table)
