@@ -102,8 +102,9 @@ GRID_SPECS = [
     "eventually[1,3](always[0,1](x > 0.1)) and always[0,4](abs(vx) < 0.9)",
     # until and release evaluated after t = 0: their prefixes start at the evaluation time
     "always[1,2]((x < 0.5) until[0,2] (x > 0.1))",
-    # (a lower bound > 0: every term of the release's outer min is an inner max)
     "eventually[0,1](not ((x > -0.2) until[1,2] (vx > 0.4)))",
+    # a lower bound > 0: every term of the release's outer min is an inner max
+    "not ((x > 0.3) until[1,3] (x < -0.2))",
     # a known signal: predicates of it alone are constants inside the min / max nodes
     "always[0,4](red < 0.5 or x > 0.2) and eventually[0,4](red > 0.5 and vx > 0.1)",
 ]
