@@ -488,3 +488,33 @@ def test_the_window_work_limit(monkeypatch) -> None:
         SignalError, match=r"^too much to evaluate: a temporal operator reduces 140 "
     ):
         windows.window_reduce(np.arange(20.0), 0, 6, space_min)  # 20 samples x 7
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        (
+            "always[0,0.25](x > 0)",
+            "the upper bound of 'always[0,0.25](x > 0.0)' = 0.25 s is not a multiple of dt = 0.1 s",
+        ),
+        (
+            "(x > 0) until[0.05,0.3] (x < 2)",
+            "the lower bound of '(x > 0.0) until[0.05,0.3] (x < 2.0)' = 0.05 s is not a "
+            "multiple of dt = 0.1 s",
+        ),
+        (
+            "always[0,0.3](eventually[0.12,0.2](x > 0))",
+            "the lower bound of 'eventually[0.12,0.2](x > 0.0)' = 0.12 s is not a multiple of "
+            "dt = 0.1 s",
+        ),
+        (
+            "always[0.25,inf](x > 0 and x < 3 and x < 4 and x < 5 and x < 6 and x < 7)",
+            "the lower bound of 'always[0.25,inf]((x > 0.0) and (x < 3.0) and (x < 4.0) an...' "
+            "= 0.25 s is not a multiple of dt = 0.1 s",
+        ),
+    ],
+)
+def test_a_bound_off_the_sampling_grid_names_its_operator(spec, message) -> None:
+    with pytest.raises(SignalError) as info:
+        robustness(spec, X, 0.1)
+    assert str(info.value) == message
