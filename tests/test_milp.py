@@ -107,6 +107,8 @@ GRID_SPECS = [
     "not ((x > 0.3) until[1,3] (x < -0.2))",
     # a known signal: predicates of it alone are constants inside the min / max nodes
     "always[0,4](red < 0.5 or x > 0.2) and eventually[0,4](red > 0.5 and vx > 0.1)",
+    # a predicate of constants, up to the last sample
+    "always[2,4](x > -0.5 or 2 > 3)",
 ]
 RED = np.array([0.0, 1.0, 1.0, 0.0, 0.0])
 
@@ -215,6 +217,8 @@ def test_input_cost_breaks_ties_towards_small_inputs():
         ({"u_bounds": ([-2, -np.inf], [2, 2])}, "u_bounds must be finite"),
         ({"x_bounds": ([1, 1, -1, -1], [2, 2, 1, 1])}, "outside x_bounds"),
         ({"horizon": 10}, "spec needs 6 s"),
+        ({"horizon": 0}, r"^horizon \(steps\) must be >= 1, got 0$"),
+        ({"x0": np.zeros(3)}, r"^x0 must have 4 entries, got shape \(3,\)$"),
         ({"spec": "always[0,1](x > wall)"}, "unknown signal"),
         ({"encoding": "indicator"}, "unknown MILP encoding"),
         ({"time_limit": -1.0}, "time_limit"),
