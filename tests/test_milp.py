@@ -217,6 +217,15 @@ def test_input_cost_breaks_ties_towards_small_inputs():
         ({"u_bounds": ([-2, -np.inf], [2, 2])}, "u_bounds must be finite"),
         ({"x_bounds": ([1, 1, -1, -1], [2, 2, 1, 1])}, "outside x_bounds"),
         ({"horizon": 10}, "spec needs 6 s"),
+        (
+            {"horizon": 14},  # one step short
+            r"^the spec needs 6 s of trajectory but the horizon covers only 14 steps x 0.4 s = "
+            r"5.6 s$",
+        ),
+        (
+            {"u_bounds": ([-2], [2])},
+            r"^u_bounds must be two arrays of 2 entries, got \(1,\), \(1,\)$",
+        ),
         ({"horizon": 0}, r"^horizon \(steps\) must be >= 1, got 0$"),
         ({"x0": np.zeros(3)}, r"^x0 must have 4 entries, got shape \(3,\)$"),
         ({"spec": "always[0,1](x > wall)"}, "unknown signal"),
