@@ -339,3 +339,90 @@ def test_single_poses_convert_too():
         pose_to_features([1.0, 2.0, np.pi / 2]), [1.0, 2.0, 0.0, 1.0], atol=1e-12
     )
     np.testing.assert_allclose(features_to_pose([1.0, 2.0, 0.0, 1.0]), [1.0, 2.0, np.pi / 2])
+
+
+def test_from_params_builds_the_hmm_with_the_same_mean_durations(truth):
+    """Without ``hmm_transmat`` the HMM part stays ``1 - 1/mu`` and leaves along the HSMM's
+    transitions with the rest; a terminal state stays for good. A mean of 1 step is allowed."""
+    stay = 1.0 - 1.0 / DUR
+    expected = np.diag(stay) + np.eye(4, k=1) * (1.0 - stay)[:, None]
+    expected[3] = [0.0, 0.0, 0.0, 1.0]
+    np.testing.assert_allclose(truth.hmm_transmat_, expected)
+    np.testing.assert_allclose(truth.precisions_, np.linalg.inv(truth.covariances_))
+    params = {
+        "means": np.zeros((2, 1)),
+        "covariances": np.ones((2, 1, 1)),
+        "transmat": np.array([[0.0, 1.0], [0.0, 0.0]]),
+        "startprob": np.array([1.0, 0.0]),
+        "duration_means": np.array([1.0, 4.0]),
+        "duration_stds": np.array([1.0, 1.0]),
+    }
+    one_step = HSMM.from_params(**params)
+    np.testing.assert_allclose(one_step.hmm_transmat_, [[0.0, 1.0], [0.0, 1.0]])
+    assert HSMM.from_params(**params, max_duration=7).duration_pmf().shape == (2, 7)
+
+    def reason(**changes) -> str:
+        with pytest.raises(HSMMError) as info:
+            HSMM.from_params(**(params | changes))
+        return str(info.value)
+
+    assert reason(startprob=np.array([0.5, 0.4])) == "startprob row 0 sums to 0.9, not 1"
+    assert reason(hmm_transmat=np.eye(2) * 0.5) == "hmm_transmat row 0 sums to 0.5, not 1"
+    assert reason(duration_means=np.array([0.5, 4.0])).startswith("duration_means must be >= 1")
+    assert reason(covariances=np.array([[[1.0]], [[-1.0]]])) == (
+        "covariance of state 1 is not positive definite (min eigenvalue -1)"
+    )
+    assert reason(skipped=np.array([True, False])).startswith("skip")
+
+
+def test_geometric_durations_of_hmm_self_transitions():
+    """A stay probability ``a`` gives a geometric duration: mean ``1/(1-a)``, std
+    ``sqrt(a)/(1-a)``; the cap bounds the mean."""
+    from hsmm.durations import geometric_durations
+
+    mean, std = geometric_durations(np.array([0.0, 0.9, 1.0]), cap=50.0)
+    np.testing.assert_allclose(mean, [1.0, 10.0, 50.0])
+    np.testing.assert_allclose(std, [0.0, np.sqrt(0.9) / 0.1, np.sqrt(0.98) * 50.0])
+
+
+def test_viterbi_is_the_most_probable_path_by_enumeration():
+    import itertools
+
+    from hsmm.em import viterbi
+
+    rng = np.random.default_rng(4)
+    log_b = rng.normal(0.0, 2.0, (5, 3))
+    start = np.array([0.5, 0.3, 0.2])
+    trans = rng.dirichlet(np.ones(3), 3)
+
+    def log_p(path) -> float:
+        out = np.log(start[path[0]]) + log_b[0, path[0]]
+        for t in range(1, len(path)):
+            out += np.log(trans[path[t - 1], path[t]]) + log_b[t, path[t]]
+        return out
+
+    best = max(itertools.product(range(3), repeat=5), key=log_p)
+    assert viterbi(log_b, start, trans).tolist() == list(best)
+
+
+def test_posteriors_stay_finite_when_likelihoods_differ_by_thousands():
+    """The forward-backward scaling is per time step: a step whose likelihoods are all
+    ``e^-2000`` smaller still gives posteriors that sum to 1."""
+    from hsmm.em import forward_backward
+
+    log_b = np.log(np.array([[[0.9, 0.1], [0.5, 0.5], [0.2, 0.8]]]))
+    log_b[0, 1] -= 2000.0
+    _, post, _ = forward_backward(log_b, np.array([0.5, 0.5]), np.array([[0.8, 0.2], [0.3, 0.7]]))
+    np.testing.assert_allclose(post.sum(axis=-1), 1.0)
+
+
+def test_more_messages_name_the_input(truth):
+    with pytest.raises(HSMMError) as info:
+        HSMM(3).sample()
+    assert str(info.value) == "this HSMM is not fitted yet: call fit(demos) or HSMM.from_params"
+    with pytest.raises(HSMMError) as info:
+        truth.score([np.zeros((10, 3))])
+    assert str(info.value) == "demos have D=3, the model D=2"
+    with pytest.raises(HSMMError) as info:
+        HSMM(2).fit(5)
+    assert str(info.value) == "demos must be a list of (T, D) arrays, got int"
