@@ -373,6 +373,9 @@ def test_from_params_builds_the_hmm_with_the_same_mean_durations(truth):
         "covariance of state 1 is not positive definite (min eigenvalue -1)"
     )
     assert reason(skipped=np.array([True, False])).startswith("skip")
+    # a skipped state that only the start distribution reaches
+    terminal = {"transmat": np.zeros((2, 2)), "startprob": np.array([0.5, 0.5])}
+    assert reason(**terminal, skipped=np.array([True, False])).startswith("skip")
 
 
 def test_geometric_durations_of_hmm_self_transitions():
