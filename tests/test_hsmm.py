@@ -429,3 +429,5 @@ def test_more_messages_name_the_input(truth):
     with pytest.raises(HSMMError) as info:
         HSMM(2).fit(5)
     assert str(info.value) == "demos must be a list of (T, D) arrays, got int"
+    with pytest.raises(HSMMError, match=r"^demo 0 is not a numeric array"):
+        HSMM(2).fit([[["a", "b"]] * 5])
