@@ -102,8 +102,6 @@ def sample_patterns(tenths: int) -> list[str]:
     picks a systematic sample of ``tenths / 10`` of every function's mutants, the same on every
     run; ``tenths=10`` selects them all (no pattern).
     """
-    if not 1 <= tenths <= 10:
-        raise SystemExit(f"--sample must be 1..10 (tenths of the mutants), got {tenths}")
     return [] if tenths == 10 else [f"*__mutmut_*{digit}" for digit in range(tenths)]
 
 
@@ -149,13 +147,13 @@ def main() -> None:
         "--sample",
         type=int,
         default=10,
+        choices=range(1, 11),
         metavar="TENTHS",
         help="test TENTHS/10 of each function's mutants (by their number's last digit; default all)",
     )
     parser.add_argument("--show", action="store_true", help="print the surviving mutants' diffs")
     parser.add_argument("--keep", type=Path, help="keep the scratch copies under this folder")
     args = parser.parse_args()
-    sample_patterns(args.sample)  # reject a bad value before any copy is made
     summary = {}
     for module in args.modules:
         statuses = mutate(module, args.max_children, args.sample, args.show, args.keep)
@@ -163,7 +161,7 @@ def main() -> None:
         for name, status in statuses.items():
             if status != "killed":
                 print(f"  {status:10} {name}")
-    # mutmut's own score counts a timed-out mutant as killed; both rates are printed
+    # the kill rate counts a timed-out mutant as killed, as mutmut's score does
     print("\nmodule                      tested  killed timeout survived  other   kill rate")
     for module, counts in summary.items():
         tested = sum(counts.values())
