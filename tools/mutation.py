@@ -96,13 +96,14 @@ def _results(copy: Path) -> dict[str, str]:
 
 
 def sample_patterns(tenths: int) -> list[str]:
-    """mutmut name patterns that select the mutants whose number ends in ``0 .. tenths-1``.
+    """mutmut name patterns that select the mutants whose number ends in ``1 .. tenths``.
 
     mutmut numbers the mutants of each function 1, 2, 3, ... in source order, so the last digit
     picks a systematic sample of ``tenths / 10`` of every function's mutants, the same on every
-    run; ``tenths=10`` selects them all (no pattern).
+    run, starting with each function's first mutant (so no function is left out);
+    ``tenths=10`` selects them all (no pattern).
     """
-    return [] if tenths == 10 else [f"*__mutmut_*{digit}" for digit in range(tenths)]
+    return [] if tenths == 10 else [f"*__mutmut_*{digit % 10}" for digit in range(1, tenths + 1)]
 
 
 def mutate(
