@@ -391,3 +391,43 @@ def test_shared_definitions_are_walked_once() -> None:
     definitions = {"d0": "x > 0"} | {f"d{i}": f"d{i - 1} and d{i - 1}" for i in range(1, 41)}
     err = _error("d40", definitions)
     assert err.reason.startswith("formula too large")
+
+
+# --------------------------------------------------------------------------- python operators
+
+
+def test_python_operators_build_the_same_trees_as_the_text() -> None:
+    """``&``, ``|`` (flattened), ``~``, ``>>`` / ``implies`` and the arithmetic and comparison
+    operators, numbers on either side, give the tree the parser gives for the same text."""
+    assert (px & py) & pz == parse("x > 0 and y > 0 and z > 0")
+    assert px & (py & pz) == And((px, py, pz))
+    assert (px | py) | pz == parse("x > 0 or y > 0 or z > 0")
+    assert ~px == Not(px) and (px >> py) == px.implies(py) == parse("x > 0 -> y > 0")
+    assert (2 + x > 1) == parse("2 + x > 1")
+    assert (2 * x <= 1) == parse("2 * x <= 1")
+    assert (x / 2 >= 1) == parse("x / 2 >= 1")
+    assert (x - 1 < y) == parse("x - 1 < y") and (1 - x > y) == parse("1 - x > y")
+    for bad in ("1", True, None):
+        with pytest.raises(TypeError, match="expected an expression or a number"):
+            x + bad  # type: ignore[operator]
+
+
+def test_negation_and_release_in_negation_normal_form() -> None:
+    import numpy as np
+
+    assert robustness("-x > 1", {"x": np.array([-3.0])}, 1.0) == 2.0
+    release = Not(Until(Not(px), Not(py), 1.0, 2.0)).nnf()
+    assert release.nnf() == release  # nnf of a release: its operands' nnf
+    assert Not(release).nnf() == Until(Not(px).nnf(), Not(py).nnf(), 1.0, 2.0)
+    assert Not(Not(release)).nnf() == release
+
+
+def test_depth_errors_name_the_node_in_words() -> None:
+    expr = x
+    for _ in range(99):
+        expr = Neg(expr)
+    with pytest.raises(SpecError) as info:
+        Neg(expr)
+    assert str(info.value).startswith("formula nested too deeply: unary minus at depth 101")
+    with pytest.raises(SpecError, match=r"^formula nested too deeply: arithmetic at depth 101"):
+        BinOp("+", expr, x)
