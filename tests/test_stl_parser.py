@@ -407,6 +407,8 @@ def test_python_operators_build_the_same_trees_as_the_text() -> None:
     assert (2 * x <= 1) == parse("2 * x <= 1")
     assert (x / 2 >= 1) == parse("x / 2 >= 1")
     assert (x - 1 < y) == parse("x - 1 < y") and (1 - x > y) == parse("1 - x > y")
+    assert Or([px, py]) == Or((px, py)) and And([px, py]) == And((px, py))  # lists: tuples
+    assert (Const(2.0) * 3 + 1).is_constant() and not (x + 1).is_constant()
     for bad in ("1", True, None):
         with pytest.raises(TypeError, match="expected an expression or a number"):
             x + bad  # type: ignore[operator]

@@ -488,6 +488,12 @@ def test_the_window_work_limit(monkeypatch) -> None:
         SignalError, match=r"^too much to evaluate: a temporal operator reduces 140 "
     ):
         windows.window_reduce(np.arange(20.0), 0, 6, space_min)  # 20 samples x 7
+    # an until: outputs x offsets x (offsets + 1) / 2 values, 7 x 4 x 5 / 2 = 70 for [0, 3]
+    p = q = np.arange(10.0)
+    assert windows.until_reduce(p, q, 0, 3, space_min, space_max).shape == (7,)
+    with pytest.raises(SignalError) as info:
+        windows.until_reduce(np.arange(14.0), np.arange(14.0), 0, 3, space_min, space_max)
+    assert str(info.value).startswith("too much to evaluate: an until reduces 110 window values")
 
 
 @pytest.mark.parametrize(
