@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 
 import pytest
@@ -433,3 +434,46 @@ def test_depth_errors_name_the_node_in_words() -> None:
     assert str(info.value).startswith("formula nested too deeply: unary minus at depth 101")
     with pytest.raises(SpecError, match=r"^formula nested too deeply: arithmetic at depth 101"):
         BinOp("+", expr, x)
+
+
+@pytest.mark.parametrize(
+    ("build", "error", "message"),
+    [
+        (lambda: Var(""), SpecError, "a signal name must be a non-empty string, got ''"),
+        (lambda: Var(3), SpecError, "a signal name must be a non-empty string, got 3"),
+        (lambda: BinOp("^", x, x), ValueError, "unknown arithmetic operator '^'"),
+        (lambda: Predicate(x, "!=", x), ValueError, "unknown comparison '!='"),
+        (lambda: BinOp("+", px, x), SpecError, "expected an arithmetic expression, got Predicate"),
+        (lambda: Not(x), SpecError, "expected an STL formula, got Var"),
+        (
+            lambda: Always(px, math.inf, None),
+            SpecError,
+            "interval lower bound must be a finite number >= 0, got inf",
+        ),
+        (
+            lambda: Eventually(px, 0.0, math.inf),
+            SpecError,
+            "interval [0.0, inf] must have upper bound >= lower bound",
+        ),
+        (
+            lambda: Always(px, 2.0, 1.0),
+            SpecError,
+            "interval [2.0, 1.0] must have upper bound >= lower bound",
+        ),
+        (
+            lambda: Until(px, py, 2.0, 1.0),
+            SpecError,
+            "interval [2.0, 1.0] must have upper bound >= lower bound",
+        ),
+    ],
+)
+def test_formula_nodes_check_their_parts(build, error, message) -> None:
+    with pytest.raises(error) as info:
+        build()
+    assert str(info.value) == message
+
+
+def test_sizes_count_every_node_and_negative_constants_print_in_parentheses() -> None:
+    assert (px.size, And((px, py)).size, Always(px & py, 0.0, 1.0).size) == (3, 7, 8)
+    assert (str(Const(-1.0)), str(Const(1.0))) == ("(-1.0)", "1.0")
+    assert parse(str(x - Const(-1.0) > 0)) == (x - Const(-1.0) > 0)
