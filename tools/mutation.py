@@ -45,7 +45,11 @@ MODULES: dict[str, list[str]] = {
     ],
     "mpc_stl/stl/windows.py": ["tests/test_stl_semantics.py", "tests/test_stl_rtamt.py"],
     "mpc_stl/milp.py": ["tests/test_milp.py"],
-    "mpc_stl/problem.py": ["tests/test_problem.py"],
+    "mpc_stl/problem/*": [
+        "tests/test_problem.py",
+        "tests/test_strategies.py",
+        "tests/test_global_solve.py",
+    ],
     "hsmm/*": ["tests/test_hsmm.py", "tests/test_hsmm_durations.py"],
 }
 
