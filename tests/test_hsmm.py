@@ -255,3 +255,179 @@ def test_bad_input_errors():
     with pytest.raises(HSMMError, match="n_steps"):
         model.forward_variable(0)
     assert issubclass(HSMMError, ValueError)
+
+
+def test_duration_truncation_and_far_means():
+    """The automatic truncation keeps all but ~3e-7 of each Gaussian duration (and no more
+    than it needs); a mean far beyond the truncation still gives a valid distribution, all of
+    its mass at the longest duration."""
+    from scipy.stats import norm
+
+    from hsmm.durations import auto_max_duration, duration_pmf
+
+    means, stds = np.array([10.0, 40.0]), np.array([2.0, 3.0])
+    d_max = auto_max_duration(means, stds)
+    tail = norm.sf((d_max - means) / stds)
+    assert tail.max() <= 3e-7 and norm.sf((d_max - 1 - means[1]) / stds[1]) > 1e-7
+    pmf = duration_pmf(np.array([3.0, 1000.0]), np.array([1.0, 1.0]), 20)
+    np.testing.assert_allclose(pmf.sum(axis=1), 1.0)
+    assert pmf[1, -1] == 1.0 and pmf[0].argmax() == 2
+
+
+def test_skipping_a_dead_end_makes_a_terminal_state():
+    from hsmm.timing import bypass
+
+    # 0 -> 1 (a terminal state) or 2; 2 -> 1: skipping 1 leaves 0 -> 2 and 2 with no exit
+    trans = np.array([[0.0, 0.5, 0.5], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    new_trans, new_start = bypass(trans, np.array([1.0, 0.0, 0.0]), np.array([False, True, False]))
+    np.testing.assert_array_equal(new_trans, [[0, 0, 1], [0, 0, 0], [0, 0, 0]])
+    np.testing.assert_array_equal(new_start, [1, 0, 0])
+
+
+def test_a_skipped_state_gets_no_mass_when_conditioning_on_it(truth):
+    """Conditioning on an observation at a skipped state's mean puts the first step on the
+    other states (the skipped one has probability 0 throughout)."""
+    skipped = truth.with_timing(skip=[1])
+    alpha = skipped.forward_variable(30, start=truth.means_[1])
+    np.testing.assert_allclose(alpha[:, 1], 0.0)
+    np.testing.assert_allclose(alpha.sum(axis=1), 1.0)
+
+
+def test_messages_name_the_input(truth, tmp_path):
+    def reason(call) -> str:
+        with pytest.raises(HSMMError) as info:
+            call()
+        return str(info.value)
+
+    assert reason(lambda: truth.with_timing(skip=[7])) == (
+        "skip must be state indices in 0..3, got [7]"
+    )
+    assert reason(lambda: truth.with_timing(skip=[0.5])).startswith("skip must be state indices")
+    assert reason(lambda: truth.with_means(np.zeros((3, 2)))) == (
+        "means must have shape (4, 2), got (3, 2)"
+    )
+    assert reason(lambda: pose_to_features(np.zeros((5, 2)))) == (
+        "xy_theta must have 3 columns, got shape (5, 2)"
+    )
+    assert reason(lambda: unwrap_heading(np.zeros((5, 4)))) == (
+        "xy_theta must have 3 columns, got shape (5, 4)"
+    )
+    assert reason(lambda: features_to_pose(np.zeros(3))) == (
+        "features must have 4 columns, got shape (3,)"
+    )
+    cyclic = HSMM.from_params(
+        means=np.zeros((2, 1)),
+        covariances=np.ones((2, 1, 1)),
+        transmat=np.array([[0.0, 1.0], [1.0, 0.0]]),
+        startprob=np.array([1.0, 0.0]),
+        duration_means=np.array([3.0, 3.0]),
+        duration_stds=np.array([1.0, 1.0]),
+    )
+    assert reason(lambda: cyclic.sample(random_state=0)) == (
+        "sample: n_steps is required for a model without a terminal state"
+    )
+    np.save(tmp_path / "array.npy", np.zeros(3))
+    assert reason(lambda: HSMM.load(tmp_path / "array.npy")).endswith(
+        "not an HSMM .npz file (a single array, not an archive)"
+    )
+    assert repr(HSMM(3)) == "HSMM(n_states=3, left_to_right=True, init='time', not fitted)"
+    assert repr(truth).endswith(", fitted)")
+
+
+def test_single_poses_convert_too():
+    np.testing.assert_allclose(
+        pose_to_features([1.0, 2.0, np.pi / 2]), [1.0, 2.0, 0.0, 1.0], atol=1e-12
+    )
+    np.testing.assert_allclose(features_to_pose([1.0, 2.0, 0.0, 1.0]), [1.0, 2.0, np.pi / 2])
+
+
+def test_from_params_builds_the_hmm_with_the_same_mean_durations(truth):
+    """Without ``hmm_transmat`` the HMM part stays ``1 - 1/mu`` and leaves along the HSMM's
+    transitions with the rest; a terminal state stays for good. A mean of 1 step is allowed."""
+    stay = 1.0 - 1.0 / DUR
+    expected = np.diag(stay) + np.eye(4, k=1) * (1.0 - stay)[:, None]
+    expected[3] = [0.0, 0.0, 0.0, 1.0]
+    np.testing.assert_allclose(truth.hmm_transmat_, expected)
+    np.testing.assert_allclose(truth.precisions_, np.linalg.inv(truth.covariances_))
+    params = {
+        "means": np.zeros((2, 1)),
+        "covariances": np.ones((2, 1, 1)),
+        "transmat": np.array([[0.0, 1.0], [0.0, 0.0]]),
+        "startprob": np.array([1.0, 0.0]),
+        "duration_means": np.array([1.0, 4.0]),
+        "duration_stds": np.array([1.0, 1.0]),
+    }
+    one_step = HSMM.from_params(**params)
+    np.testing.assert_allclose(one_step.hmm_transmat_, [[0.0, 1.0], [0.0, 1.0]])
+    assert HSMM.from_params(**params, max_duration=7).duration_pmf().shape == (2, 7)
+
+    def reason(**changes) -> str:
+        with pytest.raises(HSMMError) as info:
+            HSMM.from_params(**(params | changes))
+        return str(info.value)
+
+    assert reason(startprob=np.array([0.5, 0.4])) == "startprob row 0 sums to 0.9, not 1"
+    assert reason(hmm_transmat=np.eye(2) * 0.5) == "hmm_transmat row 0 sums to 0.5, not 1"
+    assert reason(duration_means=np.array([0.5, 4.0])).startswith("duration_means must be >= 1")
+    assert reason(covariances=np.array([[[1.0]], [[-1.0]]])) == (
+        "covariance of state 1 is not positive definite (min eigenvalue -1)"
+    )
+    assert reason(skipped=np.array([True, False])).startswith("skip")
+    # a skipped state that only the start distribution reaches
+    terminal = {"transmat": np.zeros((2, 2)), "startprob": np.array([0.5, 0.5])}
+    assert reason(**terminal, skipped=np.array([True, False])).startswith("skip")
+
+
+def test_geometric_durations_of_hmm_self_transitions():
+    """A stay probability ``a`` gives a geometric duration: mean ``1/(1-a)``, std
+    ``sqrt(a)/(1-a)``; the cap bounds the mean."""
+    from hsmm.durations import geometric_durations
+
+    mean, std = geometric_durations(np.array([0.0, 0.9, 1.0]), cap=50.0)
+    np.testing.assert_allclose(mean, [1.0, 10.0, 50.0])
+    np.testing.assert_allclose(std, [0.0, np.sqrt(0.9) / 0.1, np.sqrt(0.98) * 50.0])
+
+
+def test_viterbi_is_the_most_probable_path_by_enumeration():
+    import itertools
+
+    from hsmm.em import viterbi
+
+    rng = np.random.default_rng(4)
+    log_b = rng.normal(0.0, 2.0, (5, 3))
+    start = np.array([0.5, 0.3, 0.2])
+    trans = rng.dirichlet(np.ones(3), 3)
+
+    def log_p(path) -> float:
+        out = np.log(start[path[0]]) + log_b[0, path[0]]
+        for t in range(1, len(path)):
+            out += np.log(trans[path[t - 1], path[t]]) + log_b[t, path[t]]
+        return out
+
+    best = max(itertools.product(range(3), repeat=5), key=log_p)
+    assert viterbi(log_b, start, trans).tolist() == list(best)
+
+
+def test_posteriors_stay_finite_when_likelihoods_differ_by_thousands():
+    """The forward-backward scaling is per time step: a step whose likelihoods are all
+    ``e^-2000`` smaller still gives posteriors that sum to 1."""
+    from hsmm.em import forward_backward
+
+    log_b = np.log(np.array([[[0.9, 0.1], [0.5, 0.5], [0.2, 0.8]]]))
+    log_b[0, 1] -= 2000.0
+    _, post, _ = forward_backward(log_b, np.array([0.5, 0.5]), np.array([[0.8, 0.2], [0.3, 0.7]]))
+    np.testing.assert_allclose(post.sum(axis=-1), 1.0)
+
+
+def test_more_messages_name_the_input(truth):
+    with pytest.raises(HSMMError) as info:
+        HSMM(3).sample()
+    assert str(info.value) == "this HSMM is not fitted yet: call fit(demos) or HSMM.from_params"
+    with pytest.raises(HSMMError) as info:
+        truth.score([np.zeros((10, 3))])
+    assert str(info.value) == "demos have D=3, the model D=2"
+    with pytest.raises(HSMMError) as info:
+        HSMM(2).fit(5)
+    assert str(info.value) == "demos must be a list of (T, D) arrays, got int"
+    with pytest.raises(HSMMError, match=r"^demo 0 is not a numeric array"):
+        HSMM(2).fit([[["a", "b"]] * 5])

@@ -216,6 +216,7 @@ def test_encoded_robustness_is_sound_at_random_feasible_points(case, combo, seed
     rob, g, w_guess = (np.asarray(v).ravel() for v in f(sig, np.zeros(enc.w.numel())))
     rob, g, _ = (np.asarray(v).ravel() for v in f(sig, w_guess))
     _check_feasible(enc, g, w_guess)
+    assert not ca.depends_on(enc.w_guess, enc.w)  # a warm start from the signals alone
     if combo == ("epigraph", "bilinear"):
         assert rob[0] == pytest.approx(exact, abs=1e-9)
     rng = np.random.default_rng(seed)
@@ -223,6 +224,37 @@ def test_encoded_robustness_is_sound_at_random_feasible_points(case, combo, seed
         w = _feasible_point(enc, f, sig, rng)
         rob, g, _ = (np.asarray(v).ravel() for v in f(sig, w))
         _check_feasible(enc, g, w)
+        assert rob[0] <= exact + 1e-9
+
+
+# release's inner max over a prefix of children that have auxiliary variables of their own
+NESTED_RELEASE = [
+    Release(Always(Var("a") > 0, 0.0, 0.3), Eventually(Var("b") < 0, 0.0, 0.2) & (Var("c") > 0)),
+    Release(Var("a") > 0.5, Always(Var("b") < 0.0, 0.0, 0.2), 0.1, 1.0),
+    Release(Always(Var("a") > 0, 0.0, 0.3) | (Var("c") < 0), Var("b") > 0, 0.0, 1.5),
+]
+
+
+@pytest.mark.parametrize("formula", NESTED_RELEASE, ids=range(len(NESTED_RELEASE)))
+@pytest.mark.parametrize("combo", COMBOS)
+def test_warm_start_of_nested_release(formula, combo):
+    """The warm start ``w_guess`` is a function of the signals only and feasible, also where
+    release's smooth inner max runs over children with auxiliary variables; with the exact
+    encodings it gives the exact robustness."""
+    rng = np.random.default_rng(3)
+    n, dt = 31, 0.1
+    values = {name: rng.normal(0.0, 1.0, n) for name in NAMES}
+    symbols = _symbols(n)
+    enc = encode(formula, symbols, dt, 0.2, min_encoding=combo[0], max_encoding=combo[1])
+    assert not ca.depends_on(enc.w_guess, enc.w)
+    f = _functions(enc, symbols)
+    w_guess = np.asarray(f(_stack(values), np.zeros(enc.w.numel()))[2]).ravel()
+    rob, g, _ = (np.asarray(v).ravel() for v in f(_stack(values), w_guess))
+    _check_feasible(enc, g, w_guess)
+    exact = robustness(formula, values, dt, 0.2)
+    if combo == ("epigraph", "bilinear"):
+        assert rob[0] == pytest.approx(exact, abs=1e-9)
+    else:
         assert rob[0] <= exact + 1e-9
 
 
@@ -267,6 +299,29 @@ def test_planner_spec_sizes_are_linear_and_sparse(combo):
     assert f"{enc.w.numel()} auxiliary variables" in enc.describe()
 
 
+@pytest.mark.parametrize(
+    ("spec", "combo", "per_sample"),
+    [
+        # a chain r(i) = min(x(i), r(i+1)): one epigraph variable, two rows per sample
+        ("always(x > 0)", ("epigraph", "smooth"), (1, 2)),
+        # r(i) = max(x(i), r(i+1)) with two simplex weights and one row per sample
+        ("eventually(x > 0)", ("epigraph", "bilinear"), (2, 1)),
+    ],
+)
+def test_unbounded_windows_with_exact_encodings_are_chains(spec, combo, per_sample):
+    """One flat node per sample over the rest of the signal would be quadratic in its length;
+    the exact encodings of unbounded windows are chains, linear in it, with the same value."""
+    rng = np.random.default_rng(5)
+    for n in (20, 40):
+        x = ca.SX.sym("x", n)
+        enc = encode(spec, {"x": x}, 1.0, min_encoding=combo[0], max_encoding=combo[1])
+        assert (enc.w.numel(), enc.g.numel()) == (per_sample[0] * (n - 1), per_sample[1] * (n - 1))
+        values = rng.normal(0.0, 1.0, n)
+        f = ca.Function("enc", [x, enc.w], [enc.robustness, enc.w_guess])
+        w_guess = f(values, np.zeros(enc.w.numel()))[1]
+        assert float(f(values, w_guess)[0]) == pytest.approx(robustness(spec, {"x": values}, 1.0))
+
+
 def test_only_the_samples_the_root_reads_are_built():
     x = ca.SX.sym("x", 100)
     enc = encode(Always(Var("x") > 0, 0.0, 2.0), {"x": x}, 1.0, t=5.0)
@@ -293,11 +348,35 @@ def test_single_children_pass_through_and_constants_fold():
     assert enc.ubw.min() == pytest.approx(-0.5)
 
 
+def test_predicates_of_constants_inside_windows():
+    """A predicate of constants (``2 > 1``) has its margin at every sample, and bounds the
+    epigraph variable and its warm start: the guess stays feasible where the signal is larger."""
+    x = ca.SX.sym("x", 6)
+    spec = parse("always[1,4](x > 0 and 2 > 1) and eventually[0,5](3 > 1)")
+    values = np.array([0.0, 5.0, 6.0, 7.0, 8.0, 9.0])
+    for combo in COMBOS:
+        enc = encode(spec, {"x": x}, 1.0, min_encoding=combo[0], max_encoding=combo[1])
+        f = ca.Function("enc", [x, enc.w], [enc.robustness, enc.g, enc.w_guess])
+        w_guess = np.asarray(f(values, np.zeros(enc.w.numel()))[2]).ravel()
+        rob, g, _ = (np.asarray(v).ravel() for v in f(values, w_guess))
+        _check_feasible(enc, g, w_guess)
+        exact = robustness(spec, {"x": values}, 1.0)
+        assert exact == 1.0
+        if combo[0] == "epigraph":
+            assert rob[0] == pytest.approx(exact, abs=1e-9)
+        else:
+            assert rob[0] <= exact + 1e-9
+    # no signal at all: any length fits
+    assert float(encode("always[0,3](2 > 1)", {}, 1.0, t=2.0).robustness) == 1.0
+
+
 def test_describe_names_the_encodings():
     x = ca.SX.sym("x", 4)
     spec = Eventually(Var("x") > 0, 0.0, 3.0) & Always(Var("x") < 2, 0.0, 3.0)
     text = encode(spec, {"x": x}, 1.0, max_encoding="smooth", smooth_max="lse", k=5).describe()
     assert text.startswith("min: epigraph, max: smooth (log-sum-exp, k=5)")
+    text = encode(spec, {"x": x}, 1.0).describe()
+    assert text.startswith("min: epigraph, max: smooth (Boltzmann, k=10); ")
     text = encode(spec, {"x": x}, 1.0, min_encoding="smooth", max_encoding="bilinear").describe()
     assert text.startswith("min: smooth (log-sum-exp, k=10), max: bilinear")
 
@@ -324,17 +403,54 @@ def test_numeric_and_mixed_signals():
     [
         ({"y": np.zeros(5)}, {}, SignalError, r"unknown signal\(s\) x; known signals: y"),
         ({"x": np.zeros(3)}, {}, SignalError, "too short"),
-        ({"x": np.zeros(5)}, {"t": 2.0}, SignalError, "too short"),
+        (
+            {"x": np.zeros(9)},
+            {"t": 1.0, "dt": 0.5},
+            SignalError,
+            r"^signals too short: the formula needs samples up to t = 5 s \(evaluated at t = 1 s, "
+            r"horizon 4 s\), but they cover only \[0, 4\] s \(9 samples, dt = 0.5\)$",
+        ),
         ({"x": np.zeros(50)}, {"dt": 0.3}, SignalError, "not a multiple of dt"),
         ({"x": np.zeros(50)}, {"t": 0.5}, SignalError, "evaluation time"),
-        ({"x": [0, 1, np.nan, 0, 0]}, {}, SignalError, "non-finite value at sample 2"),
+        (
+            {"x": [0, 1, np.nan, 0, 0]},
+            {},
+            SignalError,
+            "^signal 'x' has a non-finite value at sample 2$",
+        ),
+        ({}, {}, SignalError, r"^unknown signal\(s\) x; known signals: none$"),
+        ({"x": np.zeros(0)}, {}, SignalError, "^signals are empty$"),
         ({"x": ca.DM([0, 1, 0, np.inf, 0])}, {}, SignalError, "non-finite value at sample 3"),
+        (
+            {"x": ca.vertcat(ca.SX.sym("a", 2), np.nan, ca.SX.sym("b", 2))},
+            {},
+            SignalError,
+            "^signal 'x' has a non-finite value at sample 2$",
+        ),
         ({"x": np.zeros((5, 2))}, {}, SignalError, "must be 1-D"),
         ({"x": ["a"] * 5}, {}, SignalError, "not numeric"),
         ({"x": ca.MX.sym("x", 5)}, {}, SignalError, "MX"),
         ({"x": ca.SX.sym("x", 5, 2)}, {}, SignalError, "must be a vector"),
         ({"x": np.zeros(5)}, {"dt": 0.0}, SignalError, "dt must be"),
-        ({"x": np.zeros(5)}, {"min_encoding": "bilinear"}, ProblemError, "min_encoding"),
+        (
+            {"x": np.zeros(5)},
+            {"dt": True},
+            SignalError,
+            "^dt must be a finite number > 0, got True$",
+        ),
+        ({"x": np.zeros(5)}, {"dt": "1"}, SignalError, "^dt must be a finite number > 0, got '1'$"),
+        (
+            {"x": np.zeros(5)},
+            {"t": -1.0},
+            SignalError,
+            "^t must be a finite number >= 0, got -1.0$",
+        ),
+        (
+            {"x": np.zeros(5)},
+            {"min_encoding": "bilinear"},
+            ProblemError,
+            "^unknown min_encoding 'bilinear'; choose one of epigraph, smooth$",
+        ),
         ({"x": np.zeros(5)}, {"max_encoding": "epigraph"}, ProblemError, "max_encoding"),
         ({"x": np.zeros(5)}, {"smooth_max": "softmax"}, ProblemError, "smooth_max"),
         ({"x": np.zeros(5)}, {"k": -1.0}, ProblemError, "k must be"),
@@ -345,6 +461,24 @@ def test_bad_input_raises_one_clear_error(signals, kwargs, error, match):
     kwargs = {"dt": 1.0, **kwargs}
     with pytest.raises(error, match=match):
         encode(spec, signals, **kwargs)
+
+
+def test_not_a_formula_and_the_size_limit(monkeypatch):
+    import mpc_stl.stl.encoding as encoding
+
+    x = np.zeros(5)
+    with pytest.raises(SpecError, match=r"^expected an STL formula or its text, got int$"):
+        encode(42, {"x": x}, 1.0)  # type: ignore[arg-type]
+    spec = Always(Var("x") > 0, 0.0, 4.0)  # 4 nodes (always, comparison, x, 0) on 5 samples
+    monkeypatch.setattr(encoding, "MAX_ENCODING_TERMS", 20)
+    assert float(encode(spec, {"x": x}, 1.0).robustness) == 0.0
+    monkeypatch.setattr(encoding, "MAX_ENCODING_TERMS", 19)
+    with pytest.raises(SignalError) as info:
+        encode(spec, {"x": x}, 1.0)
+    assert str(info.value) == (
+        "encoding too large: a formula of 4 nodes on 5 samples; the limit is 19 node-samples "
+        "(shorten the horizon or the formula)"
+    )
 
 
 def test_spec_text_is_parsed_and_bad_arguments_rejected():

@@ -4,6 +4,7 @@ Varnai properties, hand-computed values, and bad-input errors."""
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -27,6 +28,16 @@ from mpc_stl.stl import (
     parse,
     robustness,
     trace,
+    windows,
+)
+from mpc_stl.stl.semantics import (
+    boltzmann_max,
+    lse_max,
+    soft_min,
+    space_max,
+    space_min,
+    varnai_and,
+    varnai_or,
 )
 from mpc_stl.stl.windows import until_extreme
 
@@ -369,3 +380,147 @@ def test_bad_input_errors(call, error, match) -> None:
     with pytest.raises(error, match=match) as info:
         call()
     assert isinstance(info.value, ValueError)
+
+
+# --------------------------------------------------------------------------- reducers and windows
+
+REDUCERS = [
+    (space_min, None),
+    (space_max, None),
+    (soft_min, 3.0),
+    (boltzmann_max, 3.0),
+    (lse_max, 3.0),
+    (varnai_and, 2.0),
+    (varnai_or, 2.0),
+]
+
+
+@st.composite
+def _masked_rows(draw):
+    """Rows of values, a mask with at least one entry kept per row, and values for the rest."""
+    rows, cols = draw(st.integers(1, 4)), draw(st.integers(1, 6))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    values = rng.normal(0.0, 2.0, (rows, cols))
+    valid = rng.random((rows, cols)) < 0.6
+    valid[np.arange(rows), rng.integers(0, cols, rows)] = True
+    # what the masked entries hold must not matter: far below and above the kept ones
+    values = np.where(valid, values, rng.choice([-15.0, 15.0], (rows, cols)))
+    return values, valid
+
+
+@settings(max_examples=60, deadline=None)
+@given(_masked_rows())
+@pytest.mark.parametrize(("reduce", "param"), REDUCERS, ids=[r[0].__name__ for r in REDUCERS])
+def test_masked_reducers_equal_the_reducer_of_the_kept_entries(reduce, param, rows) -> None:
+    """A window cut by the end of the signal is a masked row: each reducer over a masked row is
+    the same reducer over only the entries kept."""
+    values, valid = rows
+    call = (lambda v, m: reduce(v, m)) if param is None else (lambda v, m: reduce(v, m, param))
+    masked = call(values, valid)
+    for i in range(values.shape[0]):
+        kept = values[i][valid[i]][None, :]
+        assert masked[i] == pytest.approx(call(kept, None)[0], rel=1e-12, abs=1e-12)
+
+
+def test_varnai_at_a_zero_minimum_is_zero_without_warnings() -> None:
+    """Eq. 3-4 define the value 0 when ``r_min == 0`` (no division by it, no NaN on the way)."""
+    values = np.array([[0.0, 1.0, 2.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 3.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = varnai_and(values, None, 2.0)
+        dual = varnai_or(-values, None, 2.0)
+    assert out[:2].tolist() == [0.0, 0.0] and out[2] < 0
+    assert dual[:2].tolist() == [0.0, 0.0] and dual[2] > 0
+
+
+def test_the_last_sample_a_formula_may_start_at() -> None:
+    """``always[0,5]`` over 10 samples (0..9 s) can be evaluated up to t = 4 s, not at 5 s."""
+    x = np.arange(10.0)
+    assert robustness("always[0,5](x > 0)", {"x": x}, 1.0, t=4) == 4.0
+    with pytest.raises(SignalError) as info:
+        robustness("always[0,5](x > 0)", {"x": x}, 1.0, t=5)
+    assert str(info.value) == (
+        "signal too short: the formula needs 5 s after t = 5 s (11 samples), the signals cover "
+        "9 s (10 samples)"
+    )
+
+
+@pytest.mark.parametrize("t", [0, 2, 4])
+def test_unbounded_operators_read_to_the_end_of_the_signal(t) -> None:
+    """Only the last sample satisfies ``x > 8``: ``eventually`` without bounds sees it from any
+    start; ``always`` without bounds sees the last sample's low value."""
+    x = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 9.0, -1.0, 10.0])
+    assert robustness("eventually(x > 8)", {"x": x}, 1.0, t=t) == 2.0
+    assert robustness("always(x > -5)", {"x": x}, 1.0, t=t) == 4.0
+    assert robustness("eventually[0,2](always(x > -5))", {"x": x}, 1.0, t=t) == 4.0
+
+
+@pytest.mark.parametrize("hi", [3, None])
+def test_chunked_window_reductions_equal_one_block(monkeypatch, hi) -> None:
+    """The generic kernels cut long signals into blocks of at most ``CHUNK`` window values;
+    with tiny blocks (a few rows each) the trace is the same."""
+    rng = np.random.default_rng(11)
+    x = rng.normal(0.0, 1.0, 40)
+    bounds = "" if hi is None else f"[1,{hi}]"
+    spec = f"eventually{bounds}(x > 0) and always{bounds}(x < 1)"
+    whole = trace(spec, {"x": x}, 1.0, semantics="smooth", k=4.0)
+    monkeypatch.setattr(windows, "CHUNK", 7)
+    assert trace(spec, {"x": x}, 1.0, semantics="smooth", k=4.0) == pytest.approx(
+        whole, rel=1e-12, abs=1e-12
+    )
+
+
+def test_the_window_work_limit(monkeypatch) -> None:
+    """The work of a generic window reduction is samples x window length, halved for an
+    unbounded window (it shrinks to one value at the end): 12 samples reduce 72 values, 15
+    reduce 112.5. The limit is checked before anything is allocated."""
+    monkeypatch.setattr(windows, "MAX_WINDOW_WORK", 100)
+    assert windows.window_reduce(np.arange(12.0), 0, None, space_min).tolist() == list(
+        np.arange(12.0)
+    )
+    with pytest.raises(SignalError) as info:
+        windows.window_reduce(np.arange(15.0), 0, None, space_min)
+    assert str(info.value) == (
+        "too much to evaluate: a temporal operator reduces 112 window values; the limit is 100 "
+        "(use the space semantics, or shorter windows or signals)"
+    )
+    with pytest.raises(
+        SignalError, match=r"^too much to evaluate: a temporal operator reduces 140 "
+    ):
+        windows.window_reduce(np.arange(20.0), 0, 6, space_min)  # 20 samples x 7
+    # an until: outputs x offsets x (offsets + 1) / 2 values, 7 x 4 x 5 / 2 = 70 for [0, 3]
+    p = q = np.arange(10.0)
+    assert windows.until_reduce(p, q, 0, 3, space_min, space_max).shape == (7,)
+    with pytest.raises(SignalError) as info:
+        windows.until_reduce(np.arange(14.0), np.arange(14.0), 0, 3, space_min, space_max)
+    assert str(info.value).startswith("too much to evaluate: an until reduces 110 window values")
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        (
+            "always[0,0.25](x > 0)",
+            "the upper bound of 'always[0,0.25](x > 0.0)' = 0.25 s is not a multiple of dt = 0.1 s",
+        ),
+        (
+            "(x > 0) until[0.05,0.3] (x < 2)",
+            "the lower bound of '(x > 0.0) until[0.05,0.3] (x < 2.0)' = 0.05 s is not a "
+            "multiple of dt = 0.1 s",
+        ),
+        (
+            "always[0,0.3](eventually[0.12,0.2](x > 0))",
+            "the lower bound of 'eventually[0.12,0.2](x > 0.0)' = 0.12 s is not a multiple of "
+            "dt = 0.1 s",
+        ),
+        (
+            "always[0.25,inf](x > 0 and x < 3 and x < 4 and x < 5 and x < 6 and x < 7)",
+            "the lower bound of 'always[0.25,inf]((x > 0.0) and (x < 3.0) and (x < 4.0) an...' "
+            "= 0.25 s is not a multiple of dt = 0.1 s",
+        ),
+    ],
+)
+def test_a_bound_off_the_sampling_grid_names_its_operator(spec, message) -> None:
+    with pytest.raises(SignalError) as info:
+        robustness(spec, X, 0.1)
+    assert str(info.value) == message
