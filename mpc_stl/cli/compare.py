@@ -15,7 +15,7 @@ import os
 from mpc_stl.cli import options
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners import SOLVER_FREE
-from mpc_stl.receding import BUDGETS, MODES
+from mpc_stl.receding import MODES
 from mpc_stl.report import write_report
 from mpc_stl.study import NO_SOLVER, make_grid, run_study
 from mpc_stl.validate import MAX_CELLS, MAX_JOBS, MAX_SEED, MAX_STEPS
@@ -56,25 +56,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="M",
         help="cycles per run (default: the scenario's)",
     )
-    p.add_argument(
-        "--budget",
-        choices=BUDGETS,
-        default="cycle",
-        help="cycle: a plan may take its step's duration; paper: the paper's Table 1 timing "
-        "(default: %(default)s)",
-    )
-    p.add_argument(
-        "--budget-scale",
-        type=options.real(positive=True),
-        default=1.0,
-        metavar="F",
-        help="multiply the wall-clock budgets by F (default: %(default)s)",
-    )
-    p.add_argument(
-        "--untimed",
-        action="store_true",
-        help="give planners no wall-clock budget, so results do not depend on machine load",
-    )
+    options.add_timing(p)
     p.add_argument(
         "--jobs",
         type=options.integer(1, MAX_JOBS),

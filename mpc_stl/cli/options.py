@@ -7,6 +7,8 @@ import argparse
 import math
 from collections.abc import Callable
 
+from mpc_stl.receding import BUDGETS
+
 
 def integer(minimum: int, maximum: int) -> Callable[[str], int]:
     """An integer in ``[minimum, maximum]``."""
@@ -53,6 +55,30 @@ def setting(text: str) -> tuple[str, str]:
     if not sep or not key.strip():
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {_show(text)}")
     return key.strip(), value.strip()
+
+
+def add_timing(parser: argparse.ArgumentParser) -> None:
+    """The wall-clock options of ``run`` and ``compare``: ``--budget``, ``--budget-scale``,
+    ``--untimed``."""
+    parser.add_argument(
+        "--budget",
+        choices=BUDGETS,
+        default="cycle",
+        help="cycle: each plan may take its step's duration; paper: the paper's Table 1 timing "
+        "for 4 cycles (no limit for cycle 1, then 7.65, 8.172, 9.412 s) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--budget-scale",
+        type=real(positive=True),
+        default=1.0,
+        metavar="F",
+        help="multiply the wall-clock budgets by F (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--untimed",
+        action="store_true",
+        help="give planners no wall-clock budget, so results do not depend on machine load",
+    )
 
 
 def add_settings(parser: argparse.ArgumentParser) -> None:

@@ -17,7 +17,7 @@ from mpc_stl.errors import DataError, ProblemError
 from mpc_stl.pipeline import WORLDS, check_run, run_scenario, world_factory
 from mpc_stl.planners import PLANNERS, planner_entry
 from mpc_stl.problem.backends import SOLVERS
-from mpc_stl.receding import BUDGETS, MODES, RunSettings
+from mpc_stl.receding import MODES, RunSettings
 from mpc_stl.results import check_output, write_run
 from mpc_stl.table import cycle_table, result_block
 from mpc_stl.validate import MAX_SEED, MAX_STEPS
@@ -78,20 +78,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "open loop (the paper's single-cycle planning) (default: %(default)s)",
     )
     p.add_argument(
-        "--budget",
-        choices=BUDGETS,
-        default="cycle",
-        help="cycle: each plan may take its step's duration; paper: the paper's Table 1 timing "
-        "for 4 cycles (no limit for cycle 1, then 7.65, 8.172, 9.412 s) (default: %(default)s)",
-    )
-    p.add_argument(
-        "--budget-scale",
-        type=options.real(positive=True),
-        default=1.0,
-        metavar="F",
-        help="multiply the wall-clock budgets by F (default: %(default)s)",
-    )
-    p.add_argument(
         "--cycles",
         type=options.integer(1, MAX_STEPS),
         metavar="M",
@@ -111,11 +97,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="0: the scenario as written; N > 0: its randomized variant N, as in compare "
         "(default: %(default)s)",
     )
-    p.add_argument(
-        "--untimed",
-        action="store_true",
-        help="give planners no wall-clock budget, so results do not depend on machine load",
-    )
+    options.add_timing(p)
     p.add_argument(
         "--out",
         type=Path,
