@@ -77,6 +77,17 @@ def _stop(process: subprocess.Popen, signum: int) -> tuple[int, str]:
     return status, process.stderr.read()
 
 
+def _own_lines(err: str) -> list[str]:
+    """stderr without the warning that the worker pool's resource tracker (a process of its
+    own, sharing stderr) may print when it cleans up after the stopped workers, at any time
+    relative to the CLI's last line."""
+    lines = err.strip().splitlines()
+    tracker = [i for i, line in enumerate(lines) if "resource_tracker" in line]
+    skip = {j for i in tracker for j in (i, i + 1) if j < len(lines)}
+    skip = {j for j in skip if "resource_tracker" in lines[j] or "warnings.warn" in lines[j]}
+    return [line for j, line in enumerate(lines) if j not in skip]
+
+
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_compare_stops_its_workers_and_leaves_only_complete_cells(tmp_path, signum):
     out = tmp_path / "study"
@@ -91,7 +102,7 @@ def test_compare_stops_its_workers_and_leaves_only_complete_cells(tmp_path, sign
         if process.poll() is None:  # pragma: no cover
             process.kill()
     assert status == 128 + signum, err
-    assert err.strip().splitlines()[-1] == f"mpc-stl compare: stopped by {signum.name}"
+    assert _own_lines(err)[-1] == f"mpc-stl compare: stopped by {signum.name}"
     assert "Traceback" not in err
     _wait_for(lambda: not any(_alive(pid) for pid in workers), "the workers to exit")
     leftovers = [p.name for p in out.rglob("*") if p.name.startswith(".")]
