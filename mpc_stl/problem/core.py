@@ -23,7 +23,7 @@ from mpc_stl.problem.rollouts import Rollouts
 from mpc_stl.problem.solution import Solution, rank
 from mpc_stl.problem.solve import SolveLoop
 from mpc_stl.problem.strategies import SearchSettings, check_strategy
-from mpc_stl.problem.transcription import ENCODINGS, Transcription
+from mpc_stl.problem.transcription import Transcription, check_encoding
 from mpc_stl.validate import integer
 
 
@@ -43,8 +43,7 @@ class Problem(Definition):
         """Build the NLP and its solver now (seconds for long horizons), so that later solves
         only solve."""
         check_solver(solver)
-        if encoding not in ENCODINGS:
-            raise ProblemError(f"unknown encoding {encoding!r}; choose one of {ENCODINGS}")
+        check_encoding(encoding)
         built = self._transcription.built(encoding)
         self._transcription.backend(built, encoding, solver)
 
@@ -87,8 +86,7 @@ class Problem(Definition):
         if not isinstance(search, SearchSettings):
             raise ProblemError(f"search must be a SearchSettings, got {type(search).__name__}")
         check_solver(solver, timed=time_limit is not None)
-        if encoding not in ENCODINGS:
-            raise ProblemError(f"unknown encoding {encoding!r}; choose one of {ENCODINGS}")
+        check_encoding(encoding)
         integer(restarts, "restarts", minimum=0, maximum=1000)
         integer(seed, "seed", minimum=0)
         start = time.perf_counter()

@@ -89,10 +89,15 @@ class Built:
     k: float
 
 
-def transcribe(problem: Definition, encoding: str, k: float) -> Built:
-    """The NLP of ``problem`` for ``encoding`` at smooth temperature ``k``."""
+def check_encoding(encoding: str) -> None:
+    """A :class:`ProblemError` unless ``encoding`` is one of :data:`ENCODINGS`."""
     if encoding not in ENCODINGS:
         raise ProblemError(f"unknown encoding {encoding!r}; choose one of {ENCODINGS}")
+
+
+def transcribe(problem: Definition, encoding: str, k: float) -> Built:
+    """The NLP of ``problem`` for ``encoding`` at smooth temperature ``k``."""
+    check_encoding(encoding)
     dyn, n = problem.dynamics, problem.N
     nx, nu = dyn.nx, dyn.nu
     X = ca.SX.sym("X", nx, n + 1)
