@@ -283,9 +283,10 @@ def test_planner_spec_sizes_are_linear_and_sparse(combo):
     signals = _obstacle_signals(n, n_obs)
     enc = encode(_obstacle_spec(n_obs), signals, 0.1, min_encoding=combo[0], max_encoding=combo[1])
     n_or = n * n_obs  # one 4-way disjunction per obstacle and sample
+    # the windows' epigraph nodes are read by the root's only: merged into it, one variable
     expected = {
-        ("epigraph", "smooth"): (n_obs + 1, n_or + n_obs),
-        ("epigraph", "bilinear"): (n_obs + 1 + 4 * n_or, n_or + n_obs + n_or),
+        ("epigraph", "smooth"): (1, n_or),
+        ("epigraph", "bilinear"): (1 + 4 * n_or, n_or + n_or),
         ("smooth", "smooth"): (0, 0),
         ("smooth", "bilinear"): (4 * n_or, n_or),
     }[combo]
@@ -300,22 +301,25 @@ def test_planner_spec_sizes_are_linear_and_sparse(combo):
 
 
 @pytest.mark.parametrize(
-    ("spec", "combo", "per_sample"),
+    ("spec", "combo", "sizes"),
     [
-        # a chain r(i) = min(x(i), r(i+1)): one epigraph variable, two rows per sample
-        ("always(x > 0)", ("epigraph", "smooth"), (1, 2)),
+        # a chain r(i) = min(x(i), r(i+1)) read by the root only: merged into one variable
+        ("always(x > 0)", ("epigraph", "smooth"), lambda n: (1, n)),
+        # read by a smooth max at 0..5 too: r(0..5) kept (two rows each but r(5), which holds
+        # the merged rest of the chain, x(5) .. x(n-1))
+        ("eventually[0,5](always(x > 0))", ("epigraph", "smooth"), lambda n: (6, 10 + n - 5)),
         # r(i) = max(x(i), r(i+1)) with two simplex weights and one row per sample
-        ("eventually(x > 0)", ("epigraph", "bilinear"), (2, 1)),
+        ("eventually(x > 0)", ("epigraph", "bilinear"), lambda n: (2 * (n - 1), n - 1)),
     ],
 )
-def test_unbounded_windows_with_exact_encodings_are_chains(spec, combo, per_sample):
+def test_unbounded_windows_with_exact_encodings_are_chains(spec, combo, sizes):
     """One flat node per sample over the rest of the signal would be quadratic in its length;
     the exact encodings of unbounded windows are chains, linear in it, with the same value."""
     rng = np.random.default_rng(5)
     for n in (20, 40):
         x = ca.SX.sym("x", n)
         enc = encode(spec, {"x": x}, 1.0, min_encoding=combo[0], max_encoding=combo[1])
-        assert (enc.w.numel(), enc.g.numel()) == (per_sample[0] * (n - 1), per_sample[1] * (n - 1))
+        assert (enc.w.numel(), enc.g.numel()) == sizes(n)
         values = rng.normal(0.0, 1.0, n)
         f = ca.Function("enc", [x, enc.w], [enc.robustness, enc.w_guess])
         w_guess = f(values, np.zeros(enc.w.numel()))[1]

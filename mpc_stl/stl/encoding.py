@@ -7,7 +7,9 @@ constraints ``g``. At every point where the bounds on ``w`` and ``g`` hold, the 
 
 min-nodes (``and``, ``always``, the inner min of ``until``, the outer min of ``release``):
   ``epigraph``  one variable ``r`` with ``r <= child_i`` (exact at the optimum: the objective
-                pushes ``r`` up), or
+                pushes ``r`` up); a min-node whose only reader is another min-node gets no
+                variable: its children join the reader's (``min(min(a, b), c) = min(a, b, c)``,
+                the same feasible set for the reader), or
   ``smooth``    the log-sum-exp soft-min ``-1/k log sum exp(-k r_i)`` (an expression, <= min).
 max-nodes (``or``, ``eventually``, the outer max of ``until``, the inner max of ``release``):
   ``smooth``    Boltzmann ``sum r_i e^{k r_i} / sum e^{k r_i}`` or ``smooth_max="lse"``
@@ -253,10 +255,28 @@ def _check_finite(name: str, array: np.ndarray) -> None:
 
 
 class _Term(NamedTuple):
-    """A node's value: ``expr`` in (signals, w) and ``guess`` = expr at ``w = w_guess``."""
+    """A node's value: ``expr`` in (signals, w) and ``guess`` = expr at ``w = w_guess``;
+    ``node`` >= 0 when ``expr`` is the variable of that pending epigraph node."""
 
     expr: ca.SX
     guess: ca.SX
+    node: int = -1
+
+
+@dataclass
+class _Epigraph:
+    """A min-node ``r <= min(children, upper)`` whose variable may still be merged away.
+
+    ``leaves`` are children that are expressions, ``kids`` children that are other epigraph
+    nodes (indices); ``readers`` counts the epigraph nodes that read this one as a child.
+    """
+
+    var: ca.SX
+    guess: ca.SX
+    upper: float
+    leaves: list[ca.SX]
+    kids: list[int]
+    readers: int = 0
 
 
 class _Builder(SampleTree):
@@ -281,6 +301,7 @@ class _Builder(SampleTree):
         self.k = k
         self.smooth_max = smooth_max
         self._margins: dict[int, list[ca.SX]] = {}
+        self._epigraphs: list[_Epigraph] = []
         self._w: list[tuple[ca.SX, ca.SX, float, float]] = []  # (variables, guess, lb, ub)
         self._g: list[tuple[ca.SX, float, float]] = []  # (constraints, lb, ub)
         self._n_w = 0
@@ -367,11 +388,14 @@ class _Builder(SampleTree):
         )
         guesses = None  # None: the value is an expression of the signals, its own guess
         if isinstance(node, And):
-            if self.min_encoding == "smooth":
-                exprs = soft_min(margins, self.k)
-            else:
-                guesses = _row_extreme(margins, ca.fmin, ca.mmin)
-                exprs = self._epigraph(margins, guesses, math.inf)
+            if self.min_encoding == "epigraph":
+                lows = ca.vertsplit(_row_extreme(margins, ca.fmin, ca.mmin))
+                for j, low in zip(rows, lows, strict=True):
+                    self._memo[(key, j)] = self._epigraph(
+                        [_Term(e, e) for e in terms[j]], low, math.inf
+                    )
+                return
+            exprs = soft_min(margins, self.k)
         elif self.max_encoding == "smooth":
             exprs = _SMOOTH_MAX[self.smooth_max](margins, self.k)
         else:
@@ -428,8 +452,7 @@ class _Builder(SampleTree):
         if not syms:
             return _const(bound)
         guess = ca.mmin(ca.vertcat(*[t.guess for t in syms], *consts))
-        upper = math.inf if bound is None else float(bound)
-        return _Term(self._epigraph(ca.horzcat(*[t.expr for t in syms]), guess, upper), guess)
+        return self._epigraph(syms, guess, math.inf if bound is None else float(bound))
 
     def maximum(self, terms: list[_Term]) -> _Term:
         """A max-node over ``terms`` (smooth max expression or simplex convex combination)."""
@@ -444,12 +467,41 @@ class _Builder(SampleTree):
         exprs = ca.horzcat(*[p.expr for p in parts])
         return _Term(*self._simplex(exprs, ca.horzcat(*[p.guess for p in parts])))
 
-    def _epigraph(self, children: ca.SX, guess: ca.SX, upper: float) -> ca.SX:
-        """Variables ``r`` (one per row of ``children``) with ``r <= child``, ``r <= upper``."""
-        r = ca.SX.sym(f"rho_{self._n_w}", children.size1())
-        self._add_w(r, guess, -math.inf, upper)
-        self._add_g(ca.vec(_spread(r, children) - children), -math.inf, 0.0)
-        return r
+    def _epigraph(self, children: list[_Term], guess: ca.SX, upper: float) -> _Term:
+        """A variable ``r <= child_i``, ``r <= upper``; its rows are written by :meth:`result`,
+        which merges it into its reader when that is its only reader and a min-node too."""
+        index = len(self._epigraphs)
+        kids = [t.node for t in children if t.node >= 0]
+        for kid in kids:
+            self._epigraphs[kid].readers += 1
+        leaves = [t.expr for t in children if t.node < 0]
+        var = ca.SX.sym(f"rho_{index}")
+        self._epigraphs.append(_Epigraph(var, guess, upper, leaves, kids))
+        return _Term(var, guess, index)
+
+    def _write_epigraphs(self, robustness: ca.SX) -> None:
+        """Variables and rows of the epigraph nodes, merging every node read by one other
+        epigraph node only (and by no expression) into that reader: children first (the
+        creation order), so each merged node's leaves are copied once, into one reader."""
+        nodes = self._epigraphs
+        leaves = [e for node in nodes for e in node.leaves]
+        read_by_expr = {v.element_hash() for v in ca.symvar(ca.vertcat(robustness, *leaves))}
+        merged: dict[int, tuple[list[ca.SX], float]] = {}
+        for index, node in enumerate(nodes):
+            flat, upper = list(node.leaves), node.upper
+            for kid in node.kids:
+                if kid in merged:
+                    kid_leaves, kid_upper = merged.pop(kid)
+                    flat += kid_leaves
+                    upper = min(upper, kid_upper)
+                else:
+                    flat.append(nodes[kid].var)
+            used = node.var.element_hash() in read_by_expr
+            if node.readers == 1 and not used:
+                merged[index] = (flat, upper)
+            elif node.readers or used:  # a node nothing reads is left out
+                self._add_w(node.var, node.guess, -math.inf, upper)
+                self._add_g(node.var - ca.vertcat(*flat), -math.inf, 0.0)
 
     def _simplex(self, children: ca.SX, guesses: ca.SX) -> tuple[ca.SX, ca.SX]:
         """Per row, ``sum lambda_i child_i`` with ``lambda`` in the simplex; and its guess."""
@@ -469,6 +521,7 @@ class _Builder(SampleTree):
         self._g.append((expr, lower, upper))
 
     def result(self, robustness: ca.SX) -> Encoding:
+        self._write_epigraphs(robustness)
         w, w_guess, lbw, ubw = _stack(self._w, 2)
         g, lbg, ubg = _stack(self._g, 1)
         return Encoding(
