@@ -82,7 +82,8 @@ def test_knots_and_rate_limit() -> None:
 
 
 def test_local_solve_misses_either_or_but_every_global_strategy_satisfies_it() -> None:
-    prob = either_or()
+    # at k = 20 (at k = 5 and 10 the merged epigraph encoding's local solve from rest finds it)
+    prob = either_or(k=20.0)
     local = prob.solve(strategy="local")
     assert local.robustness < 0  # the reason this issue exists: a local optimum
     for strategy in ("auto", "sampling", "continuation"):
@@ -124,7 +125,8 @@ def test_time_limit_stops_the_solve_with_a_verified_trajectory() -> None:
 
 @pytest.mark.parametrize("solver", ["ipopt", "sqpmethod"])
 def test_time_limit_interrupts_the_nlp_solver(solver: str) -> None:
-    prob = either_or()
+    # sqpmethod's QPs (qrqp) take seconds each here: three iterations are enough to cut
+    prob = either_or(solver_options={"max_iter": 3} if solver == "sqpmethod" else None)
     prob.prepare(solver)
     full = prob.solve(solver=solver, strategy="local")
     cut = prob.solve(solver=solver, strategy="local", time_limit=1e-4)

@@ -500,8 +500,11 @@ class _Builder(SampleTree):
             if node.readers == 1 and not used:
                 merged[index] = (flat, upper)
             elif node.readers or used:  # a node nothing reads is left out
-                self._add_w(node.var, node.guess, -math.inf, upper)
-                self._add_g(node.var - ca.vertcat(*flat), -math.inf, 0.0)
+                self._write_epigraph(node, flat, upper)
+
+    def _write_epigraph(self, node: _Epigraph, children: list[ca.SX], upper: float) -> None:
+        self._add_w(node.var, node.guess, -math.inf, upper)
+        self._add_g(node.var - ca.vertcat(*children), -math.inf, 0.0)
 
     def _simplex(self, children: ca.SX, guesses: ca.SX) -> tuple[ca.SX, ca.SX]:
         """Per row, ``sum lambda_i child_i`` with ``lambda`` in the simplex; and its guess."""
