@@ -41,6 +41,12 @@ def first_plan(scenario, model, repeats: int) -> None:
     start = time.perf_counter()
     planner = NLPPlanner(scenario, model)
     build = time.perf_counter() - start
+    sizes = planner.problem.sizes(planner.settings.encoding)
+    print(
+        f"\n== {scenario.name}: NLP {sizes['variables']} variables ({sizes['states']} states, "
+        f"{sizes['inputs']} inputs, {sizes['auxiliaries']} STL auxiliaries, 1 margin), "
+        f"{sizes['constraints']} constraints, KKT system {sizes['kkt_rows']} rows"
+    )
     world = World(scenario, seed=0)
     request = PlanRequest(
         0, world.states, world.inputs, world.perceive().signals(scenario.n_samples)

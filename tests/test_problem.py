@@ -132,6 +132,22 @@ def test_bad_problems_raise_clear_errors(kwargs, message):
         Problem(**args)
 
 
+def test_sizes_count_the_blocks_of_the_nlp():
+    sizes = reach_avoid().sizes()
+    # the obstacle window's 31 smooth maxes merge into the root's epigraph variable; the goal
+    # window's 11 boxes (epigraph variables, 4 rows each) are read by a smooth max: kept
+    assert sizes == {
+        "variables": 4 * 31 + 2 * 30 + (1 + 11) + 1,
+        "states": 4 * 31,
+        "inputs": 2 * 30,
+        "auxiliaries": 1 + 11,
+        "constraints": 4 * 30 + (31 + 1) + 11 * 4 + 1,  # dynamics, root, boxes, s <= rho
+        "kkt_rows": sizes["variables"] + sizes["constraints"],
+    }
+    with pytest.raises(ProblemError, match="unknown encoding"):
+        reach_avoid().sizes("milp")
+
+
 def test_unknown_solver_and_encoding():
     prob = reach_avoid()
     with pytest.raises(ProblemError, match="unknown solver"):

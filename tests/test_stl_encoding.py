@@ -326,6 +326,27 @@ def test_unbounded_windows_with_exact_encodings_are_chains(spec, combo, sizes):
         assert float(f(values, w_guess)[0]) == pytest.approx(robustness(spec, {"x": values}, 1.0))
 
 
+def test_min_nodes_with_one_reader_merge_into_it_and_shared_ones_keep_their_variable():
+    """and(j) is read by up to three sliding windows: kept where shared (j = 1, 2, 3), merged
+    into its only reader at j = 0 and 4; the windows merge into the root. Same value."""
+    x, y = ca.SX.sym("x", 6), ca.SX.sym("y", 6)
+    spec = "always[0,2](always[0,2](x > 0 and y > 0))"
+    enc = encode(spec, {"x": x, "y": y}, 1.0)
+    # root rows: and(0)'s two leaves, and(1), and(2) | and(1..3) | and(2), and(3), and(4)'s two
+    assert (enc.w.numel(), enc.g.numel()) == (4, 11 + 3 * 2)
+    f = ca.Function("enc", [x, y, enc.w], [enc.robustness, enc.g, enc.w_guess])
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        xv, yv = rng.normal(size=6), rng.normal(size=6)
+        w_guess = f(xv, yv, np.zeros(4))[2]
+        rob, g, _ = f(xv, yv, w_guess)
+        assert np.all(np.asarray(g) <= 1e-12)
+        assert float(rob) == pytest.approx(robustness(spec, {"x": xv, "y": yv}, 1.0), abs=1e-12)
+    # a nested and: one variable, one row per leaf, whatever the nesting
+    nested = encode("always[0,3](x > 0 and (y > 1 and (x < 2 and y < 3)))", {"x": x, "y": y}, 1.0)
+    assert (nested.w.numel(), nested.g.numel()) == (1, 4 * 4)
+
+
 def test_only_the_samples_the_root_reads_are_built():
     x = ca.SX.sym("x", 100)
     enc = encode(Always(Var("x") > 0, 0.0, 2.0), {"x": x}, 1.0, t=5.0)

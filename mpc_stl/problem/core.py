@@ -47,6 +47,11 @@ class Problem(Definition):
         built = self._transcription.built(encoding)
         self._transcription.backend(built, encoding, solver)
 
+    def sizes(self, encoding: str = "smooth") -> dict[str, int]:
+        """The NLP's sizes for ``encoding`` (built on first use): see ``Built.sizes``."""
+        check_encoding(encoding)
+        return self._transcription.built(encoding).sizes()
+
     def solve(
         self,
         *,

@@ -88,6 +88,20 @@ class Built:
     description: str
     k: float
 
+    def sizes(self) -> dict[str, int]:
+        """Decision variables by block, constraint rows, and the rows of IPOPT's KKT system
+        (variables + constraints): what the encoding's size costs the solver."""
+        lay = self.layout
+        n_g = self.lbg.shape[0]
+        return {
+            "variables": lay.n_z,
+            "states": lay.states.stop,
+            "inputs": lay.inputs.stop - lay.inputs.start,
+            "auxiliaries": lay.n_aux,
+            "constraints": n_g,
+            "kkt_rows": lay.n_z + n_g,
+        }
+
 
 def check_encoding(encoding: str) -> None:
     """A :class:`ProblemError` unless ``encoding`` is one of :data:`ENCODINGS`."""
