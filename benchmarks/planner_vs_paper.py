@@ -110,12 +110,20 @@ def main() -> None:
                 f"{planner_name:>8} {np.array2string(per_cycle[planner_name], precision=3)} "
                 f"spec {result.spec_robustness:+.3f} collision {result.geometry.collision}"
             )
-        ratio = per_cycle["paper"] / per_cycle["nlp"]
-        print(
-            f"ratio paper / nlp per cycle: {np.array2string(ratio, precision=1)}; "
-            f"median {np.median(ratio):.1f}x, replans (cycles 2-4) "
-            f"{np.median(ratio[1:]):.1f}x (goal >= 50x)"
-        )
+        if len(per_cycle["paper"]) == len(per_cycle["nlp"]):
+            ratio = per_cycle["paper"] / per_cycle["nlp"]
+            print(
+                f"ratio paper / nlp per cycle: {np.array2string(ratio, precision=1)}; "
+                f"median {np.median(ratio):.1f}x, replans (cycles 2-4) "
+                f"{np.median(ratio[1:]):.1f}x (goal >= 50x)"
+            )
+        else:  # a rejected plan: the loop brakes and re-plans every retry period
+            ratio = np.median(per_cycle["paper"]) / np.median(per_cycle["nlp"])
+            print(
+                f"ratio paper / nlp of the median planning time: {ratio:.1f}x (goal >= 50x; "
+                f"{len(per_cycle['paper'])} vs {len(per_cycle['nlp'])} plans: retries while "
+                "braking)"
+            )
 
         planner = NLPPlanner(scenario, model)
         result = run(scenario, planner, RunSettings(mode="periodic", period=0.5))
