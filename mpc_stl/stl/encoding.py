@@ -499,7 +499,7 @@ class _Builder(SampleTree):
             used = node.var.element_hash() in read_by_expr
             if node.readers == 1 and not used:
                 merged[index] = (flat, upper)
-            elif node.readers or used:  # a node nothing reads is left out
+            else:
                 self._write_epigraph(node, flat, upper)
 
     def _write_epigraph(self, node: _Epigraph, children: list[ca.SX], upper: float) -> None:
