@@ -13,12 +13,92 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
+from mpc_stl.errors import ScenarioError
 from mpc_stl.vehicles import VehicleModel
 
 _SPACING = 0.05  # m between resampled path points
 _STOP_DISTANCE = 0.05  # m from the goal at which the driver stops
+_SEGMENTS_PER_M = 2  # resolution of a curvature-limited path
+_CURVATURE_SHARE = 0.8  # of the vehicle's largest curvature, room for the pursuit's error
+_GOAL_WEIGHT = 10.0  # 1/m^2: end pose vs fit
+_BEND_WEIGHT = 1.0  # m^2: squared curvature change against fit, spreads the steering
+_SHARPNESS = 20.0  # 1/m: of the smooth max that keeps disc centres out of static obstacles
+
+
+def _within_curvature(
+    points: np.ndarray,
+    start_heading: float,
+    goal_heading: float,
+    vehicle: VehicleModel,
+    keep_out: np.ndarray,
+) -> np.ndarray:
+    """The path closest to the polyline ``points`` (start ... goal) that ``vehicle`` can
+    follow: ``_SEGMENTS_PER_M`` equal segments per metre whose heading changes by at most
+    ``_CURVATURE_SHARE * vehicle.max_curvature`` per metre, leaving the start along
+    ``start_heading``; each node as close as possible to the polyline point at the same share
+    of its length, the end near the goal and along ``goal_heading`` (least squares, IPOPT),
+    with every footprint disc centre outside the ``keep_out`` boxes ``(k, 4)`` (``xlb, xub,
+    ylb, yub``, already grown by the disc radius; sound smooth max, ``_SHARPNESS``).
+
+    Via-points drawn for a vehicle that turns on the spot ask a car for turns it cannot make;
+    pursued anyway they end nose-first in the kerb, and the closest curvature-limited path
+    alone cuts the corner of the obstacles they were drawn around. A vehicle that turns on
+    the spot (``max_curvature`` inf) gets ``points`` unchanged.
+    """
+    max_curvature = vehicle.max_curvature
+    if not np.isfinite(max_curvature):
+        return points
+    dense, arc = _resample(points)
+    n = max(int(arc[-1] * _SEGMENTS_PER_M), 4)
+    share = np.linspace(0.0, arc[-1], n + 1)
+    target = np.column_stack(
+        [np.interp(share, arc, dense[:, 0]), np.interp(share, arc, dense[:, 1])]
+    )
+    step = np.diff(target, axis=0)
+    guess = np.unwrap(np.concatenate([[start_heading], np.arctan2(step[:, 1], step[:, 0])]))[1:]
+    phi, ds = ca.SX.sym("phi", n), ca.SX.sym("ds")
+    nodes = [ca.DM(points[0])]
+    for i in range(n):
+        nodes.append(nodes[-1] + ds * ca.vertcat(ca.cos(phi[i]), ca.sin(phi[i])))
+    fit = sum(ca.sumsqr(node - target[i]) for i, node in enumerate(nodes)) / (n + 1)
+    fit += _GOAL_WEIGHT * (ca.sumsqr(nodes[-1] - points[-1]) + (goal_heading - phi[-1]) ** 2)
+    turn = ca.vertcat(phi[0] - start_heading, ca.diff(phi))
+    limit = _CURVATURE_SHARE * max_curvature * ds * ca.vertcat(0.5, ca.DM.ones(n - 1))
+    bend = _BEND_WEIGHT * ca.sumsqr(ca.diff(turn)) / ds**2
+    clear = []  # smooth max over the four sides >= its log(4) / k error: sound
+    for i, node in enumerate(nodes[1:]):
+        for offset in vehicle.disc_offsets:
+            centre = node + offset * ca.vertcat(ca.cos(phi[i]), ca.sin(phi[i]))
+            for xlb, xub, ylb, yub in keep_out:
+                sides = ca.vertcat(
+                    xlb - centre[0], centre[0] - xub, ylb - centre[1], centre[1] - yub
+                )
+                clear.append(ca.logsumexp(_SHARPNESS * sides) / _SHARPNESS)
+    constraints = ca.vertcat(turn - limit, -turn - limit, *clear)
+    n_turn = 2 * n
+    solver = ca.nlpsol(
+        "path",
+        "ipopt",
+        {"x": ca.vertcat(phi, ds), "f": fit + bend, "g": constraints},
+        {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"},
+    )
+    result = solver(
+        x0=np.concatenate([guess, [arc[-1] / n]]),
+        lbg=np.concatenate([np.full(n_turn, -np.inf), np.full(len(clear), np.log(4) / _SHARPNESS)]),
+        ubg=np.concatenate([np.zeros(n_turn), np.full(len(clear), np.inf)]),
+        lbx=np.concatenate([np.full(n, -np.inf), [1e-3]]),
+    )
+    if not solver.stats()["success"]:
+        raise ScenarioError(
+            f"demonstrator: no path within the ego's {max_curvature:.3g} 1/m curvature "
+            f"through the via-points ({solver.stats()['return_status']})"
+        )
+    solution = np.asarray(result["x"]).ravel()
+    steps = solution[n] * np.column_stack([np.cos(solution[:n]), np.sin(solution[:n])])
+    return points[0] + np.vstack([np.zeros(2), np.cumsum(steps, axis=0)])
 
 
 def _resample(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -44,9 +124,18 @@ class Demonstrator:
     speed_noise: float
 
     def demonstrate(
-        self, vehicle: VehicleModel, goal: np.ndarray, duration: float, n_samples: int, seed: int
+        self,
+        vehicle: VehicleModel,
+        goal: np.ndarray,
+        duration: float,
+        n_samples: int,
+        seed: int,
+        keep_out: np.ndarray | None = None,
     ) -> list[np.ndarray]:
-        """One demonstration per declared start, ``(n_samples, nx + nu)``: states, inputs."""
+        """One demonstration per declared start, ``(n_samples, nx + nu)``: states, inputs.
+        ``keep_out`` ``(k, 4)``: static obstacle boxes (grown by the disc radius) that a
+        curvature-limited vehicle's path keeps its discs out of (see ``_within_curvature``)."""
+        keep_out = np.zeros((0, 4)) if keep_out is None else np.asarray(keep_out, dtype=float)
         rng = np.random.default_rng(seed)
         out = []
         for start in self.starts:
@@ -59,7 +148,7 @@ class Demonstrator:
             via = self.via + rng.normal(0.0, self.via_noise, self.via.shape)
             arrival = min(self.arrival_time * (1.0 + rng.normal(0.0, self.speed_noise)), duration)
             wobble = (self.speed_noise, rng.uniform(4.0, 8.0), rng.uniform(0.0, 2 * np.pi))
-            out.append(_drive(self, vehicle, goal, n_samples, pose, via, arrival, wobble))
+            out.append(_drive(self, vehicle, goal, n_samples, pose, via, arrival, wobble, keep_out))
         return out
 
 
@@ -72,11 +161,15 @@ def _drive(
     via: np.ndarray,
     arrival: float,
     wobble: tuple[float, float, float],
+    keep_out: np.ndarray,
 ) -> np.ndarray:
     dt = vehicle.dt
     heading = np.array([np.cos(goal[2]), np.sin(goal[2])])
     beyond = goal[:2] + 2.0 * demo.lookahead * heading
-    path, arc = _resample(np.vstack([start[:2], via, goal[:2], beyond]))
+    drivable = _within_curvature(
+        np.vstack([start[:2], via, goal[:2]]), start[2], goal[2], vehicle, keep_out
+    )
+    path, arc = _resample(np.vstack([drivable, beyond]))
     s_goal = arc[np.argmin(np.hypot(*(path - goal[:2]).T))]
     accel = vehicle.limits.rate_low[0] * dt, vehicle.limits.rate_high[0] * dt
     brake = 0.5 * abs(vehicle.limits.rate_low[0])

@@ -268,8 +268,10 @@ class Scenario:
     def demonstrations(self, seed: int | None = None) -> list[np.ndarray]:
         """N scripted demonstrations ``(n_samples, nx + nu)``: the vehicle's states, inputs."""
         seed = self.demonstrator.seed if seed is None else seed
+        vehicle = self.ego.vehicle
+        static = [o.bounds(0.0, vehicle.disc_radius)[0] for o in self.obstacles if o.is_static]
         return self.demonstrator.demonstrate(
-            self.ego.vehicle, self.ego.goal, self.duration, self.n_samples, seed
+            vehicle, self.ego.goal, self.duration, self.n_samples, seed, np.reshape(static, (-1, 4))
         )
 
     def variant(self, seed: int) -> Scenario:

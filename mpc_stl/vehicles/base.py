@@ -189,6 +189,13 @@ class VehicleModel(ABC):
     def curve_speed(self, curvature: float) -> float:
         """The highest speed at which the vehicle follows ``curvature`` within its limits."""
 
+    @property
+    def max_curvature(self) -> float:
+        """The largest path curvature (1/m) the vehicle can follow at some speed > 0; ``inf``
+        (the default) for a vehicle that turns on the spot. The demonstrator drives paths
+        within it."""
+        return np.inf
+
     @abstractmethod
     def inputs_along(self, poses: np.ndarray) -> np.ndarray:
         """Inputs ``(n - 1, nu)`` that move along poses ``(n, 3)`` (clipped to the bounds)."""

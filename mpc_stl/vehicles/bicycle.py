@@ -62,6 +62,13 @@ class BicycleModel(VehicleModel):
         angle = abs(np.arctan(self.wheelbase * curvature))
         return float(self.limits.rate_high[1] / max(angle, 1e-9))
 
+    @property
+    def max_curvature(self) -> float:
+        """``tan(steer) / wheelbase`` at the smaller steering bound (so both turning directions
+        reach it): 1 / the turning radius."""
+        steer = min(abs(self.limits.low[1]), abs(self.limits.high[1]))
+        return float(np.tan(steer) / self.wheelbase)
+
     def inputs_along(self, poses: np.ndarray) -> np.ndarray:
         v = self._speeds_along(poses, self.dt)
         step = v * self.dt
