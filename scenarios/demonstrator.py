@@ -11,6 +11,7 @@ by its ``dynamics``, exactly as the world does.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import casadi as ca
@@ -34,71 +35,102 @@ def _within_curvature(
     goal_heading: float,
     vehicle: VehicleModel,
     keep_out: np.ndarray,
+    segments: int,
 ) -> np.ndarray:
     """The path closest to the polyline ``points`` (start ... goal) that ``vehicle`` can
-    follow: ``_SEGMENTS_PER_M`` equal segments per metre whose heading changes by at most
+    follow: ``segments`` equal segments whose heading changes by at most
     ``_CURVATURE_SHARE * vehicle.max_curvature`` per metre, leaving the start along
     ``start_heading``; each node as close as possible to the polyline point at the same share
     of its length, the end near the goal and along ``goal_heading`` (least squares, IPOPT),
     with every footprint disc centre outside the ``keep_out`` boxes ``(k, 4)`` (``xlb, xub,
-    ylb, yub``, already grown by the disc radius; sound smooth max, ``_SHARPNESS``).
+    ylb, yub``, already grown by the disc radius).
 
     Via-points drawn for a vehicle that turns on the spot ask a car for turns it cannot make;
     pursued anyway they end nose-first in the kerb, and the closest curvature-limited path
     alone cuts the corner of the obstacles they were drawn around. A vehicle that turns on
     the spot (``max_curvature`` inf) gets ``points`` unchanged.
     """
-    max_curvature = vehicle.max_curvature
-    if not np.isfinite(max_curvature):
+    curvature = vehicle.max_curvature
+    if not np.isfinite(curvature):
         return points
+    n = segments
     dense, arc = _resample(points)
-    n = max(int(arc[-1] * _SEGMENTS_PER_M), 4)
     share = np.linspace(0.0, arc[-1], n + 1)
     target = np.column_stack(
         [np.interp(share, arc, dense[:, 0]), np.interp(share, arc, dense[:, 1])]
     )
     step = np.diff(target, axis=0)
     guess = np.unwrap(np.concatenate([[start_heading], np.arctan2(step[:, 1], step[:, 0])]))[1:]
-    phi, ds = ca.SX.sym("phi", n), ca.SX.sym("ds")
-    nodes = [ca.DM(points[0])]
-    for i in range(n):
-        nodes.append(nodes[-1] + ds * ca.vertcat(ca.cos(phi[i]), ca.sin(phi[i])))
-    fit = sum(ca.sumsqr(node - target[i]) for i, node in enumerate(nodes)) / (n + 1)
-    fit += _GOAL_WEIGHT * (ca.sumsqr(nodes[-1] - points[-1]) + (goal_heading - phi[-1]) ** 2)
-    turn = ca.vertcat(phi[0] - start_heading, ca.diff(phi))
-    limit = _CURVATURE_SHARE * max_curvature * ds * ca.vertcat(0.5, ca.DM.ones(n - 1))
-    bend = _BEND_WEIGHT * ca.sumsqr(ca.diff(turn)) / ds**2
-    clear = []  # smooth max over the four sides >= its log(4) / k error: sound
-    for i, node in enumerate(nodes[1:]):
-        for offset in vehicle.disc_offsets:
-            centre = node + offset * ca.vertcat(ca.cos(phi[i]), ca.sin(phi[i]))
-            for xlb, xub, ylb, yub in keep_out:
-                sides = ca.vertcat(
-                    xlb - centre[0], centre[0] - xub, ylb - centre[1], centre[1] - yub
-                )
-                clear.append(ca.logsumexp(_SHARPNESS * sides) / _SHARPNESS)
-    constraints = ca.vertcat(turn - limit, -turn - limit, *clear)
-    n_turn = 2 * n
-    solver = ca.nlpsol(
-        "path",
-        "ipopt",
-        {"x": ca.vertcat(phi, ds), "f": fit + bend, "g": constraints},
-        {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"},
-    )
+    offsets = tuple(float(d) for d in vehicle.disc_offsets)
+    boxes = tuple(tuple(float(v) for v in box) for box in keep_out)
+    solver, bounds = _path_solver(n, _CURVATURE_SHARE * curvature, offsets, boxes)
     result = solver(
-        x0=np.concatenate([guess, [arc[-1] / n]]),
-        lbg=np.concatenate([np.full(n_turn, -np.inf), np.full(len(clear), np.log(4) / _SHARPNESS)]),
-        ubg=np.concatenate([np.zeros(n_turn), np.full(len(clear), np.inf)]),
-        lbx=np.concatenate([np.full(n, -np.inf), [1e-3]]),
+        x0=np.concatenate([target[1:, 0], target[1:, 1], guess, [arc[-1] / n]]),
+        p=np.concatenate([target[:, 0], target[:, 1], [start_heading, goal_heading]]),
+        **bounds,
     )
     if not solver.stats()["success"]:
         raise ScenarioError(
-            f"demonstrator: no path within the ego's {max_curvature:.3g} 1/m curvature "
+            f"demonstrator: no path within the ego's {curvature:.3g} 1/m curvature "
             f"through the via-points ({solver.stats()['return_status']})"
         )
     solution = np.asarray(result["x"]).ravel()
-    steps = solution[n] * np.column_stack([np.cos(solution[:n]), np.sin(solution[:n])])
-    return points[0] + np.vstack([np.zeros(2), np.cumsum(steps, axis=0)])
+    return np.vstack([points[0], np.column_stack([solution[:n], solution[n : 2 * n]])])
+
+
+@functools.lru_cache(maxsize=8)
+def _path_solver(
+    n: int, curvature: float, offsets: tuple[float, ...], boxes: tuple[tuple[float, ...], ...]
+) -> tuple[ca.Function, dict]:
+    """The NLP of ``_within_curvature`` (built once per size, vehicle and obstacles) and its
+    bounds. Parameters: the target polyline points ``(n + 1)`` x then y (the first is the
+    start), the start and the goal headings; the goal is the last target point."""
+    # nodes p_i and segment headings phi_i are variables, so every constraint is local
+    px, py, phi, ds = (
+        ca.SX.sym(name, size) for name, size in (("x", n), ("y", n), ("phi", n), ("ds", 1))
+    )
+    target = ca.SX.sym("target", 2 * (n + 1))
+    start_heading, goal_heading = ca.SX.sym("start_heading"), ca.SX.sym("goal_heading")
+    tx, ty = target[: n + 1], target[n + 1 :]
+    xs, ys = ca.vertcat(tx[0], px), ca.vertcat(ty[0], py)
+    links = ca.vertcat(ca.diff(xs) - ds * ca.cos(phi), ca.diff(ys) - ds * ca.sin(phi))
+    fit = (ca.sumsqr(xs - tx) + ca.sumsqr(ys - ty)) / (n + 1)
+    fit += _GOAL_WEIGHT * (
+        (xs[-1] - tx[-1]) ** 2 + (ys[-1] - ty[-1]) ** 2 + (goal_heading - phi[-1]) ** 2
+    )
+    turn = ca.vertcat(phi[0] - start_heading, ca.diff(phi))
+    limit = curvature * ds * ca.vertcat(0.5, ca.DM.ones(n - 1))
+    bend = _BEND_WEIGHT * ca.sumsqr(ca.diff(turn)) / ds**2
+    clear = []  # per disc centre and box: the smooth max of the four sides' distances
+    for offset in offsets:
+        cx, cy = px + offset * ca.cos(phi), py + offset * ca.sin(phi)
+        for xlb, xub, ylb, yub in boxes:
+            sides = [xlb - cx, cx - xub, ylb - cy, cy - yub]
+            top = ca.fmax(ca.fmax(sides[0], sides[1]), ca.fmax(sides[2], sides[3]))
+            total = sum(ca.exp(_SHARPNESS * (side - top)) for side in sides)
+            clear.append(top + ca.log(total) / _SHARPNESS)  # log-sum-exp, overflow-free
+    constraints = ca.vertcat(links, turn - limit, -turn - limit, *clear)
+    n_clear = constraints.shape[0] - 4 * n
+    solver = ca.nlpsol(
+        "path",
+        "ipopt",
+        {
+            "x": ca.vertcat(px, py, phi, ds),
+            "p": ca.vertcat(target, start_heading, goal_heading),
+            "f": fit + bend,
+            "g": constraints,
+        },
+        {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"},
+    )
+    # the smooth max exceeds the max by at most log(4) / k: asking that much more is sound
+    bounds = {
+        "lbg": np.concatenate(
+            [np.zeros(2 * n), np.full(2 * n, -np.inf), np.full(n_clear, np.log(4) / _SHARPNESS)]
+        ),
+        "ubg": np.concatenate([np.zeros(4 * n), np.full(n_clear, np.inf)]),
+        "lbx": np.concatenate([np.full(3 * n, -np.inf), [1e-3]]),
+    }
+    return solver, bounds
 
 
 def _resample(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -136,6 +168,9 @@ class Demonstrator:
         ``keep_out`` ``(k, 4)``: static obstacle boxes (grown by the disc radius) that a
         curvature-limited vehicle's path keeps its discs out of (see ``_within_curvature``)."""
         keep_out = np.zeros((0, 4)) if keep_out is None else np.asarray(keep_out, dtype=float)
+        nominal = [np.vstack([start[:2], self.via, goal[:2]]) for start in self.starts]
+        length = max(float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in nominal)
+        segments = max(int(length * _SEGMENTS_PER_M), 4)  # one size: one NLP for all demos
         rng = np.random.default_rng(seed)
         out = []
         for start in self.starts:
@@ -148,7 +183,11 @@ class Demonstrator:
             via = self.via + rng.normal(0.0, self.via_noise, self.via.shape)
             arrival = min(self.arrival_time * (1.0 + rng.normal(0.0, self.speed_noise)), duration)
             wobble = (self.speed_noise, rng.uniform(4.0, 8.0), rng.uniform(0.0, 2 * np.pi))
-            out.append(_drive(self, vehicle, goal, n_samples, pose, via, arrival, wobble, keep_out))
+            out.append(
+                _drive(
+                    self, vehicle, goal, n_samples, pose, via, arrival, wobble, keep_out, segments
+                )
+            )
         return out
 
 
@@ -162,12 +201,13 @@ def _drive(
     arrival: float,
     wobble: tuple[float, float, float],
     keep_out: np.ndarray,
+    segments: int,
 ) -> np.ndarray:
     dt = vehicle.dt
     heading = np.array([np.cos(goal[2]), np.sin(goal[2])])
     beyond = goal[:2] + 2.0 * demo.lookahead * heading
     drivable = _within_curvature(
-        np.vstack([start[:2], via, goal[:2]]), start[2], goal[2], vehicle, keep_out
+        np.vstack([start[:2], via, goal[:2]]), start[2], goal[2], vehicle, keep_out, segments
     )
     path, arc = _resample(np.vstack([drivable, beyond]))
     s_goal = arc[np.argmin(np.hypot(*(path - goal[:2]).T))]
