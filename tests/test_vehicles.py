@@ -162,3 +162,40 @@ def test_bicycle_valet_a_parks_in_a_receding_run():
     assert result.spec_satisfied
     assert result.trajectory.shape == (sc.n_samples, 5)
     assert result.config["planner"] == "nlp" and result.config["solver"] == "ipopt"
+
+
+def test_max_curvature_is_the_turning_radius_of_the_bicycle():
+    unicycle, bicycle = _models()
+    assert unicycle.max_curvature == np.inf
+    assert bicycle.max_curvature == pytest.approx(np.tan(0.6) / 2.7)  # radius 3.95 m
+
+
+def test_bicycle_demonstrations_drive_a_path_it_can_follow():
+    """The driver pursues the closest path within the bicycle's turning radius that keeps its
+    discs out of the static obstacles, not the unicycle's via-points: the path's curvature
+    stays within the limit, and the four demonstrations end at the goal nearly parallel to the
+    kerb (pursuing the via-points themselves, they ended 0.86 - 1.14 rad nose-in)."""
+    from scenarios.demonstrator import _CURVATURE_SHARE, _within_curvature
+
+    sc = scenarios.load(EXAMPLES / "valet-a-bicycle.toml")
+    vehicle, goal = sc.ego.vehicle, sc.ego.goal
+    boxes = np.array([o.bounds(0.0, vehicle.disc_radius)[0] for o in sc.obstacles if o.is_static])
+    start = sc.demonstrator.starts[0]
+    polyline = np.vstack([start[:2], sc.demonstrator.via, goal[:2]])
+    path = _within_curvature(polyline, start[2], goal[2], vehicle, boxes, 80)
+    step = np.diff(path, axis=0)
+    heading = np.arctan2(step[:, 1], step[:, 0])
+    curvature = np.diff(heading) / np.hypot(*step.T)[1:]
+    assert np.abs(curvature).max() <= _CURVATURE_SHARE * vehicle.max_curvature * (1 + 1e-6)
+    centres = vehicle.disc_centres(np.column_stack([path[1:], heading]))
+    for xlb, xub, ylb, yub in boxes:
+        inside = (centres[..., 0] > xlb) & (centres[..., 0] < xub)
+        inside &= (centres[..., 1] > ylb) & (centres[..., 1] < yub)
+        assert not inside.any()
+    for demo in sc.demonstrations():
+        assert np.hypot(*(demo[-1, :2] - goal[:2])) < 0.3
+        assert abs(demo[-1, 2] - goal[2]) < 0.35
+        assert np.all(np.abs(demo[:, 4]) <= 0.6 + 1e-9)
+    # a vehicle that turns on the spot drives the via-points as drawn
+    unicycle = scenarios.load("valet-a").ego.vehicle
+    assert _within_curvature(polyline, start[2], goal[2], unicycle, boxes, 80) is polyline
