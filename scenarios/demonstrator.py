@@ -71,8 +71,8 @@ def _within_curvature(
     )
     if not solver.stats()["success"]:
         raise ScenarioError(
-            f"demonstrator: no path within the ego's {curvature:.3g} 1/m curvature "
-            f"through the via-points ({solver.stats()['return_status']})"
+            f"demonstrator: no path along the via-points within the ego's {curvature:.3g} 1/m "
+            f"curvature and clear of the static obstacles ({solver.stats()['return_status']})"
         )
     solution = np.asarray(result["x"]).ravel()
     return np.vstack([points[0], np.column_stack([solution[:n], solution[n : 2 * n]])])

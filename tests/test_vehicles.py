@@ -199,3 +199,6 @@ def test_bicycle_demonstrations_drive_a_path_it_can_follow():
     # a vehicle that turns on the spot drives the via-points as drawn
     unicycle = scenarios.load("valet-a").ego.vehicle
     assert _within_curvature(polyline, start[2], goal[2], unicycle, boxes, 80) is polyline
+    wall = np.array([[20.0, 22.0, -20.0, 30.0]])  # across the street: no path exists
+    with pytest.raises(ScenarioError, match="no path along the via-points"):
+        _within_curvature(polyline, start[2], goal[2], vehicle, wall, 80)
