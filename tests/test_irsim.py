@@ -102,7 +102,9 @@ def test_same_inputs_same_trajectory_within_1cm_and_same_verdicts(source):
         report = check_trajectory(scenario, scenario.times, trajectory)
         verdicts.append((rho > 0, report.ok, report.collision, report.reached_goal, rho))
     assert verdicts[0][:4] == verdicts[1][:4]
-    assert verdicts[0][4] == pytest.approx(verdicts[1][4], abs=1e-3)
+    # space robustness is in metres and moves with the trajectories' gap (< 1 cm above; the
+    # bicycle's demonstration: 2.3e-3 of a 0.62 cm position and 1.8e-3 rad heading gap)
+    assert verdicts[0][4] == pytest.approx(verdicts[1][4], abs=1e-2)
     collided = ir.describe()["irsim_collision_times_s"]
     assert bool(collided) == verdicts[0][2]  # IR-SIM's own collision check agrees
     ir.finish()
