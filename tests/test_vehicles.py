@@ -173,8 +173,8 @@ def test_max_curvature_is_the_turning_radius_of_the_bicycle():
 def test_bicycle_demonstrations_drive_a_path_it_can_follow():
     """The driver pursues the closest path within the bicycle's turning radius that keeps its
     discs out of the static obstacles, not the unicycle's via-points: the path's curvature
-    stays within the limit, and the four demonstrations end at the goal nearly parallel to the
-    kerb (pursuing the via-points themselves, they ended 0.86 - 1.14 rad nose-in)."""
+    stays within the limit, and the four demonstrations end at the goal within 0.35 rad of the
+    kerb's heading (pursuing the via-points themselves, they ended 0.86 - 1.14 rad nose-in)."""
     from scenarios.demonstrator import _CURVATURE_SHARE, _within_curvature
 
     sc = scenarios.load(EXAMPLES / "valet-a-bicycle.toml")
