@@ -52,6 +52,7 @@ import numpy as np
 
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, Planner, PlanRequest
+from mpc_stl.stl.semantics import IncrementalRobustness
 from mpc_stl.stl.semantics import robustness as exact_robustness
 from mpc_stl.validate import MAX_SEED, MAX_STEPS, describe, integer, number
 from mpc_stl.verify import GeometryReport, check_trajectory, clearance_to
@@ -329,14 +330,25 @@ class _Policy:
         self._centres: np.ndarray | None = None  # (n, discs, 2) of the executed trajectory
         self._trajectory: np.ndarray | None = None  # (n, nx + nu) history + rollout
         self._bounds: np.ndarray | None = None  # obstacle bounds it was last verified on
+        # the exact robustness of the executing trajectory, kept per sub-formula so that a
+        # changed prediction re-evaluates only what reads the changed obstacles
+        self._robustness = IncrementalRobustness(formula, dt)
 
     def _execute(
-        self, x: np.ndarray, u: np.ndarray, check: Verification, bounds: np.ndarray, braking: bool
+        self,
+        x: np.ndarray,
+        u: np.ndarray,
+        check: Verification,
+        bounds: np.ndarray,
+        signals: dict[str, np.ndarray],
+        braking: bool,
     ) -> None:
+        """Drive ``(x, u)`` from now on, verified by ``check`` on ``signals`` (of ``bounds``)."""
         self.executing = (x, u)
         self._trajectory = check.trajectory
         self._centres = self.vehicle.disc_centres(check.trajectory)
         self._bounds = bounds
+        self._robustness.evaluate(dict(signals) | ego_signals(check.trajectory, self.scenario.ego))
         self.braking_since = self.world.k if braking else None
 
     def decide(
@@ -355,7 +367,7 @@ class _Policy:
         bounds = perception.bounds(self.n)
         check = verify(self.formula, world, plan.x, plan.u, signals, settings)
         if (check.verified and late is None) or (open_loop and np.isfinite(check.deviation_m)):
-            self._execute(plan.x, plan.u, check, bounds, braking=False)
+            self._execute(plan.x, plan.u, check, bounds, signals, braking=False)
             return _Decision(None, check)
         rejected = Rejected(
             reason=late or check.reason() or "",
@@ -367,14 +379,14 @@ class _Policy:
         if self.executing is not None and self.braking_since is None:
             previous = verify(self.formula, world, *self.executing, signals, settings)
             if previous.verified and self._clearance(bounds)[0] >= settings.clearance_threshold:
-                self._execute(*self.executing, previous, bounds, braking=False)
+                self._execute(*self.executing, previous, bounds, signals, braking=False)
                 return _Decision("kept previous plan", previous, rejected)
         u_prev = world.inputs[-1] if world.k else self.vehicle.rest()
         braking = self.vehicle.brake(u_prev, self.n - 1 - world.k)
         u = np.vstack([world.inputs, braking])
         x = np.vstack([world.states[:-1], _rollout(world, braking)])
         check = verify(self.formula, world, x, u, signals, settings)
-        self._execute(x, u, check, bounds, braking=True)
+        self._execute(x, u, check, bounds, signals, braking=True)
         return _Decision("brake", check, rejected, self.stop_is_safe(perception))
 
     def stop_is_safe(self, perception: Perception) -> bool:
@@ -444,8 +456,7 @@ class _Policy:
             return None
         if np.max(np.abs(bounds[:, k + 1 :] - self._bounds[:, k + 1 :]), initial=0.0) <= 1e-9:
             return None  # the predicted future the plan was verified on: nothing to re-check
-        values = dict(perception.signals(self.n)) | ego_signals(self._trajectory, self.scenario.ego)
-        value = float(exact_robustness(self.formula, values, dt=self.scenario.dt))
+        value = self._robustness.update(perception.signals(self.n, bounds))
         if not value > settings.accept_threshold:
             cause = f"robustness {value:+.3f} on new perception"
             return cause, max(1, self.horizon_steps - self._stop_steps())

@@ -220,12 +220,12 @@ class Perception:
                 out[j, ahead] = shapely.buffer(centres, obs.half_diagonal + growth[j, ahead])
         return out
 
-    def signals(self, n_samples: int) -> dict[str, np.ndarray]:
-        """Obstacle bound and light signals for absolute samples ``0 .. n_samples - 1``."""
+    def signals(self, n_samples: int, bounds: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Obstacle bound and light signals for absolute samples ``0 .. n_samples - 1``
+        (``bounds``: this perception's ``bounds(n_samples)`` when the caller has them)."""
         n = int(n_samples)
-        return _bounds_signals(
-            self.ids, self.bounds(n), self.lights, np.arange(n) * self.dt, self.dt
-        )
+        bounds = self.bounds(n) if bounds is None else bounds
+        return _bounds_signals(self.ids, bounds, self.lights, np.arange(n) * self.dt, self.dt)
 
 
 class World:

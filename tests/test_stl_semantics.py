@@ -31,6 +31,7 @@ from mpc_stl.stl import (
     windows,
 )
 from mpc_stl.stl.semantics import (
+    IncrementalRobustness,
     boltzmann_max,
     lse_max,
     soft_min,
@@ -245,6 +246,71 @@ def test_long_signal_trace() -> None:
     np.testing.assert_array_equal(values, expected)
     spec = "always[0,5](eventually[0,1](x > 0)) and (x > -10) until (x > 1)"
     assert trace(spec, {"x": x}, 0.1)[0] == robustness(spec, {"x": x}, 0.1)
+
+
+@SETTINGS
+@given(formula=formulas, data=st.data())
+def test_incremental_robustness_equals_the_full_evaluation_after_random_changes(
+    formula, data
+) -> None:
+    """``IncrementalRobustness.update`` re-evaluates only what reads a changed signal; its value
+    is the full evaluation's, to the bit, after every change (and after none)."""
+    signals = draw_signals(data, formula)
+    n = len(signals["x"])
+    incremental = IncrementalRobustness(formula, 1.0)
+    assert incremental.evaluate(signals) == robustness(formula, signals, 1.0)
+    value = st.floats(-3.0, 3.0, allow_nan=False, allow_subnormal=False)
+    for _ in range(3):
+        changed = data.draw(st.lists(st.sampled_from(NAMES), max_size=2, unique=True))
+        changes = {
+            name: np.array(data.draw(st.lists(value, min_size=n, max_size=n))) for name in changed
+        }
+        signals = signals | changes
+        assert incremental.update(changes) == robustness(formula, signals, 1.0)
+
+
+def test_incremental_robustness_recomputes_only_the_readers_of_a_changed_signal(
+    monkeypatch,
+) -> None:
+    spec = "always[0,3](x > 0) and eventually[0,2](y > 1) and (x < 5 until y > 0)"
+    rng = np.random.default_rng(1)
+    signals = {"x": rng.normal(size=12), "y": rng.normal(size=12)}
+    incremental = IncrementalRobustness(spec, 1.0)
+    incremental.evaluate(signals)
+    ran: list[list[int]] = []
+    run = incremental._run
+    monkeypatch.setattr(
+        incremental,
+        "_run",
+        lambda ev, tr, entries: (ran.append(list(entries)), run(ev, tr, entries)),
+    )
+    incremental.update({"x": signals["x"].copy(), "y": signals["y"]})  # equal values: nothing
+    assert ran == [[]]
+    incremental.update({"y": signals["y"] + 1.0})
+    redone = [str(incremental._plan[i][0]) for i in ran[-1]]
+    assert redone == [  # what reads y, and the root last; nothing of x's alone
+        "y > 1.0",
+        "eventually[0,2](y > 1.0)",
+        "y > 0.0",
+        "(x < 5.0) until (y > 0.0)",
+        str(incremental._plan[-1][0]),
+    ]
+
+
+def test_incremental_robustness_bad_input() -> None:
+    incremental = IncrementalRobustness("always[0,2](x > y)", 1.0)
+    with pytest.raises(SignalError, match="needs an evaluate first"):
+        incremental.update({"x": np.zeros(5)})
+    incremental.evaluate({"x": np.zeros(5), "y": np.ones(5)})
+    with pytest.raises(SignalError, match=r"'x' has shape \(4,\).*\(5,\)"):
+        incremental.update({"x": np.zeros(4)})
+    with pytest.raises(SignalError, match=r"'y'.*non-finite.*index 1"):
+        incremental.update({"y": np.array([0.0, np.nan, 0.0, 0.0, 0.0])})
+    with pytest.raises(SignalError, match="mapping"):
+        incremental.update([np.zeros(5)])
+    with pytest.raises(SignalError, match="too short"):
+        incremental.evaluate({"x": np.zeros(2), "y": np.ones(2)})
+    assert incremental.update({"z": np.zeros(5)}) == -1.0  # a signal it does not read
 
 
 # --------------------------------------------------------------------------- hand-computed values

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,6 +53,13 @@ _DEFAULTS: dict[str, dict[str, Any]] = {
     "varnai": {"nu": 5.0},
 }
 _REL_TOL = 1e-9
+
+
+def _quiet() -> np.errstate:
+    """Numpy's floating-point warnings off: the evaluators check margins for non-finite values
+    and raise :class:`SignalError` instead."""
+    return np.errstate(divide="ignore", invalid="ignore", over="ignore")
+
 
 # --------------------------------------------------------------------------- m-ary reducers
 
@@ -278,11 +285,15 @@ class _Evaluator:
 
     def _compute(self, node: Formula) -> np.ndarray:
         if isinstance(node, Predicate):
-            return self._predicate(node)
+            with _quiet():
+                return self._predicate(node)
         return self._apply(node, [self.trace(c) for c in node.children()])
 
-    def _apply(self, node: Formula, kids: list[np.ndarray]) -> np.ndarray:
-        """The trace of a non-predicate node from its children's traces."""
+    def _apply(
+        self, node: Formula, kids: list[np.ndarray], steps: tuple[int, int | None] | None = None
+    ) -> np.ndarray:
+        """The trace of a non-predicate node from its children's traces (``steps``: its bounds
+        in samples, when a compiled plan has them already)."""
         ops = self.ops
         if isinstance(node, And | Or):
             m = min(k.shape[-1] for k in kids)
@@ -293,7 +304,7 @@ class _Evaluator:
             return (ops.conj if isinstance(node, And) else ops.disj)(stacked, None)
         if isinstance(node, Always | Eventually):
             (child,) = kids
-            lo, hi = self.bounds(node)
+            lo, hi = steps or self.bounds(node)
             if ops.exact:
                 return windows.window_extreme(child, lo, hi, take_max=isinstance(node, Eventually))
             reducer = ops.disj if isinstance(node, Eventually) else ops.conj
@@ -302,7 +313,7 @@ class _Evaluator:
             left, right = kids
             m = min(left.shape[-1], right.shape[-1])
             left, right = left[..., :m], right[..., :m]
-            lo, hi = self.bounds(node)
+            lo, hi = steps or self.bounds(node)
             release = isinstance(node, Release)
             if ops.exact:
                 if release:
@@ -313,12 +324,13 @@ class _Evaluator:
         raise SpecError(f"cannot evaluate {type(node).__name__} nodes; use formula.nnf()")
 
     def _predicate(self, node: Predicate) -> np.ndarray:
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            margin = np.asarray(node.margin(self.arrays, np.abs), dtype=float)
-        margin = np.broadcast_to(margin, self.shape)
-        bad = ~np.isfinite(margin)
-        if bad.any():
-            i = int(np.argmax(bad))
+        """The predicate's margin trace; call it under ``_quiet()`` (a non-finite margin is
+        this error, not a numpy warning)."""
+        margin = np.asarray(node.margin(self.arrays, np.abs), dtype=float)
+        if margin.shape != self.shape:
+            margin = np.broadcast_to(margin, self.shape)
+        if not np.isfinite(margin).all():
+            i = int(np.argmax(~np.isfinite(margin)))
             raise SignalError(
                 f"predicate {_label(node)} is not finite at index {i} (division by zero?)"
             )
@@ -404,17 +416,11 @@ def robustness(
     return float(sliced.trace(nnf)[0])
 
 
-class BatchRobustness:
-    """Exact (``space``) robustness at ``t = 0`` of many candidate signal sets, compiled once.
-
-    Scoring thousands of candidate trajectories (the global search of ``Problem.solve``) calls
-    this many times on one formula, so the formula tree is flattened once into a list of
-    operations over distinct sub-formulas (equal sub-formulas shared) with their bounds in
-    samples; a call then runs the vectorised kernels along the last axis without touching the
-    tree. ``signals[name]`` is ``(B, n)`` (row ``b`` = candidate ``b``) or ``(n,)`` shared by
-    all candidates (a known signal); the result is ``(B,)``, equal row by row to
-    :func:`robustness`.
-    """
+class _Compiled:
+    """One formula in NNF flattened once into a list of operations over its distinct
+    sub-formulas (equal sub-formulas shared, children before parents, the root last), each with
+    its bounds in samples, so that repeated evaluations run the vectorised kernels without
+    walking (and hashing) the tree."""
 
     def __init__(self, formula: Formula | str, dt: float) -> None:
         if isinstance(formula, str):
@@ -424,13 +430,13 @@ class BatchRobustness:
         if not isinstance(formula, Formula):
             raise SpecError(f"expected an STL formula, got {type(formula).__name__}")
         self.dt = _check_dt(dt)
-        nnf = formula.nnf()
+        self._nnf = nnf = formula.nnf()
         self._ev = _Evaluator({}, 0, self.dt, _ops("space", {}))
         self.horizon = self._ev.horizon(nnf)  # validates every bound once
         self.bounded = nnf.bounded
         self.signals = nnf.signals
         index: dict[Formula, int] = {}
-        self._plan: list[tuple[Formula, tuple[int, ...]]] = []
+        self._plan: list[tuple[Formula, tuple[int, ...], tuple[int, int | None] | None]] = []
         stack: list[tuple[Formula, bool]] = [(nnf, False)]
         while stack:  # iterative post-order: children before parents
             node, expanded = stack.pop()
@@ -438,11 +444,40 @@ class BatchRobustness:
                 continue
             if expanded or not node.children():
                 kids = tuple(index[c] for c in node.children())
+                steps = self._ev.bounds(node) if isinstance(node, _Temporal | _Binary) else None
                 index[node] = len(self._plan)
-                self._plan.append((node, kids))
+                self._plan.append((node, kids, steps))
             else:
                 stack.append((node, True))
                 stack.extend((c, False) for c in reversed(node.children()))
+
+    def _stop(self, n: int) -> int:
+        """Samples read for the robustness at ``t = 0`` of signals of ``n`` samples."""
+        if self.horizon >= n:
+            raise _too_short(self.horizon, n, self.dt)
+        return self.horizon + 1 if self.bounded else n
+
+    def _run(self, ev: _Evaluator, traces: list[np.ndarray], entries: Iterable[int]) -> None:
+        """(Re)compute ``traces[i]`` for the plan entries ``entries`` (in plan order)."""
+        with _quiet():
+            for i in entries:
+                node, kids, steps = self._plan[i]
+                if isinstance(node, Predicate):
+                    traces[i] = ev._predicate(node)
+                else:
+                    traces[i] = ev._apply(node, [traces[j] for j in kids], steps)
+
+
+class BatchRobustness(_Compiled):
+    """Exact (``space``) robustness at ``t = 0`` of many candidate signal sets, compiled once.
+
+    Scoring thousands of candidate trajectories (the global search of ``Problem.solve``) calls
+    this many times on one formula, so the formula tree is flattened once (``_Compiled``); a
+    call then runs the vectorised kernels along the last axis without touching the tree.
+    ``signals[name]`` is ``(B, n)`` (row ``b`` = candidate ``b``) or ``(n,)`` shared by all
+    candidates (a known signal); the result is ``(B,)``, equal row by row to
+    :func:`robustness`.
+    """
 
     def __call__(self, signals: Mapping[str, Any]) -> np.ndarray:
         if not isinstance(signals, Mapping):
@@ -468,18 +503,83 @@ class BatchRobustness:
         if not all(np.all(np.isfinite(a)) for a in arrays.values()):
             raise SignalError("batch signals contain NaN or inf")
         (batch,), (n,) = rows, lengths
-        if self.horizon >= n:
-            raise _too_short(self.horizon, n, self.dt)
-        stop = self.horizon + 1 if self.bounded else n
+        stop = self._stop(n)
         window = {name: a[..., :stop] for name, a in arrays.items()}
         ev = _Evaluator(window, stop, self.dt, self._ev.ops, batch=batch)
-        traces: list[np.ndarray] = []
-        for node, kids in self._plan:
-            if isinstance(node, Predicate):
-                traces.append(ev._predicate(node))
-            else:
-                traces.append(ev._apply(node, [traces[i] for i in kids]))
+        traces: list[np.ndarray] = [np.empty(0)] * len(self._plan)
+        self._run(ev, traces, range(len(self._plan)))
         return np.array(traces[-1][:, 0])
+
+
+class IncrementalRobustness(_Compiled):
+    """Exact (``space``) robustness at ``t = 0`` of one formula on signals of which only a few
+    change between evaluations (the runtime monitor: the plan's ego signals stay, an obstacle's
+    prediction changes).
+
+    ``evaluate(signals)`` computes and keeps every sub-formula's trace; ``update(changes)``
+    takes the signals of ``changes`` that differ from the kept ones and recomputes only the
+    sub-formulas that read them and their ancestors. The same kernels run on the same values,
+    so the result equals ``robustness(formula, kept | changes, dt)`` exactly (to the bit).
+    """
+
+    def __init__(self, formula: Formula | str, dt: float) -> None:
+        super().__init__(formula, dt)
+        self._readers: dict[str, list[int]] = {name: [] for name in self.signals}
+        self._parents: list[list[int]] = [[] for _ in self._plan]
+        for i, (node, kids, _) in enumerate(self._plan):
+            for j in kids:
+                self._parents[j].append(i)
+            if isinstance(node, Predicate):
+                for name in node.signals:
+                    self._readers[name].append(i)
+        self._n = 0
+        self._arrays: dict[str, np.ndarray] = {}
+        self._traces: list[np.ndarray] = []
+        self._live: _Evaluator | None = None
+
+    def evaluate(self, signals: Mapping[str, Any]) -> float:
+        """Robustness at ``t = 0`` of ``signals`` (validated as :func:`robustness` does),
+        keeping every trace for ``update``."""
+        arrays, n = _arrays(self.signals, signals)
+        stop = self._stop(n)
+        _check_size(self._nnf, stop)
+        self._n = n
+        self._arrays = {name: a[:stop].copy() for name, a in arrays.items()}
+        self._live = _Evaluator(self._arrays, stop, self.dt, self._ev.ops)
+        self._traces = [np.empty(0)] * len(self._plan)
+        self._run(self._live, self._traces, range(len(self._plan)))
+        return float(self._traces[-1][0])
+
+    def update(self, changes: Mapping[str, Any]) -> float:
+        """Robustness at ``t = 0`` after replacing the kept signals by those of ``changes``
+        (each of the length ``evaluate`` saw; names the formula does not read are ignored)."""
+        if self._live is None:
+            raise SignalError("IncrementalRobustness.update needs an evaluate first")
+        if not isinstance(changes, Mapping):
+            raise SignalError(
+                f"signals must be a mapping name -> 1-D array, got {type(changes).__name__}"
+            )
+        stop = self._live.n
+        dirty: set[int] = set()
+        for name, values in changes.items():
+            if name not in self._readers:
+                continue
+            a = values if isinstance(values, np.ndarray) else _array(name, values)
+            if a.shape != (self._n,):
+                raise SignalError(
+                    f"signal {name!r} has shape {a.shape}; the evaluated signals have ({self._n},)"
+                )
+            if not np.array_equal(a[:stop], self._arrays[name]):  # validated only when new
+                self._arrays[name] = _array(name, a[:stop]).copy()
+                dirty.update(self._readers[name])
+        pending = list(dirty)
+        while pending:  # every ancestor of a changed predicate
+            for parent in self._parents[pending.pop()]:
+                if parent not in dirty:
+                    dirty.add(parent)
+                    pending.append(parent)
+        self._run(self._live, self._traces, sorted(dirty))
+        return float(self._traces[-1][0])
 
 
 def batch_robustness(formula: Formula | str, signals: Mapping[str, Any], dt: float) -> np.ndarray:
