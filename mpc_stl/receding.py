@@ -32,8 +32,9 @@ only, never on the planner's status text or its own robustness claim.
 Runtime monitor (``RunSettings.monitor``, on by default; docs/safety.md). At every simulation
 step between planned ones the loop re-checks the plan it executes on the latest perception and
 prediction: the clearance of its disc centres to the predicted obstacle boxes over the next
-``monitor_horizon`` seconds (numpy, every step) and, whenever the perceived obstacle signals
-changed, its exact whole-task robustness. Either falling below its threshold is an event: the
+``monitor_horizon`` seconds (numpy, every step) and, whenever the predicted obstacle boxes
+changed, its exact whole-task robustness (``IncrementalRobustness``: the executing trajectory's
+sub-formula traces are kept, and only those reading a changed obstacle are recomputed). Either falling below its threshold is an event: the
 loop replans at once (event-triggered MPC) with the time left before braking would start too
 late as the budget; a plan that is not verified, or late (timed runs), is replaced by the
 emergency stop (the brake above), whose rollout is checked with shapely against the predicted
@@ -433,8 +434,8 @@ class _Policy:
         clearance over the next ``monitor_horizon`` falls below ``clearance_threshold``, when
         its exact robustness on a changed prediction (obstacle boxes from the next sample on;
         the samples up to now of an obstacle out of sight change every step as its last pose
-        is held) falls
-        to ``accept_threshold`` or below, and
+        is held; re-evaluated where the changed obstacles are read) falls to
+        ``accept_threshold`` or below, and
         every ``retry_period`` while braking (``RETRY``). The samples left are those a new plan
         may take before braking would start too late: to the conflict (the end of the monitor
         horizon for a robustness event) minus the brake's stopping time, at least one (none

@@ -175,15 +175,16 @@ class Perception:
 
     def growth(self, n_samples: int) -> np.ndarray:
         """``(n_obstacles, n_samples)``: how far (m) each predicted footprint is grown around
-        its predicted pose (``Prediction.growth``; zero for observed samples, map-known
-        obstacles and the point models)."""
+        its predicted pose (``Prediction.growth``, for a velocity up to one sample old: a
+        causal sensor's, such as IR-SIM's, at a change of motion; zero for observed samples,
+        map-known obstacles and the point models)."""
         n = int(n_samples)
         out = np.zeros((len(self.obstacles), n))
         ahead = (np.arange(n) - self.last_index[:, None]) * self.dt
         speed = np.hypot(*self.last_velocity.T)
         for j, obs in enumerate(self.obstacles):
             if not obs.known and self.seen[j]:
-                out[j] = obs.prediction.growth(ahead[j], speed[j], self.horizon)
+                out[j] = obs.prediction.growth(ahead[j], speed[j], self.horizon, self.dt)
         return out
 
     def bounds(self, n_samples: int) -> np.ndarray:

@@ -43,14 +43,22 @@ class Prediction:
     max_speed: float | None = None  # m/s, reachable only
     max_accel: float | None = None  # m/s^2, reachable only
 
-    def growth(self, ahead: np.ndarray, speed: np.ndarray, horizon: float) -> np.ndarray:
+    def growth(
+        self, ahead: np.ndarray, speed: np.ndarray, horizon: float, lag: float = 0.0
+    ) -> np.ndarray:
         """Radius (m) of the set around the nominal centre ``ahead`` seconds after the
-        observation: ``min(max_accel tau^2 / 2, (max_speed + |v0|) tau)`` with ``tau`` capped
-        at ``horizon``; zero for the point models."""
+        observation: ``min(max_accel (tau^2 / 2 + lag tau), (max_speed + |v0|) tau)`` with
+        ``tau`` capped at ``horizon``; zero for the point models.
+
+        ``lag`` (s) is how old the observed velocity ``v0`` may be (a sensor that reports the
+        velocity of the step just executed sees a change one sample late): the true velocity
+        then differs from ``v0`` by at most ``max_accel lag``, which adds ``max_accel lag tau``.
+        The speed bound holds whatever ``v0`` is."""
         if self.model != "reachable":
             return np.zeros(np.broadcast(ahead, speed).shape)
         tau = np.clip(ahead, 0.0, horizon)
-        return np.minimum(0.5 * self.max_accel * tau**2, (self.max_speed + np.abs(speed)) * tau)
+        drift = self.max_accel * (0.5 * tau**2 + lag * tau)
+        return np.minimum(drift, (self.max_speed + np.abs(speed)) * tau)
 
 
 def aabb_half_extents(

@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 import scenarios
 from mpc_stl.errors import ProblemError
-from mpc_stl.receding import RunSettings, run
+from mpc_stl.receding import RunSettings, _Policy, run, verify, whole_task_robustness
 from mpc_stl.results import summary
 from mpc_stl.table import cycle_table
 from mpc_stl.world import World
@@ -183,3 +184,67 @@ def test_monitor_settings_are_checked():
     ]:
         with pytest.raises(ProblemError, match=key):
             RunSettings(**{key: value})
+
+
+def test_the_monitor_robustness_on_changed_predictions_is_the_full_evaluation():
+    """The monitor keeps the executing plan's robustness per sub-formula and re-evaluates only
+    what reads a changed obstacle: on random changes of the perceived velocities (every step
+    where the predicted future changed), its value is the full evaluation's, to the bit."""
+    sc = scenarios.load("crosswalk")
+    settings = RunSettings(clearance_threshold=-1e9, accept_threshold=-1e9)  # nothing triggers
+    world = World(sc, seed=0)
+    policy = _Policy(sc.formula(), world, settings)
+    demo = sc.demonstrations()[0]
+    x, u = demo[:, :3], demo[:-1, 3:]
+    perception = world.perceive()
+    signals = perception.signals(sc.n_samples)
+    check = verify(policy.formula, world, x, u, signals, settings)
+    policy._execute(x, u, check, perception.bounds(sc.n_samples), signals, braking=False)
+    rng = np.random.default_rng(7)
+    sensed = world.perceive
+    seen: list = []
+
+    def perceive():  # the sensor's velocity estimates, randomly off
+        p = sensed()
+        jolt = rng.normal(0.0, 1.0, p.last_velocity.shape) * (rng.random((len(p.ids), 1)) < 0.3)
+        seen.append(replace(p, last_velocity=p.last_velocity + jolt))
+        return seen[-1]
+
+    world.perceive = perceive
+    checked = 0
+    for k in range(120):
+        world.step(u[k])
+        before = policy._bounds
+        assert policy.watch() is None
+        if policy._bounds is not before:  # the future changed: the robustness was re-checked
+            full = whole_task_robustness(
+                policy.formula, policy._trajectory, seen[-1].signals(sc.n_samples), sc.dt, sc.ego
+            )
+            assert policy._robustness.update({}) == full
+            checked += 1
+    assert checked > 30
+
+
+class LaggingWorld(World):
+    """The built-in world with IR-SIM's sensor (docs/irsim.md): it reports the velocity of the
+    step just executed, so a change of motion is perceived one sample late."""
+
+    def _truth(self):
+        pose, _ = super()._truth()
+        return pose, self._true_velocity[:, max(self.k - 1, 0)]
+
+
+def test_a_velocity_seen_one_sample_late_is_caught_one_step_later(reversing):
+    """The pedestrian's turn reaches the lagging sensor one sample late: without the monitor
+    the ego drives into it; with it, the event comes one step after the prompt sensor's, the
+    stop is verified and the run is clean."""
+    lagging = {"world_factory": LaggingWorld}
+    off = run(reversing, Scripted(reversing), RunSettings(monitor=False), **lagging)
+    assert off.geometry.collision and off.events == []
+    prompt = run(reversing, Scripted(reversing)).events[0]
+    result = run(reversing, Scripted(reversing), **lagging)
+    assert not result.geometry.collision and result.spec_robustness > 0
+    first = result.events[0]
+    assert first.t_start == pytest.approx(prompt.t_start + reversing.dt)
+    assert first.action == "emergency stop" and first.stop_verified
+    assert summary(result)["events"][0]["cause"] == first.trigger

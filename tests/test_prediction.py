@@ -102,6 +102,39 @@ def test_reachable_growth_holds_every_accel_bounded_motion():
     assert held[0] == held[1] == pytest.approx(4.0)  # min(2 * 2^2 / 2, 3 * 2)
 
 
+def test_reachable_growth_holds_with_a_velocity_one_sample_old():
+    """A causal sensor (IR-SIM's) reports the velocity of the step just executed: random
+    motions with |a| <= 2 observed with the velocity of one sample (0.1 s) before escape the
+    growth for an exact velocity, and stay within the growth for a velocity ``lag`` = 0.1 s
+    old."""
+    rng = np.random.default_rng(1)
+    prediction = Prediction("reachable", max_speed=3.0, max_accel=2.0)
+    dt, lag, horizon = 0.01, 0.1, 2.0
+    back, steps = round(lag / dt), 200
+    tau = np.arange(1, steps + 1) * dt
+    escaped = 0
+    for _ in range(200):
+        v = rng.uniform(-1.5, 1.5, 2)
+        push = rng.uniform(-1.0, 1.0, 2)
+        push *= 2.0 / max(np.hypot(*push), 1e-12)  # the strongest acceleration, one direction
+        velocities, positions, p = [v.copy()], [], np.zeros(2)
+        for i in range(back + steps):
+            a = push if i < back + 20 else rng.uniform(-1.0, 1.0, 2) * 2.0 / np.sqrt(2.0)
+            v_new = v + a * dt
+            if np.hypot(*v_new) > 3.0:
+                v_new *= 3.0 / np.hypot(*v_new)
+            if i >= back:
+                p = p + 0.5 * (v + v_new) * dt
+                positions.append(p.copy())
+            v = v_new
+            velocities.append(v.copy())
+        v0 = velocities[0]  # observed at sample `back`, the velocity `lag` seconds before
+        gap = np.hypot(*(np.array(positions) - tau[:, None] * v0).T)
+        escaped += bool(np.any(gap > prediction.growth(tau, np.hypot(*v0), horizon) + 1e-9))
+        assert np.all(gap <= prediction.growth(tau, np.hypot(*v0), horizon, lag) + 1e-9)
+    assert escaped > 100
+
+
 def test_reachable_sets_contain_the_true_stop_and_go_footprint(tmp_path):
     """Waypoint motion starts and stops at once (unbounded acceleration), so only the speed
     bound holds: declared as a large max_accel, the predicted boxes contain the true one at
