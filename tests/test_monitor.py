@@ -248,3 +248,13 @@ def test_a_velocity_seen_one_sample_late_is_caught_one_step_later(reversing):
     assert first.t_start == pytest.approx(prompt.t_start + reversing.dt)
     assert first.action == "emergency stop" and first.stop_verified
     assert summary(result)["events"][0]["cause"] == first.trigger
+
+
+def test_the_robustness_check_sees_the_turn_in_the_first_step_after_it(reversing):
+    """The turned pedestrian's new path crosses the plan beyond what the clearance check sees
+    at once: the exact robustness on the changed prediction is the event, in the first step
+    after the turn (without it, the clearance triggers 0.3 s later)."""
+    first = run(reversing, Scripted(reversing)).events[0]
+    assert first.trigger.startswith("robustness") and first.action == "emergency stop"
+    turn = 2.5 / 1.3  # s
+    assert first.t_start == pytest.approx(np.ceil(turn / reversing.dt) * reversing.dt)
