@@ -7,9 +7,9 @@ at every step on the latest perception, with thresholds of -1e9 so that nothing 
 every step does its full work (clearance over the monitor horizon; on a changed prediction, the
 exact whole-task robustness, kept per sub-formula and re-evaluated where the changed obstacles
 are read). Each step's cost is the smallest CPU time (``time.process_time``) over 3 replays;
-printed: median and maximum per step, split by whether the predicted future changed, and what
+printed: median and maximum per step, split by whether the predicted future changed, what
 the full evaluation of the robustness (``semantics.robustness``, the previous monitor) costs on
-the same steps.
+the same steps, and a step at which every obstacle's prediction changed (the worst case).
 
 Baseline measured in the same run: one bare RK4 unicycle step (``Unicycle.next_state``), which
 every world step must contain.
@@ -28,6 +28,7 @@ from mpc_stl.dynamics import Unicycle
 from mpc_stl.receding import RunSettings, _Policy, verify, whole_task_robustness
 from mpc_stl.verify import check_trajectory
 from mpc_stl.world import World, ego_signals
+from scenarios.model import BOUND_SUFFIXES
 
 REPLAYS = 3
 
@@ -43,10 +44,11 @@ def per_call(fn, repeats: int) -> float:
     return best
 
 
-def replay(sc) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+def replay(sc) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
     """One task with the monitor watching the first demonstration at every step: CPU seconds
     per ``watch``, whether the predicted future changed at that step, the full evaluation's
-    seconds there (NaN elsewhere), and the plan's initial evaluation (at its execution)."""
+    seconds there (NaN elsewhere), the plan's initial evaluation (at its execution), and a
+    last step at which every obstacle's signals changed (the worst case)."""
     vehicle = sc.ego.vehicle
     settings = RunSettings(clearance_threshold=-1e9, accept_threshold=-1e9)
     world = World(sc, seed=0)
@@ -75,7 +77,23 @@ def replay(sc) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
             start = time.process_time()
             whole_task_robustness(policy.formula, check.trajectory, truth, sc.dt, sc.ego)
             full[k] = time.process_time() - start
-    return cost, changed, full, initial
+    return cost, changed, full, initial, worst_case(policy, world)
+
+
+def worst_case(policy: _Policy, world: World) -> float:
+    """CPU seconds of ``watch`` when the prediction of every obstacle, map-known ones
+    included, changed since the last check (an upper bound: every obstacle's sub-formulas are
+    recomputed); the smallest of 20."""
+    signals = world.perceive().signals(policy.n)
+    stale = {name: v + 1.0 for name, v in signals.items() if name.endswith(BOUND_SUFFIXES)}
+    best = np.inf
+    for _ in range(20):
+        policy._robustness.update(stale)
+        policy._bounds = policy._bounds + 1.0
+        start = time.process_time()
+        policy.watch()
+        best = min(best, time.process_time() - start)
+    return best
 
 
 def monitor_costs(sc) -> dict[str, float]:
@@ -94,6 +112,7 @@ def monitor_costs(sc) -> dict[str, float]:
         "max, unchanged": float(same.max()),
         "plan's initial evaluation": min(r[3] for r in runs),
         "max, any step": float(cost.max()),
+        "every obstacle changed": min(r[4] for r in runs),
     }
     if changed.any():
         out |= {

@@ -524,16 +524,26 @@ class IncrementalRobustness(_Compiled):
 
     def __init__(self, formula: Formula | str, dt: float) -> None:
         super().__init__(formula, dt)
-        self._readers: dict[str, list[int]] = {name: [] for name in self.signals}
-        self._parents: list[list[int]] = [[] for _ in self._plan]
+        parents: list[list[int]] = [[] for _ in self._plan]
+        readers: dict[str, set[int]] = {name: set() for name in self.signals}
         for i, (node, kids, _) in enumerate(self._plan):
             for j in kids:
-                self._parents[j].append(i)
+                parents[j].append(i)
             if isinstance(node, Predicate):
                 for name in node.signals:
-                    self._readers[name].append(i)
+                    readers[name].add(i)
+        self._affected: dict[str, frozenset[int]] = {}  # signal -> its readers and ancestors
+        for name, dirty in readers.items():
+            pending = list(dirty)
+            while pending:
+                for parent in parents[pending.pop()]:
+                    if parent not in dirty:
+                        dirty.add(parent)
+                        pending.append(parent)
+            self._affected[name] = frozenset(dirty)
         self._n = 0
         self._arrays: dict[str, np.ndarray] = {}
+        self._bytes: dict[str, bytes] = {}  # of the kept arrays, to spot a change cheaply
         self._traces: list[np.ndarray] = []
         self._live: _Evaluator | None = None
 
@@ -545,6 +555,7 @@ class IncrementalRobustness(_Compiled):
         _check_size(self._nnf, stop)
         self._n = n
         self._arrays = {name: a[:stop].copy() for name, a in arrays.items()}
+        self._bytes = {name: a.tobytes() for name, a in self._arrays.items()}
         self._live = _Evaluator(self._arrays, stop, self.dt, self._ev.ops)
         self._traces = [np.empty(0)] * len(self._plan)
         self._run(self._live, self._traces, range(len(self._plan)))
@@ -562,22 +573,22 @@ class IncrementalRobustness(_Compiled):
         stop = self._live.n
         dirty: set[int] = set()
         for name, values in changes.items():
-            if name not in self._readers:
+            if name not in self._affected:
                 continue
             a = values if isinstance(values, np.ndarray) else _array(name, values)
             if a.shape != (self._n,):
                 raise SignalError(
                     f"signal {name!r} has shape {a.shape}; the evaluated signals have ({self._n},)"
                 )
-            if not np.array_equal(a[:stop], self._arrays[name]):  # validated only when new
-                self._arrays[name] = _array(name, a[:stop]).copy()
-                dirty.update(self._readers[name])
-        pending = list(dirty)
-        while pending:  # every ancestor of a changed predicate
-            for parent in self._parents[pending.pop()]:
-                if parent not in dirty:
-                    dirty.add(parent)
-                    pending.append(parent)
+            if stop < self._n:
+                a = a[:stop]
+            # the same bytes are the same values (memcmp, ~10x faster than a float compare);
+            # other bytes (or -0.0 for 0.0) are validated and recomputed: exact either way
+            new = a.tobytes()
+            if new != self._bytes[name]:
+                self._arrays[name] = _array(name, a).copy()
+                self._bytes[name] = new
+                dirty |= self._affected[name]
         self._run(self._live, self._traces, sorted(dirty))
         return float(self._traces[-1][0])
 
