@@ -15,6 +15,7 @@ from mpc_stl.planners import NLPPlanner
 from mpc_stl.planners.paper import PaperPlanner, PaperSettings
 from mpc_stl.receding import RunResult, RunSettings, run
 from mpc_stl.references import fit_demonstrations
+from tests.test_monitor import LaggingWorld
 
 _MODELS: dict[str, tuple] = {}
 
@@ -87,6 +88,21 @@ def test_crosswalk_with_defaults_is_clean():
     _assert_clean(result)
     _assert_rows_honest(result)
     assert result.events and result.events[0].trigger.startswith("clearance")
+
+
+@pytest.mark.slow  # an untimed nlp run of crosswalk: 45 s of CPU here
+def test_crosswalk_replanned_every_second_with_a_sensor_one_sample_late_is_clean():
+    """IR-SIM's sensor (the velocity of the step just executed) sees the pedestrians' restart
+    at 6 s one sample late, so the 6.0 s plan predicts them standing; the monitor's event at
+    6.1 s stops the car (verified) and a later plan verifies (docs/safety.md)."""
+    scenario, model = _scenario("crosswalk")
+    settings = RunSettings(timed=False, mode="periodic", period=1.0)
+    result = run(scenario, NLPPlanner(scenario, model), settings, world_factory=LaggingWorld)
+    _assert_clean(result)
+    _assert_rows_honest(result)
+    first = result.events[0]
+    assert first.t_start == pytest.approx(6.1) and first.trigger.startswith("clearance")
+    assert first.action == "emergency stop" and first.stop_verified
 
 
 @pytest.mark.slow  # an untimed nlp run of crosswalk: 95 s here

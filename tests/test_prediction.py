@@ -132,7 +132,7 @@ def test_reachable_growth_holds_with_a_velocity_one_sample_old():
         gap = np.hypot(*(np.array(positions) - tau[:, None] * v0).T)
         escaped += bool(np.any(gap > prediction.growth(tau, np.hypot(*v0), horizon) + 1e-9))
         assert np.all(gap <= prediction.growth(tau, np.hypot(*v0), horizon, lag) + 1e-9)
-    assert escaped > 100
+    assert escaped == 200  # all: the strongest push during the lag leaves the old set
 
 
 def test_reachable_sets_contain_the_true_stop_and_go_footprint(tmp_path):
