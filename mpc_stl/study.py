@@ -74,6 +74,7 @@ TIMING_COLUMNS = (
 timing search stops when a cycle's budget is spent, so the number of inner solves (and in
 budget-bound cycles the plan itself) depends on the machine's speed and load."""
 COLUMNS = KEY_COLUMNS + OUTCOME_COLUMNS + TIMING_COLUMNS
+PERIOD_S = RunSettings.period  # the default replanning period of the periodic mode
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,7 @@ class Cell:
     overrides: tuple[tuple[str, str], ...] = ()  # the planner's --set key=value pairs
     budget: str = "cycle"  # RunSettings.budget
     budget_scale: float = 1.0
+    period: float = PERIOD_S  # RunSettings.period (periodic mode)
 
     def __post_init__(self) -> None:  # JSON gives lists back
         object.__setattr__(self, "overrides", tuple((k, v) for k, v in self.overrides))
@@ -107,6 +109,7 @@ class Cell:
             knobs = "_set" + hashlib.sha256(text).hexdigest()[:8]
         budget = "" if self.budget == "cycle" else f"_b{self.budget}"
         budget += "" if self.budget_scale == 1 else f"_x{self.budget_scale:g}"
+        budget += "" if self.period == PERIOD_S else f"_p{self.period:g}"
         stem = (
             f"{self.scenario}_{self.planner}_{self.solver}_{self.mode}{cycles}{timed}{budget}"
             f"{knobs}_s{self.seed}"
@@ -149,6 +152,7 @@ def make_grid(
     seed_offset: int = 0,
     mode: str = "cycles",
     cycles: int | None = None,
+    period: float = PERIOD_S,
     timed: bool = True,
     overrides: Mapping[str, str] | None = None,
     budget: str = "cycle",
@@ -170,7 +174,9 @@ def make_grid(
         integer(cycles, "--cycles", minimum=1, maximum=MAX_STEPS)
     if not isinstance(timed, bool):
         raise ProblemError(f"timed must be True or False, got {describe(timed)}")
-    RunSettings(mode=mode, cycles=cycles, budget=budget, budget_scale=budget_scale)  # checks
+    RunSettings(  # checks
+        mode=mode, cycles=cycles, period=period, budget=budget, budget_scale=budget_scale
+    )
     n_cells = len(set(scenario_names)) * len(set(planners)) * len(set(solvers)) * seeds
     if n_cells > MAX_CELLS:
         raise ProblemError(f"the grid has {n_cells} cells; a study may have at most {MAX_CELLS}")
@@ -204,6 +210,7 @@ def make_grid(
             knobs[planner],
             budget,
             float(budget_scale),
+            float(period),
         )
         for name in loaded
         for planner, solver in configs
@@ -261,6 +268,7 @@ def run_cell(cell: Cell, scenario) -> dict:
                 seed=cell.seed,
                 mode=cell.mode,
                 cycles=cell.cycles,
+                period=cell.period,
                 timed=cell.timed,
                 budget=cell.budget,
                 budget_scale=cell.budget_scale,

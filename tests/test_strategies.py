@@ -122,9 +122,16 @@ def test_time_limit_stops_the_solve_with_a_verified_trajectory() -> None:
     assert short.robustness == pytest.approx(_exact(prob, short), abs=1e-12)
 
 
+def reach_avoid() -> Problem:
+    """The quickstart's problem (30 steps): IPOPT and sqpmethod solve it in 15 - 20 iterations,
+    so a cut after the first iteration is seen (EitherOr takes sqpmethod about a minute)."""
+    spec = f"always[0,6](not {_box(2, 3, 1.5, 3.5)}) and eventually[4,6]{_box(4, 5, 4, 5)}"
+    return Problem(DoubleIntegrator(2, dt=0.2), spec, np.zeros(4), 30, u_bounds=([-2, -2], [2, 2]))
+
+
 @pytest.mark.parametrize("solver", ["ipopt", "sqpmethod"])
 def test_time_limit_interrupts_the_nlp_solver(solver: str) -> None:
-    prob = either_or()
+    prob = reach_avoid()
     prob.prepare(solver)
     full = prob.solve(solver=solver, strategy="local")
     cut = prob.solve(solver=solver, strategy="local", time_limit=1e-4)

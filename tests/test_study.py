@@ -143,6 +143,7 @@ def test_a_changed_scenario_file_is_not_mixed_with_old_cells(tmp_path, monkeypat
         (["--set", "k=soft"], "--set k: expected a finite float, got 'soft'"),
         (["--budget", "paper", "--cycles", "2"], "use mode 'cycles' with 4 cycles"),
         (["--budget-scale", "-4"], "argument --budget-scale: must be positive"),
+        (["--period", "0"], "argument --period: must be positive"),
     ],
 )
 def test_cli_bad_input_exits_2_with_one_line(change, message, tmp_path, capsys):
@@ -195,6 +196,27 @@ def test_budget_reaches_the_runs_and_makes_its_own_cells(tmp_path, monkeypatch):
     assert [(s.budget, s.budget_scale) for s in calls] == [("paper", 4.0)]
     stored = json.loads((tmp_path / "cells" / f"{cell.key}.json").read_text())
     assert study.Cell(**stored["cell"]) == cell
+
+
+def test_period_reaches_the_runs_and_the_report_command(tmp_path, monkeypatch):
+    """``compare --mode periodic --period 1`` runs its cells with that period (own cells: a
+    resumed study never mixes periods) and report.md's command says it."""
+    calls = []
+
+    def record(scenario, **kwargs):
+        calls.append(kwargs["settings"])
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(study, "run_scenario", record)
+    argv = ["compare", "--scenarios", "valet-a", "--seeds", "1", "--mode", "periodic"]
+    argv += ["--period", "1", "--out", str(tmp_path), "--quiet"]
+    assert main(argv) == 0
+    assert [(s.mode, s.period) for s in calls] == [("periodic", 1.0)]
+    args = (["valet-a"], ["nlp"], ["ipopt"], 1)
+    assert make_grid(*args, mode="periodic", period=1.0).cells[0].key != (
+        make_grid(*args, mode="periodic").cells[0].key
+    )
+    assert "--mode periodic --period 1 " in (tmp_path / "report.md").read_text()
 
 
 def test_cli_unwritable_out_exits_2_with_one_line(tmp_path, capsys):

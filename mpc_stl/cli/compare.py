@@ -15,10 +15,9 @@ import os
 from mpc_stl.cli import options
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners import SOLVER_FREE
-from mpc_stl.receding import MODES
 from mpc_stl.report import write_report
 from mpc_stl.study import NO_SOLVER, make_grid, run_study
-from mpc_stl.validate import MAX_CELLS, MAX_JOBS, MAX_SEED, MAX_STEPS
+from mpc_stl.validate import MAX_CELLS, MAX_JOBS, MAX_SEED
 
 
 def _names(text: str) -> list[str]:
@@ -49,13 +48,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="first seed (0: the scenario as written; 1: its first randomized variant)",
     )
-    p.add_argument("--mode", choices=MODES, default="cycles", help="(default: %(default)s)")
-    p.add_argument(
-        "--cycles",
-        type=options.integer(1, MAX_STEPS),
-        metavar="M",
-        help="cycles per run (default: the scenario's)",
-    )
+    options.add_schedule(p)
     options.add_timing(p)
     p.add_argument(
         "--jobs",
@@ -93,6 +86,7 @@ def command(args: argparse.Namespace, baseline: str) -> list[str]:
     argv += ["--planners", ",".join(args.planners), "--solvers", ",".join(args.solvers)]
     argv += ["--seeds", str(args.seeds), "--seed-offset", str(args.seed_offset)]
     argv += ["--mode", args.mode] + (["--cycles", str(args.cycles)] if args.cycles else [])
+    argv += ["--period", f"{args.period:g}"] if args.mode == "periodic" else []
     argv += ["--untimed"] if args.untimed else []
     argv += [] if args.budget == "cycle" else ["--budget", args.budget]
     argv += [] if args.budget_scale == 1 else ["--budget-scale", f"{args.budget_scale:g}"]
@@ -110,6 +104,7 @@ def execute(args: argparse.Namespace) -> int:
         seed_offset=args.seed_offset,
         mode=args.mode,
         cycles=args.cycles,
+        period=args.period,
         timed=not args.untimed,
         overrides=dict(args.overrides),
         budget=args.budget,

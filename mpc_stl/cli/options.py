@@ -7,7 +7,8 @@ import argparse
 import math
 from collections.abc import Callable
 
-from mpc_stl.receding import BUDGETS
+from mpc_stl.receding import BUDGETS, MODES, RunSettings
+from mpc_stl.validate import MAX_STEPS
 
 
 def integer(minimum: int, maximum: int) -> Callable[[str], int]:
@@ -55,6 +56,31 @@ def setting(text: str) -> tuple[str, str]:
     if not sep or not key.strip():
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {_show(text)}")
     return key.strip(), value.strip()
+
+
+def add_schedule(parser: argparse.ArgumentParser) -> None:
+    """When ``run`` and ``compare`` plan: ``--mode``, ``--cycles``, ``--period``."""
+    parser.add_argument(
+        "--mode",
+        choices=MODES,
+        default="cycles",
+        help="cycles: the task cut into --cycles planning cycles; periodic: replan every "
+        "--period seconds; single: one plan at t = 0 with the obstacles' true motion, executed "
+        "open loop (the paper's single-cycle planning) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--cycles",
+        type=integer(1, MAX_STEPS),
+        metavar="M",
+        help="planning cycles (default: the scenario's)",
+    )
+    parser.add_argument(
+        "--period",
+        type=real(positive=True, unit="s"),
+        default=RunSettings.period,
+        metavar="S",
+        help="replanning period in seconds, periodic mode (default: %(default)s)",
+    )
 
 
 def add_timing(parser: argparse.ArgumentParser) -> None:

@@ -17,10 +17,10 @@ from mpc_stl.errors import DataError, ProblemError
 from mpc_stl.pipeline import WORLDS, check_run, run_scenario, world_factory
 from mpc_stl.planners import PLANNERS, planner_entry
 from mpc_stl.problem.backends import SOLVERS
-from mpc_stl.receding import MODES, RunSettings
+from mpc_stl.receding import RunSettings
 from mpc_stl.results import check_output, write_run
 from mpc_stl.table import cycle_table, result_block
-from mpc_stl.validate import MAX_SEED, MAX_STEPS
+from mpc_stl.validate import MAX_SEED
 
 RUNS = Path("runs")
 """Where runs go by default: RUNS/SCENARIO-PLANNER-seedN."""
@@ -69,27 +69,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default="ipopt",
         help="NLP solver of the nlp planner (default: %(default)s)",
     )
-    p.add_argument(
-        "--mode",
-        choices=MODES,
-        default="cycles",
-        help="cycles: the task cut into --cycles planning cycles; periodic: replan every "
-        "--period seconds; single: one plan at t = 0 with the obstacles' true motion, executed "
-        "open loop (the paper's single-cycle planning) (default: %(default)s)",
-    )
-    p.add_argument(
-        "--cycles",
-        type=options.integer(1, MAX_STEPS),
-        metavar="M",
-        help="planning cycles (default: the scenario's)",
-    )
-    p.add_argument(
-        "--period",
-        type=options.real(positive=True, unit="s"),
-        default=0.5,
-        metavar="S",
-        help="replanning period in seconds, periodic mode (default: %(default)s)",
-    )
+    options.add_schedule(p)
     p.add_argument(
         "--seed",
         type=options.integer(0, MAX_SEED),
