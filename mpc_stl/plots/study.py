@@ -35,19 +35,25 @@ def _configs(groups: dict[str, dict[str, list[dict]]]) -> list[str]:
     return list(dict.fromkeys(c for per_scenario in groups.values() for c in per_scenario))
 
 
-def _panels(n: int, height: float = 3.6) -> tuple[Figure, list[Axes]]:
+def _panels(
+    records: Sequence[dict], height: float = 3.6
+) -> tuple[Figure, list[str], list[tuple[Axes, dict[str, list[dict]]]]]:
+    """A figure with one titled panel per scenario, the configurations in grid order, and
+    each panel with its scenario's records per configuration."""
+    groups = _grouped(records)
+    n = len(groups)
     fig = Figure(figsize=(max(4.5, 3.8 * n), height), layout="constrained")
     axes = fig.subplots(1, n, squeeze=False)[0]
-    return fig, list(axes)
+    for ax, scenario in zip(axes, groups, strict=True):
+        ax.set_title(scenario)
+    return fig, _configs(groups), list(zip(axes, groups.values(), strict=True))
 
 
 def success_figure(records: Sequence[dict]) -> Figure:
     """Success rate per configuration with 95 % Wilson intervals (errored runs count as
     failures); the run count is printed on each bar."""
-    groups = _grouped(records)
-    configs = _configs(groups)
-    fig, axes = _panels(len(groups))
-    for ax, (scenario, per_config) in zip(axes, groups.items(), strict=True):
+    fig, configs, panels = _panels(records)
+    for ax, per_config in panels:
         for i, config in enumerate(configs):
             group = per_config.get(config, [])
             if not group:
@@ -63,9 +69,8 @@ def success_figure(records: Sequence[dict]) -> Figure:
             ax.text(i, 0.02, f"{k}/{len(group)}", ha="center", va="bottom", fontsize=8)
         ax.set_xticks(range(len(configs)), configs, rotation=20, ha="right")
         ax.set_ylim(0, 1.05)
-        ax.set_title(scenario)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].set_ylabel("success rate (95 % Wilson CI)")
+    fig.axes[0].set_ylabel("success rate (95 % Wilson CI)")
     return fig
 
 
@@ -91,10 +96,8 @@ def _boxes(ax: Axes, data: list[np.ndarray], configs: list[str], jitter_seed: in
 
 def planning_time_figure(records: Sequence[dict]) -> Figure:
     """Per-cycle planning time of every completed run (log scale), with the cycle budget."""
-    groups = _grouped(records)
-    configs = _configs(groups)
-    fig, axes = _panels(len(groups))
-    for ax, (scenario, per_config) in zip(axes, groups.items(), strict=True):
+    fig, configs, panels = _panels(records)
+    for ax, per_config in panels:
         data = [
             np.concatenate([r["cycle_times_s"] for r in per_config.get(c, [])] or [[]])
             for c in configs
@@ -107,18 +110,15 @@ def planning_time_figure(records: Sequence[dict]) -> Figure:
             ax.axhline(np.median(budgets), color="#d62728", ls="--", lw=1, label="cycle budget")
             ax.legend(loc="lower right", fontsize=8)
         ax.set_yscale("log")
-        ax.set_title(scenario)
         ax.grid(axis="y", which="both", alpha=0.3)
-    axes[0].set_ylabel("planning time per cycle [s]")
+    fig.axes[0].set_ylabel("planning time per cycle [s]")
     return fig
 
 
 def robustness_figure(records: Sequence[dict]) -> Figure:
     """Whole-task spec robustness of every completed run; > 0 means the spec holds."""
-    groups = _grouped(records)
-    configs = _configs(groups)
-    fig, axes = _panels(len(groups))
-    for ax, (scenario, per_config) in zip(axes, groups.items(), strict=True):
+    fig, configs, panels = _panels(records)
+    for ax, per_config in panels:
         data = [
             np.array(
                 [
@@ -132,9 +132,8 @@ def robustness_figure(records: Sequence[dict]) -> Figure:
         ]
         _boxes(ax, data, configs)
         ax.axhline(0.0, color="#d62728", lw=1)
-        ax.set_title(scenario)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].set_ylabel("spec robustness (space)")
+    fig.axes[0].set_ylabel("spec robustness (space)")
     return fig
 
 
