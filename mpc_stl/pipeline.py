@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterable, Mapping
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners import configuration, planner_entry
 from mpc_stl.planners.base import Planner
-from mpc_stl.problem.backends import INTERRUPTIBLE
+from mpc_stl.problem.backends import check_solver
 from mpc_stl.receding import RunResult, RunSettings, run
 from mpc_stl.references import fit_demonstrations
 from mpc_stl.world import World
@@ -97,10 +97,8 @@ def check_run(
     planner or setting, or a solver that cannot honour the timed run's planning budget."""
     entry = planner_entry(planner)
     knobs = entry.make_settings(overrides, solver=solver, seed=settings.seed)
-    chosen = getattr(knobs, "solver", None)
-    if settings.timed and entry.uses_solver and chosen not in INTERRUPTIBLE:
-        raise ProblemError(
-            f"solver {chosen!r} cannot be stopped at the planning budget (it has no iteration "
-            f"callback); use --solver {' or '.join(sorted(INTERRUPTIBLE))}, or run --untimed"
+    if entry.uses_solver:
+        check_solver(
+            knobs.solver, settings.timed, limit="the planning budget", remedy="run --untimed"
         )
     return knobs

@@ -159,7 +159,7 @@ def test_continuation_counts_the_iterations_of_every_stage() -> None:
         ({"search": {"samples": 3}}, "search must be a SearchSettings"),
         ({"restarts": -1}, "restarts must be >= 0"),
         ({"seed": 1.5}, "seed must be an integer"),
-        ({"solver": "fatrop", "time_limit": 1.0}, "cannot be interrupted"),
+        ({"solver": "fatrop", "time_limit": 1.0}, "cannot be stopped at a time limit"),
     ],
 )
 def test_bad_solve_options(kwargs: dict, match: str) -> None:

@@ -63,15 +63,21 @@ _SQP_OPTIONS = {
 }
 
 
-def check_solver(solver: str, timed: bool = False) -> None:
+def check_solver(
+    solver: str,
+    timed: bool = False,
+    *,
+    limit: str = "a time limit",
+    remedy: str = "give no time_limit",
+) -> None:
     """A :class:`ProblemError` unless ``solver`` is one of :data:`SOLVERS` and, when ``timed``,
-    can honour a time limit."""
+    can be stopped at ``limit`` (the message ends with the caller's ``remedy``)."""
     if solver not in SOLVERS:
         raise ProblemError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
     if timed and solver not in INTERRUPTIBLE:
         raise ProblemError(
-            f"solver {solver!r} cannot be interrupted, so a time limit cannot be "
-            f"honoured; use one of {sorted(INTERRUPTIBLE)} or no time_limit"
+            f"solver {solver!r} cannot be stopped at {limit} (it has no iteration callback); "
+            f"use {' or '.join(sorted(INTERRUPTIBLE))}, or {remedy}"
         )
 
 
