@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -245,61 +245,57 @@ class NLPPlanner:
                     break
         if best is None:  # the budget ran out before any NLP solve: the best screened path
             self._resume = fallback[1]
-            plan = self._unsolved(fallback, initial_robustness, screened)
-            return self._finish(start, deadline, plan)
+            return self._unsolved(start, deadline, fallback, initial_robustness, screened)
         self._previous, self._timing, self._used_reference = best, timing, used
         return self._finish(
             start,
             deadline,
-            Plan(
-                x=best.x,
-                u=best.u,
-                initial_robustness=initial_robustness,
-                robustness=best.robustness,
-                planning_time=0.0,
-                status=best.status,
-                success=best.success,
-                evaluations=solves,
-                timed_out=best.timed_out or time.perf_counter() >= deadline,
-                info={
-                    "encoding": best.encoding,
-                    "solver": best.solver,
-                    "encoded_robustness": best.encoded_robustness,
-                    "iterations": best.iterations,
-                    "tracking_cost": best.tracking_cost,
-                    "nlp_solves": solves,
-                    "timing_candidates_screened": screened,
-                    "duration_shifts": (
-                        timing.duration_means_ - self.model.duration_means_
-                    ).tolist(),
-                },
-            ),
+            x=best.x,
+            u=best.u,
+            initial_robustness=initial_robustness,
+            robustness=best.robustness,
+            status=best.status,
+            success=best.success,
+            evaluations=solves,
+            timed_out=best.timed_out or time.perf_counter() >= deadline,
+            info={
+                "encoding": best.encoding,
+                "solver": best.solver,
+                "encoded_robustness": best.encoded_robustness,
+                "iterations": best.iterations,
+                "tracking_cost": best.tracking_cost,
+                "nlp_solves": solves,
+                "timing_candidates_screened": screened,
+                "duration_shifts": self._shifts(timing),
+            },
         )
 
-    def _finish(self, start: float, deadline: float, plan: Plan) -> Plan:
-        """``plan`` with its planning time; a plan stopped at the ``deadline`` updates the
-        measured tail (deadline to return: the last iteration and judging the result), which
-        the next deadline keeps in reserve."""
+    def _finish(self, start: float, deadline: float, **fields) -> Plan:
+        """The plan of ``fields`` with its planning time; a plan stopped at the ``deadline``
+        updates the measured tail (deadline to return: the last iteration and judging the
+        result), which the next deadline keeps in reserve."""
         now = time.perf_counter()
-        if plan.timed_out and np.isfinite(deadline):
+        if fields["timed_out"] and np.isfinite(deadline):
             self._tail = max(0.5 * self._tail, now - deadline)
-        return replace(plan, planning_time=now - start)
+        return Plan(planning_time=now - start, **fields)
 
-    def _unsolved(self, fallback, initial_robustness, screened) -> Plan:
+    def _shifts(self, timing: HSMM | None) -> list[float]:
+        """Per-state duration-mean shifts of ``timing`` from the learned model (``None``: 0)."""
+        if timing is None:
+            return [0.0] * self.model.n_states
+        return (timing.duration_means_ - self.model.duration_means_).tolist()
+
+    def _unsolved(self, start, deadline, fallback, initial_robustness, screened) -> Plan:
         """The plan when the budget left no NLP solve: the best candidate path seen (the
         receding loop verifies it like any plan; it is rarely dynamically exact)."""
         score, model, x, u = fallback
-        shifts = (
-            np.zeros(self.model.n_states)
-            if model is None
-            else (model.duration_means_ - self.model.duration_means_)
-        )
-        return Plan(
+        return self._finish(
+            start,
+            deadline,
             x=x,
             u=u,
             initial_robustness=initial_robustness,
             robustness=score,
-            planning_time=0.0,
             status="time limit reached before an NLP solve (best screened path)",
             success=False,
             evaluations=0,
@@ -307,7 +303,7 @@ class NLPPlanner:
             info={
                 "nlp_solves": 0,
                 "timing_candidates_screened": screened,
-                "duration_shifts": shifts.tolist(),
+                "duration_shifts": self._shifts(model),
             },
         )
 
