@@ -111,6 +111,8 @@ def test_a_box_appearing_6m_ahead_triggers_a_verified_emergency_stop(box_6m_ahea
     assert first.trigger.startswith("clearance") and first.action == "emergency stop"
     assert first.stop_verified is True
     assert first.rejected.reason.startswith("robustness")
+    recorded = summary(result)["events"][0]  # and in summary.json
+    assert recorded["cause"] == first.trigger and recorded["stop_verified"] is True
     k = round(seen_at / box_6m_ahead.dt)
     assert np.any(result.trajectory[k:, 3] == 0.0)
     # while it stands, the loop retries every 0.5 s; the straight plan is rejected until it
