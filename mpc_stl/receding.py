@@ -34,11 +34,11 @@ step between planned ones the loop re-checks the plan it executes on the latest 
 prediction: the clearance of its disc centres to the predicted obstacle boxes over the next
 ``monitor_horizon`` seconds (numpy, every step) and, whenever the predicted obstacle boxes
 changed, its exact whole-task robustness (``IncrementalRobustness``: the executing trajectory's
-sub-formula traces are kept, and only those reading a changed obstacle are recomputed). Either falling below its threshold is an event: the
-loop replans at once (event-triggered MPC) with the time left before braking would start too
-late as the budget; a plan that is not verified, or late (timed runs), is replaced by the
-emergency stop (the brake above), whose rollout is checked with shapely against the predicted
-obstacle footprints (``stop_verified``). While braking, the loop retries every
+sub-formula traces are kept, and only those reading a changed obstacle are recomputed). Either
+falling below its threshold is an event: the loop replans at once (event-triggered MPC) with
+the time left before braking would start too late as the budget; a plan that is not
+verified, or late (timed runs), is replaced by the emergency stop (the brake above), whose
+rollout is checked with shapely against the predicted obstacle footprints (``stop_verified``). While braking, the loop retries every
 ``retry_period``. Event rows carry their ``trigger``; ``RunResult.events`` lists them.
 The ``single`` mode runs open loop, without the monitor.
 """
