@@ -6,6 +6,8 @@ depends on the machine's load, and a test's verdict must not."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -128,6 +130,26 @@ def test_paper_planner_in_the_receding_loop():
             assert cycle.rejected.verification.deviation_m < 1e-9
             assert cycle.rejected.reason.startswith("robustness")
     assert np.isfinite(result.spec_robustness)
+
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "docs" / "examples"
+
+
+@pytest.mark.parametrize(
+    ("example", "clean"),
+    [("valet-a-late-crossing.toml", False), ("valet-a-late-crossing-early-park.toml", True)],
+)
+def test_paper_single_cycle_on_the_changed_scenarios_of_docs_paper(example, clean):
+    """docs/paper.md: with the crossing car later, the paper's unmodified reproduction (single
+    cycle, open loop) misses the slot; with demonstrations that park 1 s earlier it is clean."""
+    scenario, model = _scenario(str(EXAMPLES / example))
+    planner = PaperPlanner(scenario, model, PaperSettings(budget=1, initial_points=1))
+    result = run(scenario, planner, RunSettings(mode="single"))
+    assert not result.geometry.collision
+    if clean:
+        _assert_clean(result)
+    else:
+        assert result.spec_robustness < 0 and not result.geometry.reached_goal
 
 
 AVOID = "not (x > 2 and x < 3 and y > 1.5 and y < 3.5)"
