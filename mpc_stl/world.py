@@ -175,15 +175,16 @@ class Perception:
 
     def growth(self, n_samples: int) -> np.ndarray:
         """``(n_obstacles, n_samples)``: how far (m) each predicted footprint is grown around
-        its predicted pose (``Prediction.growth``; zero for observed samples, map-known
-        obstacles and the point models)."""
+        its predicted pose (``Prediction.growth``, for a velocity up to one sample old: a
+        causal sensor's, such as IR-SIM's, at a change of motion; zero for observed samples,
+        map-known obstacles and the point models)."""
         n = int(n_samples)
         out = np.zeros((len(self.obstacles), n))
         ahead = (np.arange(n) - self.last_index[:, None]) * self.dt
         speed = np.hypot(*self.last_velocity.T)
         for j, obs in enumerate(self.obstacles):
             if not obs.known and self.seen[j]:
-                out[j] = obs.prediction.growth(ahead[j], speed[j], self.horizon)
+                out[j] = obs.prediction.growth(ahead[j], speed[j], self.horizon, self.dt)
         return out
 
     def bounds(self, n_samples: int) -> np.ndarray:
@@ -220,12 +221,12 @@ class Perception:
                 out[j, ahead] = shapely.buffer(centres, obs.half_diagonal + growth[j, ahead])
         return out
 
-    def signals(self, n_samples: int) -> dict[str, np.ndarray]:
-        """Obstacle bound and light signals for absolute samples ``0 .. n_samples - 1``."""
+    def signals(self, n_samples: int, bounds: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Obstacle bound and light signals for absolute samples ``0 .. n_samples - 1``
+        (``bounds``: this perception's ``bounds(n_samples)`` when the caller has them)."""
         n = int(n_samples)
-        return _bounds_signals(
-            self.ids, self.bounds(n), self.lights, np.arange(n) * self.dt, self.dt
-        )
+        bounds = self.bounds(n) if bounds is None else bounds
+        return _bounds_signals(self.ids, bounds, self.lights, np.arange(n) * self.dt, self.dt)
 
 
 class World:

@@ -6,6 +6,8 @@ depends on the machine's load, and a test's verdict must not."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,7 @@ from mpc_stl.planners import NLPPlanner
 from mpc_stl.planners.paper import PaperPlanner, PaperSettings
 from mpc_stl.receding import RunResult, RunSettings, run
 from mpc_stl.references import fit_demonstrations
+from tests.test_monitor import LaggingWorld
 
 _MODELS: dict[str, tuple] = {}
 
@@ -89,6 +92,21 @@ def test_crosswalk_with_defaults_is_clean():
     assert result.events and result.events[0].trigger.startswith("clearance")
 
 
+@pytest.mark.slow  # an untimed nlp run of crosswalk: 45 s of CPU here
+def test_crosswalk_replanned_every_second_with_a_sensor_one_sample_late_is_clean():
+    """IR-SIM's sensor (the velocity of the step just executed) sees the pedestrians' restart
+    at 6 s one sample late, so the 6.0 s plan predicts them standing; the monitor's event at
+    6.1 s stops the car (verified) and a later plan verifies (docs/safety.md)."""
+    scenario, model = _scenario("crosswalk")
+    settings = RunSettings(timed=False, mode="periodic", period=1.0)
+    result = run(scenario, NLPPlanner(scenario, model), settings, world_factory=LaggingWorld)
+    _assert_clean(result)
+    _assert_rows_honest(result)
+    first = result.events[0]
+    assert first.t_start == pytest.approx(6.1) and first.trigger.startswith("clearance")
+    assert first.action == "emergency stop" and first.stop_verified
+
+
 @pytest.mark.slow  # an untimed nlp run of crosswalk: 95 s here
 def test_crosswalk_with_the_monitor_off_collides():
     """The contrast for the test above: the same variant, the monitor off (the paper's fixed
@@ -128,6 +146,26 @@ def test_paper_planner_in_the_receding_loop():
             assert cycle.rejected.verification.deviation_m < 1e-9
             assert cycle.rejected.reason.startswith("robustness")
     assert np.isfinite(result.spec_robustness)
+
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "docs" / "examples"
+
+
+@pytest.mark.parametrize(
+    ("example", "clean"),
+    [("valet-a-late-crossing.toml", False), ("valet-a-late-crossing-early-park.toml", True)],
+)
+def test_paper_single_cycle_on_the_changed_scenarios_of_docs_paper(example, clean):
+    """docs/paper.md: with the crossing car later, the paper's unmodified reproduction (single
+    cycle, open loop) misses the slot; with demonstrations that park 1 s earlier it is clean."""
+    scenario, model = _scenario(str(EXAMPLES / example))
+    planner = PaperPlanner(scenario, model, PaperSettings(budget=1, initial_points=1))
+    result = run(scenario, planner, RunSettings(mode="single"))
+    assert not result.geometry.collision
+    if clean:
+        _assert_clean(result)
+    else:
+        assert result.spec_robustness < 0 and not result.geometry.reached_goal
 
 
 AVOID = "not (x > 2 and x < 3 and y > 1.5 and y < 3.5)"
