@@ -6,7 +6,9 @@ curves (so the pure-pursuit turn rate stays within limits) and brakes into the g
 speed wobbles slowly around the plan. Moving obstacles are ignored, as the paper recorded its
 demonstrations without them. The pure-pursuit curvature and the speed become the model's inputs
 (``VehicleModel.command``), pass through its limits (``VehicleModel.limit``) and are integrated
-by its ``dynamics``, exactly as the world does.
+by its ``dynamics``, exactly as the world does. A vehicle with a turning radius
+(``VehicleModel.max_curvature`` finite, the bicycle) pursues instead the closest path to the
+via-points that it can follow, clear of the static obstacles (``_within_curvature``).
 """
 
 from __future__ import annotations
