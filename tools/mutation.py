@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -26,10 +27,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # module -> the test files that are meant to catch its bugs
 MODULES: dict[str, list[str]] = {
-    "mpc_stl/verify.py": ["tests/test_verify.py"],
+    # the monitor's clearance check (verify.clearance_to) is tested through the monitor
+    "mpc_stl/verify.py": ["tests/test_verify.py", "tests/test_monitor.py"],
     # the loop's policy is tested with scripted planners; test_receding's NLP runs take minutes
     "mpc_stl/receding.py": [
         "tests/test_fallback.py",
+        "tests/test_monitor.py",
         "tests/test_receding.py::test_boundaries_cover_the_task",
         "tests/test_receding.py::test_bad_settings",
     ],
@@ -47,10 +50,19 @@ MODULES: dict[str, list[str]] = {
     "mpc_stl/milp.py": ["tests/test_milp.py"],
     "mpc_stl/problem/*": [
         "tests/test_problem.py",
+        "tests/test_problem_mutants.py",
         "tests/test_strategies.py",
         "tests/test_global_solve.py",
     ],
     "hsmm/*": ["tests/test_hsmm.py", "tests/test_hsmm_durations.py"],
+}
+
+# tests left out of a module's run: a minute each, run for every mutant of the functions they reach
+DESELECT: dict[str, list[str]] = {
+    # sqpmethod's full either-or solve alone takes about a minute; the ipopt case tests the same path
+    "mpc_stl/problem/*": [
+        "tests/test_strategies.py::test_time_limit_interrupts_the_nlp_solver[sqpmethod]"
+    ],
 }
 
 
@@ -72,12 +84,15 @@ def _copy_repository(target: Path) -> None:
 
 def _configure(copy: Path, module: str, tests: list[str]) -> None:
     """Append the ``[tool.mutmut]`` table for ``module`` to the copy's pyproject.toml."""
+    args = ["-p", "no:cacheprovider", "-m", "not slow"]
+    for test in DESELECT.get(module, []):
+        args += ["--deselect", test]
     table = (
         "\n[tool.mutmut]\n"
         'source_paths = ["mpc_stl", "hsmm", "scenarios"]\n'
         f"only_mutate = {json.dumps([module])}\n"
         f"pytest_add_cli_args_test_selection = {json.dumps(tests)}\n"
-        'pytest_add_cli_args = ["-p", "no:cacheprovider", "-m", "not slow"]\n'
+        f"pytest_add_cli_args = {json.dumps(args)}\n"
         'also_copy = ["hsmm", "scenarios"]\n'
         # figure styling (colours, font sizes): nothing a test could assert
         'do_not_mutate = ["hsmm/plot.py"]\n'
@@ -144,6 +159,21 @@ def mutate(
     return statuses
 
 
+def source_module(mutant: str) -> str:
+    """The dotted module a mutmut mutant name belongs to (``a.b.x_f__mutmut_3`` -> ``a.b``)."""
+    match = re.match(r"(.*?)\.x[_\u01c1]", mutant)
+    return match.group(1) if match else mutant
+
+
+def _row(label: str, counts: Counter) -> str:
+    """One line of the summary table; a timed-out mutant counts as killed, as in mutmut's score."""
+    tested = sum(counts.values())
+    killed, timeout, survived = counts["killed"], counts["timeout"], counts["survived"]
+    other = tested - killed - timeout - survived
+    rate = f"{100 * (killed + timeout) / tested:.0f} %" if tested else "-"
+    return f"{label:34}{tested:>6}{killed:>8}{timeout:>8}{survived:>9}{other:>7}{rate:>12}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("modules", nargs="*", default=list(MODULES), choices=list(MODULES))
@@ -159,21 +189,19 @@ def main() -> None:
     parser.add_argument("--show", action="store_true", help="print the surviving mutants' diffs")
     parser.add_argument("--keep", type=Path, help="keep the scratch copies under this folder")
     args = parser.parse_args()
-    summary = {}
+    summary: dict[str, Counter] = {}
     for module in args.modules:
         statuses = mutate(module, args.max_children, args.sample, args.show, args.keep)
         summary[module] = Counter(statuses.values())
+        if "*" in module:  # one row per file of the package as well
+            for name, status in statuses.items():
+                summary.setdefault("  " + source_module(name), Counter())[status] += 1
         for name, status in statuses.items():
             if status != "killed":
                 print(f"  {status:10} {name}")
-    # the kill rate counts a timed-out mutant as killed, as mutmut's score does
-    print("\nmodule                      tested  killed timeout survived  other   kill rate")
+    print(f"\n{'module':34}tested  killed timeout survived  other   kill rate")
     for module, counts in summary.items():
-        tested = sum(counts.values())
-        killed, timeout, survived = counts["killed"], counts["timeout"], counts["survived"]
-        other = tested - killed - timeout - survived
-        rate = f"{100 * (killed + timeout) / tested:.0f} %" if tested else "-"
-        print(f"{module:28}{tested:>6}{killed:>8}{timeout:>8}{survived:>9}{other:>7}{rate:>12}")
+        print(_row(module, counts))
 
 
 if __name__ == "__main__":
