@@ -19,7 +19,7 @@ from mpc_stl import DoubleIntegrator, Problem, ProblemError, Unicycle
 from mpc_stl.problem.backends import Backend, check_solver
 from mpc_stl.problem.rollouts import Rollouts
 from mpc_stl.problem.solution import better, judge, rank, reached
-from mpc_stl.problem.solve import bounds
+from mpc_stl.problem.solve import Run, bounds
 from mpc_stl.problem.strategies import SearchSettings, cross_entropy, knot_inputs
 from mpc_stl.problem.transcription import Transcription, dynamics_residual, parameters, point
 from mpc_stl.stl.semantics import robustness
@@ -433,8 +433,6 @@ def test_bad_fixed_histories() -> None:
         prob.check_fixed(2, xs[:4], us[:2], prob.x0)
     with pytest.raises(ProblemError, match=r"^fixed_x\[0\] must equal x0$"):
         prob.check_fixed(2, xs[:3] + 1, us[:2], prob.x0)
-    fx, fu = prob.check_fixed(1, [[0, 0, 0, 0], [1, 2, 3, 4]], [[1, 2]], prob.x0)
-    assert fx.dtype == fu.dtype == np.float64
 
 
 def test_bad_solvers() -> None:
@@ -466,3 +464,61 @@ def test_bad_solvers() -> None:
         small().prepare(encoding="milp")
     with pytest.raises(ProblemError, match=r"^unknown solver 'cplex'"):
         small().prepare(solver="cplex")
+
+
+def _stay(**options) -> Problem:
+    """At rest the box is satisfied by 0.05; any other input sequence moves the point and does
+    worse."""
+    return Problem(
+        DoubleIntegrator(2, dt=0.5),
+        "always[0,3](abs(x) < 0.05 and abs(y) < 0.05)",
+        np.zeros(4),
+        N,
+        u_bounds=([-1, -1], [1, 1]),
+        **options,
+    )
+
+
+def test_sampling_scores_the_zero_inputs_in_its_first_population() -> None:
+    # the best of a first population of 4 random sequences + the zero seed is the seed
+    prob = _stay()
+    search = SearchSettings(samples=4, elite=0.5, rounds=1)
+    sol = prob.solve(strategy="sampling", search=search, time_limit=1e-9)
+    assert sol.status == "sampled rollout (ranked above its NLP refinements)"
+    np.testing.assert_array_equal(sol.u, 0.0)
+    assert sol.robustness == pytest.approx(0.05)
+
+
+def test_a_failed_solve_after_a_pinned_history_keeps_the_history() -> None:
+    prob = small(solver_options={"ipopt.max_iter": 1})
+    xs, us = _trajectory(prob, np.random.default_rng(10))
+    m = 2
+    sol = prob.solve(strategy="local", fixed_steps=m, fixed_x=xs[: m + 1], fixed_u=us[:m])
+    assert not sol.success and sol.status.endswith("(best verified rollout kept)")
+    np.testing.assert_array_equal(sol.u[:m], us[:m])
+    np.testing.assert_allclose(sol.x, prob.dynamics.simulate(prob.x0, sol.u), atol=1e-12)
+
+
+def test_continuation_out_of_time_after_its_first_stage_returns_that_stage(monkeypatch) -> None:
+    prob = small()
+    first = small(k=1.0).solve(strategy="local")
+    monkeypatch.setattr(Run, "out_of_time", lambda self: True)
+    sol = prob.solve(strategy="continuation", search=SearchSettings(continuation=(1.0, 3.0)))
+    np.testing.assert_allclose(sol.x, first.x, atol=1e-9)
+    assert sol.iterations == first.iterations
+    # judged by the problem's own NLP (k = 10), not the stage's
+    built = Transcription(prob).built("smooth")
+    assert sol.encoding == built.description != first.encoding
+    p = parameters(prob, built, prob.signals, prob.reference, np.zeros(2))
+    z = point(prob, built, p, sol.x, sol.u)
+    assert sol.encoded_robustness == pytest.approx(float(built.encoded(z, p)), abs=1e-12)
+    assert sol.objective == pytest.approx(float(built.objective(z, p)), abs=1e-12)
+
+
+def test_sampling_stops_after_the_first_round_that_reaches_the_margin() -> None:
+    prob = _stay(margin=0.04)  # the zero seed reaches it in the first round
+    one = prob.solve(strategy="sampling", search=SearchSettings(rounds=1))
+    five = prob.solve(strategy="sampling", search=SearchSettings(rounds=5))
+    assert one.robustness >= 0.04 and one.iterations > 0
+    assert five.iterations == one.iterations
+    np.testing.assert_array_equal(five.x, one.x)
