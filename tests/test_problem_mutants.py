@@ -23,6 +23,7 @@ from mpc_stl.problem.solve import Run, bounds
 from mpc_stl.problem.strategies import SearchSettings, cross_entropy, knot_inputs
 from mpc_stl.problem.transcription import Transcription, dynamics_residual, parameters, point
 from mpc_stl.stl.semantics import robustness
+from tests.test_strategies import either_or
 
 N = 6
 SPEC = "always[0,3](y < wall) and eventually[0,3](x > 1)"
@@ -501,9 +502,11 @@ def test_a_failed_solve_after_a_pinned_history_keeps_the_history() -> None:
 
 def test_continuation_out_of_time_after_its_first_stage_returns_that_stage(monkeypatch) -> None:
     prob = small()
-    first = small(k=1.0).solve(strategy="local")
+    guess = _trajectory(prob, np.random.default_rng(11))
+    first = small(k=1.0).solve(strategy="local", initial_guess=guess)
     monkeypatch.setattr(Run, "out_of_time", lambda self: True)
-    sol = prob.solve(strategy="continuation", search=SearchSettings(continuation=(1.0, 3.0)))
+    search = SearchSettings(continuation=(1.0, 3.0))
+    sol = prob.solve(strategy="continuation", search=search, initial_guess=guess)
     np.testing.assert_allclose(sol.x, first.x, atol=1e-9)
     assert sol.iterations == first.iterations
     # judged by the problem's own NLP (k = 10), not the stage's
@@ -522,3 +525,28 @@ def test_sampling_stops_after_the_first_round_that_reaches_the_margin() -> None:
     assert one.robustness >= 0.04 and one.iterations > 0
     assert five.iterations == one.iterations
     np.testing.assert_array_equal(five.x, one.x)
+
+
+def test_auto_and_sampling_use_an_initial_guess_as_documented() -> None:
+    prob = either_or()
+    # the default start point (rest at x0) given as a guess: its local solve misses the spec
+    guess = (np.tile(prob.x0, (prob.N + 1, 1)), np.zeros((prob.N, 2)))
+    local = prob.solve(strategy="local", initial_guess=guess)
+    # auto: a local solve from the guess, then sampling because it misses the margin
+    auto = prob.solve(initial_guess=guess)
+    assert local.robustness < 0 < auto.robustness
+    assert auto.iterations > local.iterations
+    # sampling ignores the guess
+    plain = prob.solve(strategy="sampling")
+    guessed = prob.solve(strategy="sampling", initial_guess=guess)
+    assert guessed.iterations == plain.iterations
+    np.testing.assert_array_equal(guessed.x, plain.x)
+    # auto from a guess whose local solve reaches the margin is that local solve
+    stay = _stay(margin=0.04)
+    near = _trajectory(stay, np.random.default_rng(12))
+    near = (near[0] * 1e-3, near[1] * 1e-3)
+    one = stay.solve(strategy="local", initial_guess=near)
+    assert one.robustness >= 0.04
+    auto = stay.solve(initial_guess=near)
+    assert auto.iterations == one.iterations
+    np.testing.assert_array_equal(auto.x, one.x)
