@@ -550,3 +550,33 @@ def test_auto_and_sampling_use_an_initial_guess_as_documented() -> None:
     auto = stay.solve(initial_guess=near)
     assert auto.iterations == one.iterations
     np.testing.assert_array_equal(auto.x, one.x)
+
+
+def test_sampling_out_of_time_outside_the_state_bounds_returns_its_penalised_rollout() -> None:
+    # moving at 1 m/s towards x = 0.5 with at most 0.1 m/s^2 of braking: every trajectory
+    # leaves the state bounds; out of time after the first population, no NLP solve runs
+    prob = Problem(
+        DoubleIntegrator(2, dt=0.5),
+        "eventually[0,3](y > 1)",
+        np.array([0.0, 0.0, 1.0, 0.0]),
+        N,
+        u_bounds=([-0.1, -1], [0.1, 1]),
+        x_bounds=([-1, -5, -3, -3], [0.5, 5, 3, 3]),
+    )
+    sol = prob.solve(strategy="sampling", time_limit=1e-9)  # it raised a TypeError
+    assert sol.status == "sampled rollout outside the state bounds (no time for an NLP solve)"
+    assert not sol.success and sol.iterations == 0
+    np.testing.assert_allclose(sol.x, prob.dynamics.simulate(prob.x0, sol.u), atol=1e-12)
+    assert sol.robustness == prob.robustness_of(sol.x[None], sol.u[None])[0] < 0
+
+
+def test_the_seed_makes_sampling_reproducible_and_auto_stops_once_sampling_reaches_it() -> None:
+    prob = small()
+    one, two = (prob.solve(strategy="sampling", seed=3) for _ in range(2))
+    np.testing.assert_array_equal(one.x, two.x)
+    assert one.iterations == two.iterations
+    # without a guess auto samples first; reaching the margin, it adds no NLP solve
+    stay = _stay(margin=0.04)
+    sampled = stay.solve(strategy="sampling")
+    assert sampled.robustness >= 0.04
+    assert stay.solve().iterations == sampled.iterations

@@ -179,6 +179,11 @@ class SolveLoop:
             best = better(best, self.attempt(run, (xs, us), None), pb.margin)
             if reached(best, pb.margin) or run.out_of_time():
                 break
+        if best is None:  # out of time before any NLP solve, no rollout inside the state bounds
+            info = {"status": "sampled rollout outside the state bounds (no time for an NLP solve)"}
+            info |= {"success": False, "iterations": 0, "solve_time": 0.0}
+            best = self.trajectory_solution(run, xs, us, info)
+            best = replace(best, robustness=min(best.robustness, top.score))  # as robustness_of
         return best
 
     def continuation(self, search: SearchSettings, initial_guess, warm_start) -> Solution:
