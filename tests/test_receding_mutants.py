@@ -1,0 +1,94 @@
+"""The runtime monitor's geometry against brute force: the clearance of the executing plan to
+the predicted boxes (shapely, point by point) and the window the emergency stop is checked
+over (docs/safety.md). Written for the gaps a mutation run of ``mpc_stl/receding.py`` found
+(docs/testing.md); the policy is driven directly, with synthetic plans and predictions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+import scenarios
+from mpc_stl.receding import RunSettings, _Policy
+from mpc_stl.world import World
+from tests.test_fallback import ROAD
+
+
+@pytest.fixture(scope="module")
+def road(tmp_path_factory):
+    path = tmp_path_factory.mktemp("road") / "road.toml"
+    path.write_text(ROAD.format(box_y=0.0, noise=0.0), encoding="utf-8")
+    return scenarios.load(path)
+
+
+def _policy(scenario, k: int) -> _Policy:
+    """A policy whose world stands at sample ``k`` (the ego at rest)."""
+    world = World(scenario)
+    for _ in range(k):
+        world.step(scenario.ego.vehicle.rest())
+    return _Policy(scenario.formula(), world, RunSettings())
+
+
+def _signed(point: np.ndarray, box: np.ndarray) -> float:
+    """Signed distance from a point to a box ``(xmin, xmax, ymin, ymax)``: negative inside."""
+    shape = shapely.box(box[0], box[2], box[1], box[3])
+    p = shapely.Point(point)
+    return -shapely.distance(p, shape.exterior) if shapely.contains(shape, p) else p.distance(shape)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_clearance_is_the_smallest_signed_distance_over_the_monitor_horizon(road, seed) -> None:
+    rng = np.random.default_rng(seed)
+    k = 7
+    policy = _policy(road, k)
+    n, h = policy.n, policy.horizon_steps
+    centres = rng.uniform(-6, 6, size=(n, 3, 2))
+    low = rng.uniform(-5, 4, size=(4, n, 2))
+    size = rng.uniform(0.5, 3, size=(4, n, 2))
+    bounds = np.stack(
+        [low[..., 0], low[..., 0] + size[..., 0], low[..., 1], low[..., 1] + size[..., 1]], -1
+    )
+    # deep inside a box just before the window and just after it: not in the monitor's view
+    for sample in (k - 1, k + h + 1):
+        centres[sample, 0] = bounds[2, sample, [0, 2]] + size[2, sample] / 2
+    policy._centres = centres
+    value, j, at = policy._clearance(bounds)
+    brute = {
+        (s, o): min(_signed(c, bounds[o, s]) for c in centres[s])
+        for s in range(k, k + h + 1)
+        for o in range(4)
+    }
+    (s_min, o_min), best = min(brute.items(), key=lambda item: item[1])
+    assert value == pytest.approx(best, abs=1e-9)
+    assert (j, at) == (o_min, s_min)
+    assert any(v < 0 for v in brute.values()) and any(v > 0 for v in brute.values())
+    # no obstacle perceived: nothing to be close to
+    assert policy._clearance(bounds[:0]) == (np.inf, -1, k)
+
+
+class _Prediction:
+    """A perception whose only obstacle covers the ego at one sample and is far away else."""
+
+    def __init__(self, hit: int) -> None:
+        self.hit = hit
+
+    def footprints(self, samples: np.ndarray) -> np.ndarray:
+        near, far = shapely.box(-1, -1, 1, 1), shapely.box(90, 90, 91, 91)
+        return np.array([[near if s == self.hit else far for s in samples]], dtype=object)
+
+
+def test_the_stop_is_checked_until_the_car_stands_and_a_monitor_horizon_beyond(road) -> None:
+    k = 5
+    policy = _policy(road, k)
+    nx, h = policy.vehicle.nx, policy.horizon_steps
+    trajectory = np.zeros((policy.n, nx + policy.vehicle.nu))
+    still = k + 10  # the speed falls from 2 m/s to 0 at this sample
+    trajectory[k:still, nx] = np.linspace(2.0, 0.2, still - k)
+    policy._trajectory = trajectory
+    for hit, safe in ((k, False), (still, False), (still + h, False), (still + h + 1, True)):
+        assert policy.stop_is_safe(_Prediction(hit)) is safe, hit
+    assert still + h + 1 < policy.n - 1  # the window ends before the task does
+    # a brake that never stands still is checked to the end of the task
+    trajectory[k:, nx] = 0.5
+    assert policy.stop_is_safe(_Prediction(policy.n - 1)) is False
