@@ -5,14 +5,18 @@ over (docs/safety.md). Written for the gaps a mutation run of ``mpc_stl/receding
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import shapely
 
 import scenarios
-from mpc_stl.receding import RunSettings, _Policy
+from mpc_stl.errors import ProblemError
+from mpc_stl.receding import RETRY, RunSettings, _Policy, run
 from mpc_stl.world import World
-from tests.test_fallback import ROAD
+from tests.test_fallback import ROAD, Scripted
+from tests.test_monitor import BOX, _scenario
 
 
 @pytest.fixture(scope="module")
@@ -92,3 +96,47 @@ def test_the_stop_is_checked_until_the_car_stands_and_a_monitor_horizon_beyond(r
     # a brake that never stands still is checked to the end of the task
     trajectory[k:, nx] = 0.5
     assert policy.stop_is_safe(_Prediction(policy.n - 1)) is False
+
+
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        ({"budget_scale": 0}, "budget_scale must be positive, got 0"),
+        ({"cycles": 20_001}, "cycles must be <= 20000, got 20001"),
+        ({"period": "1"}, "period must be a number s, got '1'"),
+        ({"seed": -1}, "seed must be >= 0, got -1"),
+        ({"monitor_horizon": float("inf")}, "monitor_horizon must be a finite number s, got inf"),
+        ({"retry_period": None}, "retry_period must be a number s, got a NoneType"),
+        ({"clearance_threshold": "a"}, "clearance_threshold must be a number m, got 'a'"),
+    ],
+)
+def test_bad_settings_name_the_setting_and_its_unit(settings: dict, message: str) -> None:
+    with pytest.raises(ProblemError, match="^" + re.escape(message) + "$"):
+        RunSettings(**settings)
+
+
+def test_a_one_step_monitor_horizon_watches_the_next_sample_only(road) -> None:
+    k = 3
+    world = World(road)
+    for _ in range(k):
+        world.step(road.ego.vehicle.rest())
+    policy = _Policy(road.formula(), world, RunSettings(monitor_horizon=road.dt))
+    centres = np.full((policy.n, 1, 2), 50.0)
+    centres[k + 1, 0] = (0.0, 8.0)  # 8 m from the box: the nearest point in the window
+    centres[k + 2, 0] = (0.0, 0.0)  # inside it, one sample too late to be watched
+    policy._centres = centres
+    bounds = np.tile([-1.0, 1.0, -1.0, 1.0], (1, policy.n, 1))
+    assert policy._clearance(bounds) == (pytest.approx(7.0), 0, k + 1)
+
+
+def test_retries_while_braking_get_the_cycle_and_the_result_records_its_world(tmp_path) -> None:
+    scenario = _scenario(tmp_path, BOX, size=2.0, sensor_range=9.1)
+    result = run(scenario, Scripted(scenario))
+    retries = [e for e in result.events if e.trigger == RETRY]
+    assert len(retries) > 5
+    # one cycle of the whole 10 s task: each retry's duration and budget is that cycle
+    assert all(e.cycle_duration_s == pytest.approx(10.0) for e in retries)
+    assert all(e.budget_s == pytest.approx(10.0) for e in retries)
+    world = World(scenario)
+    assert result.world == world.describe()
+    assert result.world_files == world.finish()
