@@ -140,3 +140,34 @@ def test_retries_while_braking_get_the_cycle_and_the_result_records_its_world(tm
     world = World(scenario)
     assert result.world == world.describe()
     assert result.world_files == world.finish()
+
+
+def test_the_time_left_for_an_urgent_replan_is_the_time_to_the_conflict_minus_the_stop(
+    tmp_path,
+) -> None:
+    scenario = _scenario(tmp_path, BOX, size=2.0, sensor_range=60.0)  # the box seen at once
+    world = World(scenario)
+    k = 10
+    for _ in range(k):  # accelerating at 2 m/s^2 towards 4 m/s: 2 m/s after 1 s
+        world.step(np.array([4.0, 0.0]))
+    assert world.inputs[-1][0] == pytest.approx(2.0)
+    # braking at 3 m/s^2 (0.3 m/s per step): 6 steps still move (1.7 ... 0.2 m/s), the 7th
+    # input is 0; the car stands after 6 samples, or 7 counting the sample of the zero input
+    moving = int(np.ceil(2.0 / 0.3)) - 1
+    policy = _Policy(scenario.formula(), world, RunSettings())
+    n, h = policy.n, policy.horizon_steps
+    far = np.tile([0.0, -50.0], (n, 1, 1))
+    # a clearance event: a disc centre inside the box 25 samples ahead
+    policy._centres = far.copy()
+    policy._centres[k + 25, 0] = (20.0, 0.0)
+    cause, left = policy.watch()
+    assert cause.startswith("clearance") and cause.endswith(f"at {(k + 25) * 0.1:.1f} s")
+    assert left in (25 - moving, 25 - moving - 1)
+    # a robustness event: the plan drives through the box, newly perceived
+    policy._centres = far
+    x = np.linspace(0.0, 40.0, n)
+    policy._trajectory = np.column_stack([x, 0 * x, 0 * x, np.full(n, 5.0), 0 * x])
+    policy._bounds = np.zeros_like(world.perceive().bounds(n))
+    cause, left = policy.watch()
+    assert cause.startswith("robustness") and cause.endswith("on new perception")
+    assert left in (h - moving, h - moving - 1)
