@@ -28,11 +28,16 @@ ROOT = Path(__file__).resolve().parent.parent
 # module -> the test files that are meant to catch its bugs
 MODULES: dict[str, list[str]] = {
     # the monitor's clearance check (verify.clearance_to) is tested through the monitor
-    "mpc_stl/verify.py": ["tests/test_verify.py", "tests/test_monitor.py"],
+    "mpc_stl/verify.py": [
+        "tests/test_verify.py",
+        "tests/test_verify_mutants.py",
+        "tests/test_monitor.py",
+    ],
     # the loop's policy is tested with scripted planners; test_receding's NLP runs take minutes
     "mpc_stl/receding.py": [
         "tests/test_fallback.py",
         "tests/test_monitor.py",
+        "tests/test_receding_mutants.py",
         "tests/test_receding.py::test_boundaries_cover_the_task",
         "tests/test_receding.py::test_bad_settings",
     ],
