@@ -41,7 +41,14 @@ MODULES: dict[str, list[str]] = {
         "tests/test_receding.py::test_boundaries_cover_the_task",
         "tests/test_receding.py::test_bad_settings",
     ],
-    "mpc_stl/stl/semantics.py": ["tests/test_stl_semantics.py", "tests/test_stl_rtamt.py"],
+    # BatchRobustness (the global search's scorer) is tested against robustness() row by row
+    "mpc_stl/stl/semantics.py": [
+        "tests/test_stl_semantics.py",
+        "tests/test_semantics_mutants.py",
+        "tests/test_stl_rtamt.py",
+        "tests/test_strategies.py::test_batch_robustness_equals_robustness_row_by_row",
+        "tests/test_strategies.py::test_batch_robustness_bad_shapes",
+    ],
     "mpc_stl/stl/encoding.py": ["tests/test_stl_encoding.py"],
     "mpc_stl/stl/parser.py": ["tests/test_stl_parser.py"],
     # the formula tree serves the parser and every evaluator; the window kernels the numpy

@@ -1,0 +1,53 @@
+"""Error paths of the exact semantics that a mutation run of ``mpc_stl/stl/semantics.py``
+found untested (docs/testing.md): the trace-size limit (nodes x samples, checked before
+anything is allocated), the too-short message of a whole trace and of a batch, and the
+values quoted in ``dt``'s messages."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from mpc_stl.errors import SignalError
+from mpc_stl.stl import parse, semantics
+from mpc_stl.stl.semantics import BatchRobustness, robustness, trace
+
+
+def test_the_trace_size_limit_counts_nodes_times_samples(monkeypatch) -> None:
+    monkeypatch.setattr(semantics, "MAX_TRACE_VALUES", 100)
+    formula = parse("x > 0 and y > 0")
+    assert formula.size == 7  # the and, two predicates and their two operands each
+    signals = {"x": np.ones(14), "y": np.ones(14)}  # 98 values
+    assert trace(formula, signals, dt=1.0).shape == (14,)
+    signals = {"x": np.ones(15), "y": np.ones(15)}  # 105 values
+    message = (
+        "too much to evaluate: a formula of 7 nodes on 15 samples needs up to 105 values; the "
+        "limit is 100 (shorten the signals or the formula)"
+    )
+    with pytest.raises(SignalError, match="^" + re.escape(message) + "$"):
+        trace(formula, signals, dt=1.0)
+
+
+def test_too_short_messages_of_a_trace_and_of_a_batch() -> None:
+    message = (
+        "signal too short: the formula needs 2 s after t = 0 s (3 samples), the signals cover "
+        "1 s (2 samples)"
+    )
+    with pytest.raises(SignalError, match="^" + re.escape(message) + "$"):
+        trace("eventually[0,2](x > 0)", {"x": np.zeros(2)}, dt=1.0)
+    with pytest.raises(SignalError, match="^" + re.escape(message) + "$"):
+        BatchRobustness("eventually[0,2](x > 0)", 1.0)({"x": np.zeros((4, 2))})
+
+
+@pytest.mark.parametrize(
+    ("dt", "message"),
+    [
+        ("a", "dt must be a positive number of seconds, got 'a'"),
+        (-1, "dt must be a positive finite number of seconds, got -1"),
+    ],
+)
+def test_bad_dt_messages_quote_the_value(dt, message: str) -> None:
+    with pytest.raises(SignalError, match="^" + re.escape(message) + "$"):
+        robustness("x > 0", {"x": np.zeros(2)}, dt=dt)
