@@ -10,7 +10,7 @@ import re
 import numpy as np
 import pytest
 
-from mpc_stl.errors import SignalError
+from mpc_stl.errors import SignalError, SpecError
 from mpc_stl.stl import parse, semantics
 from mpc_stl.stl.semantics import BatchRobustness, robustness, trace
 
@@ -51,3 +51,35 @@ def test_too_short_messages_of_a_trace_and_of_a_batch() -> None:
 def test_bad_dt_messages_quote_the_value(dt, message: str) -> None:
     with pytest.raises(SignalError, match="^" + re.escape(message) + "$"):
         robustness("x > 0", {"x": np.zeros(2)}, dt=dt)
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (
+            lambda: robustness("x > 0", {"x": np.zeros(2)}, dt=1.0, semantics="space", k=2),
+            "semantics 'space' takes no parameter k (allowed: none)",
+        ),
+        (
+            lambda: robustness("x > 0", {"x": np.zeros(2)}, dt=1.0, semantics="varnai", nu=0),
+            "nu must be a positive finite number, got 0",
+        ),
+        (
+            lambda: robustness("x > 0 and y > z", {"b": np.zeros(2), "a": np.zeros(2)}, dt=1.0),
+            "unknown signal(s) x, y, z; known signals: a, b",
+        ),
+        (lambda: robustness("x > 0", {}, dt=1.0), "unknown signal(s) x; known signals: none"),
+        (lambda: robustness("1 > 0", {}, dt=1.0), "no signals given: the signal length is unknown"),
+        (
+            lambda: BatchRobustness("x > 0 and y > z", 1.0)({"b": np.zeros((2, 3))}),
+            "unknown signal(s) x, y, z; known signals: b",
+        ),
+        (
+            lambda: BatchRobustness("x > 0", 1.0)({}),
+            "unknown signal(s) x; known signals: none",
+        ),
+    ],
+)
+def test_whole_messages_of_bad_semantics_and_signals(call, message: str) -> None:
+    with pytest.raises((SignalError, SpecError), match="^" + re.escape(message) + "$"):
+        call()
