@@ -71,8 +71,10 @@ def test_bad_dt_messages_quote_the_value(dt, message: str) -> None:
         (lambda: robustness("x > 0", {}, dt=1.0), "unknown signal(s) x; known signals: none"),
         (lambda: robustness("1 > 0", {}, dt=1.0), "no signals given: the signal length is unknown"),
         (
-            lambda: BatchRobustness("x > 0 and y > z", 1.0)({"b": np.zeros((2, 3))}),
-            "unknown signal(s) x, y, z; known signals: b",
+            lambda: BatchRobustness("x > 0 and y > z", 1.0)(
+                {"b": np.zeros((2, 3)), "a": np.zeros((2, 3))}
+            ),
+            "unknown signal(s) x, y, z; known signals: a, b",
         ),
         (
             lambda: BatchRobustness("x > 0", 1.0)({}),
