@@ -444,8 +444,8 @@ def test_bad_solvers() -> None:
     ):
         check_solver("cplex")
     message = (
-        "solver 'fatrop' cannot be interrupted, so a time limit cannot be honoured; use "
-        "one of ['ipopt', 'sqpmethod'] or no time_limit"
+        "solver 'fatrop' cannot be stopped at a time limit (it has no iteration callback); "
+        "use ipopt or sqpmethod, or give no time_limit"
     )
     with pytest.raises(ProblemError, match="^" + re.escape(message) + "$"):
         check_solver("fatrop", timed=True)

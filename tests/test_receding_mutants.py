@@ -13,7 +13,7 @@ import shapely
 
 import scenarios
 from mpc_stl.errors import ProblemError
-from mpc_stl.receding import RETRY, RunSettings, _Policy, run
+from mpc_stl.receding import RETRY, RunSettings, Verification, _Policy, run
 from mpc_stl.world import World
 from tests.test_fallback import ROAD, Scripted
 from tests.test_monitor import BOX, _scenario
@@ -164,10 +164,19 @@ def test_the_time_left_for_an_urgent_replan_is_the_time_to_the_conflict_minus_th
     assert cause.startswith("clearance") and cause.endswith(f"at {(k + 25) * 0.1:.1f} s")
     assert left in (25 - moving, 25 - moving - 1)
     # a robustness event: the plan drives through the box, newly perceived
-    policy._centres = far
     x = np.linspace(0.0, 40.0, n)
-    policy._trajectory = np.column_stack([x, 0 * x, 0 * x, np.full(n, 5.0), 0 * x])
-    policy._bounds = np.zeros_like(world.perceive().bounds(n))
+    trajectory = np.column_stack([x, 0 * x, 0 * x, np.full(n, 5.0), 0 * x])
+    check = Verification(1.0, 0.0, 0.0, 0.05, trajectory)
+    perception = world.perceive()
+    policy._execute(
+        trajectory[:, :3],
+        trajectory[:, 3:],
+        check,
+        np.zeros_like(perception.bounds(n)),
+        perception.signals(n),
+        braking=False,
+    )
+    policy._centres = far  # no clearance event first
     cause, left = policy.watch()
     assert cause.startswith("robustness") and cause.endswith("on new perception")
     assert left in (h - moving, h - moving - 1)
