@@ -52,3 +52,18 @@ def test_the_budget_is_a_hard_limit_and_the_loop_sees_it(setting):
     # with room to work the same planner solves and is not marked
     free = planner.plan(request)
     assert not free.timed_out and free.success and free.robustness > 0
+
+
+def test_a_search_that_ended_below_the_margin_is_not_repeated(setting):
+    """With a margin no plan reaches, the first plan's search ends below it; the next step keeps
+    the warm plan (it satisfies the spec) instead of searching again. A plan that falls to
+    <= 0 would still search (the condition above)."""
+    scenario, model, request = setting
+    planner = NLPPlanner(scenario, model, NLPSettings(margin=5.0))
+    first = planner.plan(request)
+    assert 0 < first.robustness < 5.0 and first.info["timing_candidates_screened"] > 0
+    s = 10
+    later = PlanRequest(s, first.x[: s + 1], first.u[:s], request.signals)
+    warm = planner.plan(later)
+    assert warm.robustness > 0
+    assert warm.info["nlp_solves"] == 1 and warm.info["timing_candidates_screened"] == 0

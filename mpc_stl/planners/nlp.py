@@ -8,7 +8,10 @@ HSMM timings cheaply (per-state duration shifts, optionally skips: re-derive the
 a path along it, evaluate the exact robustness of that path — milliseconds each; structured
 "wait longer" probes, then Bayesian optimisation), and solves the NLP from the best few, each
 with its own reference, because the moving-obstacle local optima (pass before / after) are
-decided by timing. The most robust verified plan wins.
+decided by timing. The most robust verified plan wins. A search that ran to its end and
+found a plan that satisfies the spec but misses the margin is not repeated while the warm
+plan still satisfies the spec (a car that cannot reverse into a short slot stays below the
+margin whatever the timing; searching again every step would only cost time).
 """
 
 from __future__ import annotations
@@ -103,6 +106,7 @@ class NLPPlanner:
         self._used_reference = self.nominal  # and the reference it tracked
         self._resume: HSMM | None = None  # a budget-cut first search's best timing, to go on from
         self._tail = 0.0  # seconds from the last solver stop to the plan's return (measured)
+        self._margin_out_of_reach = False  # the last full search satisfied the spec, not the margin
         self._unoptimised: np.ndarray | None = None
 
     # ------------------------------------------------------------------ helpers
@@ -210,13 +214,18 @@ class NLPPlanner:
             best = self._solve(request, signals, used, deadline, guess=guess)
             solves = 1
         # search when there is no plan yet, when the warm plan is unsafe, or when it merely
-        # misses the margin and the step's time budget is not spent; a solve that the budget
-        # stopped goes on (warm) next step instead
+        # misses the margin, the step's time budget is not spent and the last full search did
+        # not already end below the margin; a solve that the budget stopped goes on (warm)
+        # next step instead
         fallback = (initial_robustness, None, x_init, u_init)  # if no NLP solve fits the budget
         if (best is None or not best.timed_out) and (
             best is None
             or best.robustness <= 0
-            or (best.robustness < margin and time.perf_counter() < deadline)
+            or (
+                best.robustness < margin
+                and not self._margin_out_of_reach
+                and time.perf_counter() < deadline
+            )
         ):
             candidates = []
             if self.settings.search == "timing":
@@ -243,6 +252,8 @@ class NLPPlanner:
                     best, timing, used = sol, model, reference
                 if best.robustness >= margin:
                     break
+            if best is not None and time.perf_counter() < deadline:  # the search ran to its end
+                self._margin_out_of_reach = 0 < best.robustness < margin
         if best is None:  # the budget ran out before any NLP solve: the best screened path
             self._resume = fallback[1]
             return self._unsolved(start, deadline, fallback, initial_robustness, screened)
