@@ -44,8 +44,9 @@ def _within_curvature(
     ``_CURVATURE_SHARE * vehicle.max_curvature`` per metre, leaving the start along
     ``start_heading``; each node as close as possible to the polyline point at the same share
     of its length, the end near the goal and along ``goal_heading`` (least squares, IPOPT),
-    with every footprint disc centre outside the ``keep_out`` boxes ``(k, 4)`` (``xlb, xub,
-    ylb, yub``, already grown by the disc radius).
+    with every footprint disc centre at the path's nodes (every ``1 / _SEGMENTS_PER_M`` m)
+    outside the ``keep_out`` boxes ``(k, 4)`` (``xlb, xub, ylb, yub``, already grown by the disc
+    radius).
 
     Via-points drawn for a vehicle that turns on the spot ask a car for turns it cannot make;
     pursued anyway they end nose-first in the kerb, and the closest curvature-limited path
@@ -63,6 +64,8 @@ def _within_curvature(
     )
     step = np.diff(target, axis=0)
     guess = np.unwrap(np.concatenate([[start_heading], np.arctan2(step[:, 1], step[:, 0])]))[1:]
+    # the goal heading on the guess's branch: (goal - phi)^2 must not see a 2 pi turn
+    goal_heading = guess[-1] + float(np.angle(np.exp(1j * (goal_heading - guess[-1]))))
     offsets = tuple(float(d) for d in vehicle.disc_offsets)
     boxes = tuple(tuple(float(v) for v in box) for box in keep_out)
     solver, bounds = _path_solver(n, _CURVATURE_SHARE * curvature, offsets, boxes)

@@ -202,3 +202,21 @@ def test_bicycle_demonstrations_drive_a_path_it_can_follow():
     wall = np.array([[20.0, 22.0, -20.0, 30.0]])  # across the street: no path exists
     with pytest.raises(ScenarioError, match="no path along the via-points"):
         _within_curvature(polyline, start[2], goal[2], vehicle, wall, 80)
+
+
+def test_the_goal_heading_counts_modulo_a_full_turn():
+    """A right turn from heading south to heading west: the goal heading given as pi or as
+    -pi (the same direction) gives the same path, ending westward at the goal."""
+    from scenarios.demonstrator import _within_curvature
+
+    _, bicycle = _models()
+    polyline = np.array([[0.0, 0.0], [0.0, -6.0], [-3.0, -10.0], [-12.0, -10.0]])
+    no_obstacles = np.zeros((0, 4))
+    paths = [
+        _within_curvature(polyline, -np.pi / 2, heading, bicycle, no_obstacles, 40)
+        for heading in (np.pi, -np.pi)
+    ]
+    np.testing.assert_allclose(paths[0], paths[1], atol=1e-6)
+    end = paths[0][-1] - paths[0][-2]
+    assert abs(np.cos(np.arctan2(end[1], end[0])) + 1) < 0.05  # heading west
+    assert np.hypot(*(paths[0][-1] - polyline[-1])) < 0.3
