@@ -56,8 +56,8 @@ def test_the_budget_is_a_hard_limit_and_the_loop_sees_it(setting):
 
 def test_a_search_that_ended_below_the_margin_is_not_repeated(setting):
     """With a margin no plan reaches, the first plan's search ends below it; the next step keeps
-    the warm plan (it satisfies the spec) instead of searching again. A plan that falls to
-    <= 0 would still search (the condition above)."""
+    the warm plan (it satisfies the spec and keeps the robustness the search ended at) instead
+    of searching again; a warm plan that lost robustness searches again."""
     scenario, model, request = setting
     planner = NLPPlanner(scenario, model, NLPSettings(margin=5.0))
     first = planner.plan(request)
@@ -67,3 +67,7 @@ def test_a_search_that_ended_below_the_margin_is_not_repeated(setting):
     warm = planner.plan(later)
     assert warm.robustness > 0
     assert warm.info["nlp_solves"] == 1 and warm.info["timing_candidates_screened"] == 0
+    # a warm plan below what the last search ended at (as if it had ended at +1) searches
+    planner._search_ceiling = 1.0
+    again = planner.plan(later)
+    assert again.info["timing_candidates_screened"] > 0

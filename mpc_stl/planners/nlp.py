@@ -10,8 +10,9 @@ a path along it, evaluate the exact robustness of that path — milliseconds eac
 with its own reference, because the moving-obstacle local optima (pass before / after) are
 decided by timing. The most robust verified plan wins. A search that ran to its end and
 found a plan that satisfies the spec but misses the margin is not repeated while the warm
-plan still satisfies the spec (a car that cannot reverse into a short slot stays below the
-margin whatever the timing; searching again every step would only cost time).
+plan keeps the robustness that search ended at (a car that cannot reverse into a short slot
+stays below the margin whatever the timing; searching again every step would only cost
+time); a warm plan that loses robustness searches again.
 """
 
 from __future__ import annotations
@@ -106,7 +107,8 @@ class NLPPlanner:
         self._used_reference = self.nominal  # and the reference it tracked
         self._resume: HSMM | None = None  # a budget-cut first search's best timing, to go on from
         self._tail = 0.0  # seconds from the last solver stop to the plan's return (measured)
-        self._margin_out_of_reach = False  # the last full search satisfied the spec, not the margin
+        # the robustness a full search ended at when it satisfied the spec but not the margin
+        self._search_ceiling: float | None = None
         self._unoptimised: np.ndarray | None = None
 
     # ------------------------------------------------------------------ helpers
@@ -214,16 +216,16 @@ class NLPPlanner:
             best = self._solve(request, signals, used, deadline, guess=guess)
             solves = 1
         # search when there is no plan yet, when the warm plan is unsafe, or when it merely
-        # misses the margin, the step's time budget is not spent and the last full search did
-        # not already end below the margin; a solve that the budget stopped goes on (warm)
-        # next step instead
+        # misses the margin, the step's time budget is not spent and the warm plan is below
+        # what the last full search ended at (when that search missed the margin); a solve
+        # that the budget stopped goes on (warm) next step instead
         fallback = (initial_robustness, None, x_init, u_init)  # if no NLP solve fits the budget
         if (best is None or not best.timed_out) and (
             best is None
             or best.robustness <= 0
             or (
                 best.robustness < margin
-                and not self._margin_out_of_reach
+                and (self._search_ceiling is None or best.robustness < self._search_ceiling - 1e-3)
                 and time.perf_counter() < deadline
             )
         ):
@@ -253,7 +255,7 @@ class NLPPlanner:
                 if best.robustness >= margin:
                     break
             if best is not None and time.perf_counter() < deadline:  # the search ran to its end
-                self._margin_out_of_reach = 0 < best.robustness < margin
+                self._search_ceiling = best.robustness if 0 < best.robustness < margin else None
         if best is None:  # the budget ran out before any NLP solve: the best screened path
             self._resume = fallback[1]
             return self._unsolved(start, deadline, fallback, initial_robustness, screened)
