@@ -210,7 +210,7 @@ def make_grid(
             knobs[planner],
             budget,
             float(budget_scale),
-            float(period),
+            float(period) if mode == "periodic" else PERIOD_S,  # only periodic runs read it
         )
         for name in loaded
         for planner, solver in configs

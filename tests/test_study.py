@@ -217,6 +217,8 @@ def test_period_reaches_the_runs_and_the_report_command(tmp_path, monkeypatch):
         make_grid(*args, mode="periodic").cells[0].key
     )
     assert "--mode periodic --period 1 " in (tmp_path / "report.md").read_text()
+    # other modes do not read the period: the same cells (a resumed study finds them)
+    assert make_grid(*args, period=2.0).cells[0].key == make_grid(*args).cells[0].key
 
 
 def test_cli_unwritable_out_exits_2_with_one_line(tmp_path, capsys):
