@@ -53,6 +53,7 @@ import numpy as np
 
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, Planner, PlanRequest
+from mpc_stl.stl.ast import Formula
 from mpc_stl.stl.semantics import IncrementalRobustness
 from mpc_stl.stl.semantics import robustness as exact_robustness
 from mpc_stl.validate import MAX_SEED, MAX_STEPS, describe, integer, number
@@ -318,8 +319,10 @@ class _Policy:
     steps it re-checks the executing plan on the latest perception and names the event that
     calls for an immediate replan (see the module docstring)."""
 
-    def __init__(self, formula, world: World, settings: RunSettings) -> None:
+    def __init__(self, formula: Formula, world: World, settings: RunSettings) -> None:
         self.formula, self.world, self.settings = formula, world, settings
+        # watch() runs between planned steps; the single mode runs open loop
+        self.monitored = settings.monitor and settings.mode != "single"
         self.scenario = world.scenario
         self.vehicle = self.scenario.ego.vehicle
         self.n = self.scenario.n_samples
@@ -349,7 +352,9 @@ class _Policy:
         self._trajectory = check.trajectory
         self._centres = self.vehicle.disc_centres(check.trajectory)
         self._bounds = bounds
-        self._robustness.evaluate(dict(signals) | ego_signals(check.trajectory, self.scenario.ego))
+        if self.monitored:  # the traces watch() updates; nobody reads them otherwise
+            ego = ego_signals(check.trajectory, self.scenario.ego)
+            self._robustness.evaluate(dict(signals) | ego)
         self.braking_since = self.world.k if braking else None
 
     def decide(
@@ -490,7 +495,6 @@ def run(
     if settings.budget == "paper" and len(edges) != len(PAPER_BUDGETS_S) + 1:
         raise ProblemError(f"budget 'paper' needs 4 cycles; {scenario.name} has {cycles}")
     open_loop = settings.mode == "single"
-    monitored = settings.monitor and not open_loop
     world = world_factory(scenario, seed=settings.seed)
     policy = _Policy(scenario.formula(), world, settings)
     logs: list[CycleLog] = []
@@ -500,7 +504,7 @@ def run(
     for k in progress(steps) if progress else steps:
         scheduled = k in edges
         segment += scheduled
-        event = None if scheduled or not monitored else policy.watch()
+        event = None if scheduled or not policy.monitored else policy.watch()
         if scheduled or event is not None:
             next_edge = next(e for e in edges if e > k)
             urgent = event is not None and event[0] != RETRY

@@ -528,7 +528,7 @@ def test_sampling_stops_after_the_first_round_that_reaches_the_margin() -> None:
 
 
 def test_auto_and_sampling_use_an_initial_guess_as_documented() -> None:
-    prob = either_or()
+    prob = either_or(k=20.0)  # at k = 20 the local solve from rest misses (test_strategies)
     # the default start point (rest at x0) given as a guess: its local solve misses the spec
     guess = (np.tile(prob.x0, (prob.N + 1, 1)), np.zeros((prob.N, 2)))
     local = prob.solve(strategy="local", initial_guess=guess)

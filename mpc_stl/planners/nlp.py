@@ -298,7 +298,14 @@ class NLPPlanner:
             return [0.0] * self.model.n_states
         return (timing.duration_means_ - self.model.duration_means_).tolist()
 
-    def _unsolved(self, start, deadline, fallback, initial_robustness, screened) -> Plan:
+    def _unsolved(
+        self,
+        start: float,
+        deadline: float,
+        fallback: tuple[float, HSMM | None, np.ndarray, np.ndarray],
+        initial_robustness: float,
+        screened: int,
+    ) -> Plan:
         """The plan when the budget left no NLP solve: the best candidate path seen (the
         receding loop verifies it like any plan; it is rarely dynamically exact)."""
         score, model, x, u = fallback

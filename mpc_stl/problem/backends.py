@@ -88,6 +88,7 @@ class _Deadline(ca.Callback):
         ca.Callback.__init__(self)
         self._sizes = {"x": n_x, "lam_x": n_x, "g": n_g, "lam_g": n_g, "lam_p": n_p, "f": 1}
         self.deadline = np.inf
+        self.fired = False  # it asked the solver to stop (reset before every solve)
         self.construct("deadline", {})
 
     def get_n_in(self) -> int:
@@ -106,7 +107,8 @@ class _Deadline(ca.Callback):
         return ca.Sparsity.dense(self._sizes.get(ca.nlpsol_out(i), 0), 1)
 
     def eval(self, arg: list) -> list:
-        return [1 if time.perf_counter() > self.deadline or interrupts.pending() else 0]
+        self.fired = self.fired or time.perf_counter() > self.deadline or interrupts.pending()
+        return [1 if self.fired else 0]
 
 
 @dataclass
@@ -155,7 +157,7 @@ class Backend:
         if self.solver != "ipopt":
             args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
         if self._deadline is not None:
-            self._deadline.deadline = deadline
+            self._deadline.deadline, self._deadline.fired = deadline, False
         try:
             res = self._fn(**args)
         except RuntimeError as err:  # evaluation errors inside the solver
@@ -181,5 +183,5 @@ class Backend:
             status,
             bool(stats.get("success", False)),
             int(stats.get("iter_count", -1)),
-            status == "User_Requested_Stop",
+            self._deadline is not None and self._deadline.fired,
         )
