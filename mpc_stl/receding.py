@@ -118,9 +118,15 @@ class RunSettings:
         number(self.clearance_threshold, "clearance_threshold", unit="m")
         number(self.retry_period, "retry_period", positive=True, unit="s")
 
+    @property
+    def open_loop(self) -> bool:
+        """The ``single`` mode: one plan on the true motion, before the start (no budget),
+        executed whatever its verification says, without the monitor."""
+        return self.mode == "single"
+
     def budget_s(self, index: int, duration: float) -> float | None:
         """Wall-clock budget of plan ``index`` (0-based) over a step of ``duration`` seconds."""
-        if not self.timed or self.mode == "single":
+        if not self.timed or self.open_loop:
             return None
         base = PAPER_BUDGETS_S[index] if self.budget == "paper" else duration
         return None if base is None else base * self.budget_scale
@@ -321,8 +327,7 @@ class _Policy:
 
     def __init__(self, formula: Formula, world: World, settings: RunSettings) -> None:
         self.formula, self.world, self.settings = formula, world, settings
-        # watch() runs between planned steps; the single mode runs open loop
-        self.monitored = settings.monitor and settings.mode != "single"
+        self.monitored = settings.monitor and not settings.open_loop  # watch() between plans
         self.scenario = world.scenario
         self.vehicle = self.scenario.ego.vehicle
         self.n = self.scenario.n_samples
@@ -364,15 +369,15 @@ class _Policy:
         late: str | None,
         *,
         signals: dict[str, np.ndarray],
-        open_loop: bool = False,
     ) -> _Decision:
         """Verify ``plan`` on ``signals`` (this step's: ``perception``'s, or the truth in the
         ``single`` mode) and choose what runs. ``late``: why an event's plan came too late, or
-        ``None``; ``open_loop``: run any finite plan (the ``single`` mode)."""
+        ``None``. Open loop (``RunSettings.open_loop``) any finite plan runs."""
         world, settings = self.world, self.settings
         bounds = perception.bounds(self.n)
         check = verify(self.formula, world, plan.x, plan.u, signals, settings)
-        if (check.verified and late is None) or (open_loop and np.isfinite(check.deviation_m)):
+        runs_anyway = settings.open_loop and np.isfinite(check.deviation_m)
+        if (check.verified and late is None) or runs_anyway:
             self._execute(plan.x, plan.u, check, bounds, signals, braking=False)
             return _Decision(None, check)
         rejected = Rejected(
@@ -494,7 +499,6 @@ def run(
     edges = _boundaries(n_steps, settings.mode, cycles, period_steps)
     if settings.budget == "paper" and len(edges) != len(PAPER_BUDGETS_S) + 1:
         raise ProblemError(f"budget 'paper' needs 4 cycles; {scenario.name} has {cycles}")
-    open_loop = settings.mode == "single"
     world = world_factory(scenario, seed=settings.seed)
     policy = _Policy(scenario.formula(), world, settings)
     logs: list[CycleLog] = []
@@ -518,7 +522,7 @@ def run(
                 duration = (next_edge - edges[segment]) * dt
                 budget = settings.budget_s(segment, duration)
             perception = world.perceive()
-            signals = world.true_signals(n) if open_loop else perception.signals(n)
+            signals = world.true_signals(n) if settings.open_loop else perception.signals(n)
             request = PlanRequest(k, world.states, world.inputs, signals, budget_s=budget)
             started = time.perf_counter()
             plan = planner.plan(request)
@@ -530,7 +534,7 @@ def run(
             late = None
             if urgent and budget is not None and elapsed > budget:
                 late = f"late: {elapsed:.3g} s of planning, {budget:.3g} s left"
-            decision = policy.decide(plan, perception, late, signals=signals, open_loop=open_loop)
+            decision = policy.decide(plan, perception, late, signals=signals)
             if logs:
                 logs[-1] = replace(logs[-1], t_end=k * dt)
             logs.append(
