@@ -53,8 +53,13 @@ def _bounds_signals(
 def true_signals(scenario: Scenario, n_samples: int | None = None) -> dict[str, np.ndarray]:
     """Ground-truth obstacle and light signals for samples ``0 .. n_samples - 1``."""
     n = scenario.n_samples if n_samples is None else int(n_samples)
-    times = np.arange(n) * scenario.dt
-    return track_signals(scenario, {o.id: o.poses(times) for o in scenario.obstacles}, n)
+    return track_signals(scenario, scenario_tracks(scenario, n), n)
+
+
+def scenario_tracks(scenario: Scenario, n_samples: int) -> dict[str, np.ndarray]:
+    """The obstacles' poses ``(n_samples, 3)`` by id on the scenario's own motion."""
+    times = np.arange(int(n_samples)) * scenario.dt
+    return {o.id: o.poses(times) for o in scenario.obstacles}
 
 
 def track_signals(
@@ -384,8 +389,7 @@ class World:
 
     def obstacle_tracks(self, n_samples: int) -> dict[str, np.ndarray]:
         """True obstacle poses ``(n_samples, 3)`` by id for samples ``0 .. n_samples - 1``."""
-        times = np.arange(int(n_samples)) * self.scenario.dt
-        return {o.id: o.poses(times) for o in self.scenario.obstacles}
+        return scenario_tracks(self.scenario, n_samples)
 
     def describe(self) -> dict:
         """What ``summary.json`` records about the world that ran (``world``)."""
