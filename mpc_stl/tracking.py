@@ -196,7 +196,7 @@ def track(
     if u_prev is not None:
         raise ProblemError("u_prev is the start of the rate limits: give du_bounds with it")
     n, nx, nu = means.shape[0] - 1, dynamics.nx, dynamics.nu
-    key = features if features is None or callable(features) else tuple(features)
+    key = _features_key(features)
     fns = _compile(dynamics, key, n)
     if fns.n_features != means.shape[1]:
         raise ProblemError(
@@ -261,6 +261,11 @@ def track(
     return TrackingResult(x=x, u=u, cost=cost, iterations=iterations, converged=converged)
 
 
+def _features_key(features):
+    """``features`` as a hashable key of the compiled-function caches (a list becomes a tuple)."""
+    return features if features is None or callable(features) else tuple(features)
+
+
 def _pair(bounds, nu: int, name: str) -> tuple[np.ndarray, np.ndarray]:
     """``(lower, upper)`` broadcast to ``nu`` entries, lower <= upper, no NaN."""
     try:
@@ -323,7 +328,7 @@ def _track_rates(
         raise ProblemError(f"u_prev {prev.tolist()} lies outside the input bounds")
     if not (isinstance(rate_weight, int | float) and np.isfinite(rate_weight) and rate_weight > 0):
         raise ProblemError(f"rate_weight must be a positive number, got {rate_weight!r}")
-    key = features if features is None or callable(features) else tuple(features)
+    key = _features_key(features)
     augmented, augmented_features = _augmented(dynamics, key, tuple(lb), tuple(ub))
     changes = np.empty_like(u_guess)  # the guess made feasible: the clip a vehicle applies
     applied = prev

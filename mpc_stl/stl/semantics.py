@@ -203,12 +203,16 @@ def to_steps(seconds: float, dt: float, what: str) -> int:
     return steps
 
 
-def _arrays(names: frozenset[str], signals: Any) -> tuple[dict[str, np.ndarray], int]:
-    """Validated float arrays of the signals in ``names`` and their common length."""
+def _check_mapping(signals: Any) -> None:
     if not isinstance(signals, Mapping):
         raise SignalError(
             f"signals must be a mapping name -> 1-D array, got {type(signals).__name__}"
         )
+
+
+def _arrays(names: frozenset[str], signals: Any) -> tuple[dict[str, np.ndarray], int]:
+    """Validated float arrays of the signals in ``names`` and their common length."""
+    _check_mapping(signals)
     missing = sorted(names - set(signals))
     if missing:
         known = ", ".join(sorted(map(str, signals))) or "none"
@@ -566,10 +570,7 @@ class IncrementalRobustness(_Compiled):
         (each of the length ``evaluate`` saw; names the formula does not read are ignored)."""
         if self._live is None:
             raise SignalError("IncrementalRobustness.update needs an evaluate first")
-        if not isinstance(changes, Mapping):
-            raise SignalError(
-                f"signals must be a mapping name -> 1-D array, got {type(changes).__name__}"
-            )
+        _check_mapping(changes)
         stop = self._live.n
         dirty: set[int] = set()
         for name, values in changes.items():
