@@ -10,6 +10,7 @@ solved here except one short local solve, so the file takes about a second.
 from __future__ import annotations
 
 import re
+import time
 
 import casadi as ca
 import numpy as np
@@ -93,6 +94,26 @@ def test_every_cost_term_at_a_point_equals_its_formula() -> None:
     np.testing.assert_array_equal(sol.t, np.arange(N + 1) * 0.5)
     np.testing.assert_array_equal(sol.x, xs)
     np.testing.assert_array_equal(sol.u, us)
+
+
+def test_without_a_reference_the_tracking_term_is_zero() -> None:
+    """No reference (D = 0): the tracking term is exactly 0 and the objective is the effort and
+    the robustness reward alone, both against their numpy formulas."""
+    rng = np.random.default_rng(5)
+    prob = small(rng, reference=None)
+    built = Transcription(prob).built("smooth")
+    u_prev = np.array([-0.1, 0.4])
+    p = parameters(prob, built, prob.signals, prob.reference, u_prev)
+    xs, us = _trajectory(prob, rng)
+    z = point(prob, built, p, xs, us)
+    info = _info() | {"solver": "ipopt", "encoding": built.description}
+    sol = judge(prob, built, p, prob.signals, z, z * 0, np.zeros(built.lbg.shape[0]), info)
+    du = np.diff(np.vstack([u_prev, us]), axis=0)
+    effort = sum(
+        np.einsum("ki,ij,kj->", a, w, a) for a, w in ((xs, prob.Q), (us, prob.R), (du, prob.S))
+    )
+    assert sol.costs["tracking"] == 0.0 and sol.tracking_cost == 0.0
+    assert sol.objective == pytest.approx(effort - 3.0 * z[-1], rel=1e-9)
 
 
 def test_constraint_rows_and_bounds_of_the_transcription() -> None:
@@ -465,6 +486,52 @@ def test_bad_solvers() -> None:
         small().prepare(encoding="milp")
     with pytest.raises(ProblemError, match=r"^unknown solver 'cplex'"):
         small().prepare(solver="cplex")
+
+
+def _bowl() -> tuple[dict, dict]:
+    """min (x0 - p)^2 + (x1 - 2p)^2 s.t. x0^2 + x1 <= 1, x1 >= 0.95: at p = 1 both constraints
+    are active, so the optimum is (sqrt(0.05), 0.95)."""
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    nlp = {"x": x, "p": p, "f": (x[0] - p) ** 2 + (x[1] - 2 * p) ** 2, "g": x[0] ** 2 + x[1]}
+    args = {"x0": [3.0, -2.0], "p": 1.0, "lbx": [-10, 0.95], "ubx": [10, 10], "ubg": 1.0}
+    return nlp, args | {"lbg": -np.inf}
+
+
+@pytest.mark.parametrize("solver", ["sqpmethod", "fatrop"])
+def test_solvers_without_warm_multipliers_ignore_the_given_ones(solver: str) -> None:
+    """Only IPOPT reads the start multipliers; the others solve from the given start point,
+    parameters and bounds alone (given multipliers change sqpmethod's iterates, measured)."""
+    nlp, args = _bowl()
+    backend = Backend(solver, nlp, {})
+    plain = backend.solve(args)
+    np.testing.assert_allclose(plain.z, [np.sqrt(0.05), 0.95], atol=1e-6)
+    assert plain.success and not plain.interrupted
+    for lam in ({"lam_x0": [30.0, -40.0]}, {"lam_g0": [50.0]}):
+        warm = backend.solve(args | lam)
+        np.testing.assert_array_equal(warm.z, plain.z)
+        assert warm.iterations == plain.iterations
+
+
+def test_a_call_the_solver_refuses_comes_back_unsuccessful_at_the_start_point() -> None:
+    nlp, args = _bowl()
+    start = {"x0": [1.0, 2.0, 3.0], "lam_x0": [4.0, 5.0, 6.0], "lam_g0": [7.0]}  # x0: 3 != 2
+    raw = Backend("ipopt", nlp, {}).solve(args | start)
+    np.testing.assert_array_equal(raw.z, start["x0"])
+    np.testing.assert_array_equal(raw.lam_x, start["lam_x0"])
+    np.testing.assert_array_equal(raw.lam_g, start["lam_g0"])
+    assert raw.status.startswith("solver error: Error in Function::call for 'stl_ipopt'")
+    assert "\n" not in raw.status  # the first line of CasADi's message
+    assert raw.success is False and raw.iterations == -1 and raw.interrupted is False
+
+
+def test_a_built_fatrop_refuses_a_deadline() -> None:
+    nlp, args = _bowl()
+    message = (
+        "solver 'fatrop' cannot be stopped at a time limit (it has no iteration callback); "
+        "use ipopt or sqpmethod, or give no time_limit"
+    )
+    with pytest.raises(ProblemError, match="^" + re.escape(message) + "$"):
+        Backend("fatrop", nlp, {}).solve(args, deadline=time.perf_counter() + 60.0)
 
 
 def _stay(**options) -> Problem:
