@@ -12,7 +12,7 @@ import pytest
 
 from mpc_stl.errors import SignalError, SpecError
 from mpc_stl.stl import parse, semantics
-from mpc_stl.stl.semantics import BatchRobustness, robustness, trace
+from mpc_stl.stl.semantics import BatchRobustness, IncrementalRobustness, robustness, trace
 
 
 def test_the_trace_size_limit_counts_nodes_times_samples(monkeypatch) -> None:
@@ -85,3 +85,25 @@ def test_bad_dt_messages_quote_the_value(dt, message: str) -> None:
 def test_whole_messages_of_bad_semantics_and_signals(call, message: str) -> None:
     with pytest.raises((SignalError, SpecError), match="^" + re.escape(message) + "$"):
         call()
+
+
+def test_incremental_updates_take_lists_and_name_the_signal_in_every_error() -> None:
+    """``IncrementalRobustness.update`` validates each changed signal as ``robustness`` does: a
+    list is an array, and every message is whole and names the signal."""
+    spec = "always[0,2](x > y)"
+    incremental = IncrementalRobustness(spec, 1.0)
+    with pytest.raises(
+        SignalError, match=r"^IncrementalRobustness\.update needs an evaluate first$"
+    ):
+        incremental.update({"x": np.zeros(5)})
+    signals = {"x": np.zeros(5), "y": np.ones(5)}
+    incremental.evaluate(signals)
+    x = [3.0, 2.5, 4.0, -1.0, 0.0]
+    assert incremental.update({"x": x}) == robustness(spec, signals | {"x": np.array(x)}, 1.0)
+    for values, message in [
+        ([0.0, np.nan, 0.0, 0.0, 0.0], "signal 'y' has a non-finite value (nan) at index 1"),
+        (["a"] * 5, "signal 'y' is not a numeric array"),
+        (np.zeros((5, 1)), "signal 'y' has shape (5, 1); the evaluated signals have (5,)"),
+    ]:
+        with pytest.raises(SignalError, match="^" + re.escape(message) + "$"):
+            incremental.update({"y": values})

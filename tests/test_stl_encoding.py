@@ -347,6 +347,32 @@ def test_min_nodes_with_one_reader_merge_into_it_and_shared_ones_keep_their_vari
     assert (nested.w.numel(), nested.g.numel()) == (1, 4 * 4)
 
 
+@pytest.mark.parametrize("max_encoding", ["smooth", "bilinear"])
+def test_a_min_node_read_by_one_min_node_and_by_a_max_keeps_its_variable(max_encoding):
+    """``x > 0 and y > 0`` at t = 0 is read by the window (its only min-node reader) and by the
+    or, an expression inside the root's rows: it keeps its variable (merged away, the or would
+    read a symbol that is not in ``w``). At the guess the exact encodings give the exact value,
+    the smooth or at most it (docs/stl.md)."""
+    x, y, z = (ca.SX.sym(name, 5) for name in "xyz")
+    spec = "always[0,2](x > 0 and y > 0) and ((x > 0 and y > 0) or z > 0)"
+    enc = encode(spec, {"x": x, "y": y, "z": z}, 1.0, max_encoding=max_encoding)
+    # the kept and(0) and the root (the window and and(1), and(2) merge into it); the
+    # bilinear or adds its two weights
+    assert enc.w.numel() == (2 if max_encoding == "smooth" else 4)
+    f = ca.Function("enc", [x, y, z, enc.w], [enc.robustness, enc.g, enc.w_guess])
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        v = {name: rng.normal(size=5) for name in "xyz"}
+        w_guess = f(v["x"], v["y"], v["z"], np.zeros(enc.w.numel()))[2]
+        rob, g, _ = f(v["x"], v["y"], v["z"], w_guess)
+        _check_feasible(enc, np.asarray(g).ravel(), np.asarray(w_guess).ravel())
+        exact = robustness(spec, v, 1.0)
+        if max_encoding == "bilinear":
+            assert float(rob) == pytest.approx(exact, abs=1e-12)
+        else:
+            assert float(rob) <= exact + 1e-12
+
+
 def test_only_the_samples_the_root_reads_are_built():
     x = ca.SX.sym("x", 100)
     enc = encode(Always(Var("x") > 0, 0.0, 2.0), {"x": x}, 1.0, t=5.0)

@@ -288,6 +288,8 @@ def test_incremental_robustness_recomputes_only_the_readers_of_a_changed_signal(
     assert ran == [[]]
     incremental.update({"y": signals["y"] + 1.0})
     redone = [str(incremental._plan[i][0]) for i in ran[-1]]
+    incremental.update({"y": signals["y"] + 1.0})  # the values it keeps now: nothing
+    assert ran[-1] == []
     assert redone == [  # what reads y, and the root last; nothing of x's alone
         "y > 1.0",
         "eventually[0,2](y > 1.0)",

@@ -8,6 +8,9 @@ per module on 2 cores), so it is not part of the test suite or CI; see docs/test
 
     python tools/mutation.py mpc_stl/verify.py mpc_stl/receding.py --show
     python tools/mutation.py mpc_stl/stl/encoding.py --sample 3   # 3/10 of the mutants
+    python tools/mutation.py mpc_stl/problem/costs.py              # a file of a listed package
+    python tools/mutation.py mpc_stl/planners/nlp.py --function NLPPlanner.plan \
+        --matching _search_ceiling                                # the lines that name it
 """
 
 from __future__ import annotations
