@@ -63,9 +63,11 @@ def _info() -> dict:
     return {"status": "test", "success": True, "iterations": 0, "solve_time": 0.0}
 
 
-def test_every_cost_term_at_a_point_equals_its_formula() -> None:
+@pytest.mark.parametrize("referenced", [True, False])
+def test_every_cost_term_at_a_point_equals_its_formula(referenced: bool) -> None:
+    """Each term against numpy; without a reference (D = 0) the tracking term is exactly 0."""
     rng = np.random.default_rng(1)
-    prob = small(rng)
+    prob = small(rng) if referenced else small(rng, reference=None)
     built = Transcription(prob).built("smooth")
     u_prev = np.array([0.3, -0.2])
     p = parameters(prob, built, prob.signals, prob.reference, u_prev)
@@ -74,9 +76,11 @@ def test_every_cost_term_at_a_point_equals_its_formula() -> None:
     info = _info() | {"solver": "ipopt", "encoding": built.description}
     sol = judge(prob, built, p, prob.signals, z, z * 0, np.zeros(built.lbg.shape[0]), info)
 
-    means, prec = prob.reference
-    err = xs[:, :2] - means
-    tracking = 0.7 / (N + 1) * np.einsum("ki,kij,kj->", err, prec, err)
+    tracking = 0.0
+    if referenced:
+        means, prec = prob.reference
+        err = xs[:, :2] - means
+        tracking = 0.7 / (N + 1) * np.einsum("ki,kij,kj->", err, prec, err)
     du = np.diff(np.vstack([u_prev, us]), axis=0)
     effort = sum(
         np.einsum("ki,ij,kj->", a, w, a) for a, w in ((xs, prob.Q), (us, prob.R), (du, prob.S))
@@ -94,26 +98,6 @@ def test_every_cost_term_at_a_point_equals_its_formula() -> None:
     np.testing.assert_array_equal(sol.t, np.arange(N + 1) * 0.5)
     np.testing.assert_array_equal(sol.x, xs)
     np.testing.assert_array_equal(sol.u, us)
-
-
-def test_without_a_reference_the_tracking_term_is_zero() -> None:
-    """No reference (D = 0): the tracking term is exactly 0 and the objective is the effort and
-    the robustness reward alone, both against their numpy formulas."""
-    rng = np.random.default_rng(5)
-    prob = small(rng, reference=None)
-    built = Transcription(prob).built("smooth")
-    u_prev = np.array([-0.1, 0.4])
-    p = parameters(prob, built, prob.signals, prob.reference, u_prev)
-    xs, us = _trajectory(prob, rng)
-    z = point(prob, built, p, xs, us)
-    info = _info() | {"solver": "ipopt", "encoding": built.description}
-    sol = judge(prob, built, p, prob.signals, z, z * 0, np.zeros(built.lbg.shape[0]), info)
-    du = np.diff(np.vstack([u_prev, us]), axis=0)
-    effort = sum(
-        np.einsum("ki,ij,kj->", a, w, a) for a, w in ((xs, prob.Q), (us, prob.R), (du, prob.S))
-    )
-    assert sol.costs["tracking"] == 0.0 and sol.tracking_cost == 0.0
-    assert sol.objective == pytest.approx(effort - 3.0 * z[-1], rel=1e-9)
 
 
 def test_constraint_rows_and_bounds_of_the_transcription() -> None:
