@@ -8,6 +8,7 @@ import pytest
 import scenarios
 from mpc_stl.planners import NLPPlanner, NLPSettings
 from mpc_stl.planners.base import PlanRequest
+from mpc_stl.problem import Problem, Solution
 from mpc_stl.references import fit_demonstrations
 from mpc_stl.world import World
 
@@ -71,3 +72,62 @@ def test_a_search_that_ended_below_the_margin_is_not_repeated(setting):
     planner._search_ceiling = 1.0
     again = planner.plan(later)
     assert again.info["timing_candidates_screened"] > 0
+
+
+def _scripted(setting, monkeypatch, robustness: list[float]) -> tuple[NLPPlanner, list[int]]:
+    """An nlp planner (margin 5, one solve per search) whose timing screen and NLP solves are
+    scripted: each solve returns the next value of ``robustness``, each screen one candidate,
+    and the NLP is never built. It runs the search-again rule alone, in milliseconds; returns
+    the planner and the list of the steps at which it screened."""
+    scenario, model, _ = setting
+    monkeypatch.setattr(Problem, "prepare", lambda self, solver, encoding: None)
+    planner = NLPPlanner(scenario, model, NLPSettings(margin=5.0, solve_budget=1))
+    screened: list[int] = []
+    values = iter(robustness)
+
+    def screen(request, signals, deadline=np.inf):
+        screened.append(request.step)
+        return [(100.0, model, planner.nominal, planner.initial_candidate(request))]
+
+    def solve(request, signals, reference, deadline, guess=None, warm=None, strategy="local"):
+        x, u = planner.initial_candidate(request)
+        r, none = next(values), np.zeros(0)
+        t = np.arange(len(x)) * planner.dt
+        return Solution(
+            x, u, t, r, r, "scripted", True, 1, 0.0, "ipopt", "-", 0, 0, none, none, none
+        )
+
+    monkeypatch.setattr(planner, "_screen", screen)
+    monkeypatch.setattr(planner, "_solve", solve)
+    return planner, screened
+
+
+def test_the_search_again_rule_with_scripted_solves(setting, monkeypatch) -> None:
+    """docs/planners.md: a search that ran to its end satisfying the spec but missing the margin
+    is not repeated while the warm plan keeps that robustness within 1e-3; a search that ended
+    unsatisfied is no such ceiling, so the next warm plan that misses the margin searches."""
+    _, _, request = setting
+    script = [0.3, 0.2995, 0.2985, -1.0, -0.5, -0.2, 0.3, 0.1]
+    planner, screened = _scripted(setting, monkeypatch, script)
+    x, u = planner.initial_candidate(request)
+    step = PlanRequest(10, x[:11], u[:10], request.signals)
+    planner.plan(request)  # searches, ends at 0.3
+    planner.plan(step)  # warm 0.2995 >= 0.3 - 1e-3: kept
+    assert screened == [0]
+    planner.plan(step)  # warm 0.2985 < 0.3 - 1e-3: searches (its -1.0 loses to the warm plan)
+    assert screened == [0, 10]
+    planner.plan(step)  # warm -0.5 <= 0: searches, ends unsatisfied at -0.2
+    planner.plan(step)  # warm 0.3 misses the margin, and no search ended in (0, margin): searches
+    assert screened == [0, 10, 10, 10]
+
+
+def test_a_search_the_budget_cut_sets_no_ceiling(setting, monkeypatch) -> None:
+    """A first search with no time for an NLP solve: the next step goes on from its best
+    screened timing, and that plan, missing the margin, searches (no search has ended yet)."""
+    _, _, request = setting
+    planner, screened = _scripted(setting, monkeypatch, [0.3, 0.1])
+    tight = PlanRequest(0, request.x_history, request.u_history, request.signals, budget_s=1e-6)
+    cut = planner.plan(tight)
+    assert cut.timed_out and cut.info["nlp_solves"] == 0 and screened == [0]
+    again = planner.plan(request)  # solves from the screened timing: 0.3, then searches
+    assert again.robustness == 0.3 and again.info["nlp_solves"] == 2 and screened == [0, 0]
