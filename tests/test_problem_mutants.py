@@ -580,3 +580,28 @@ def test_the_seed_makes_sampling_reproducible_and_auto_stops_once_sampling_reach
     sampled = stay.solve(strategy="sampling")
     assert sampled.robustness >= 0.04
     assert stay.solve().iterations == sampled.iterations
+
+
+def test_a_failed_solve_keeps_its_rollout_penalised_for_leaving_the_state_bounds() -> None:
+    # the spec (y above 1 within 3 s) is met, but at 1 m/s towards x = 0.5 with at most
+    # 0.1 m/s^2 of braking every trajectory leaves the state bounds: an NLP stopped after one
+    # iteration keeps a rollout, which must rank as robustness_of ranks it, not by the spec alone
+    prob = Problem(
+        DoubleIntegrator(2, dt=0.5),
+        "eventually[0,3](y > 1)",
+        np.array([0.0, 0.0, 1.0, 0.0]),
+        N,
+        u_bounds=([-0.1, -1], [0.1, 1]),
+        x_bounds=([-1, -5, -3, -3], [0.5, 5, 3, 3]),
+        solver_options={"ipopt.max_iter": 1},
+    )
+    us = np.tile([-0.1, 1.0], (N, 1))
+    xs = prob.dynamics.simulate(prob.x0, us)
+    sol = prob.solve(strategy="local", initial_guess=(xs, us))
+    assert not sol.success and "best verified rollout kept" in sol.status
+    values = prob.signals | prob.trajectory_signals(sol.x, sol.u)
+    assert robustness(prob.formula, values, dt=0.5) > 0  # the spec alone is satisfied
+    violation = float(np.max(sol.x[:, 0] - 0.5))
+    assert violation > 0
+    assert sol.robustness == pytest.approx(-violation)
+    assert sol.robustness == prob.robustness_of(sol.x[None], sol.u[None])[0]

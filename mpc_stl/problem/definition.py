@@ -182,6 +182,15 @@ class Definition:
                 f"x_bounds [{lo[i]:g}, {hi[i]:g}]"
             )
 
+    def penalised(self, rho: np.ndarray | float, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The robustness ``rho`` of trajectories ``xs`` ``(..., N+1, nx)`` as plans are ranked:
+        one that leaves the state bounds scores at most minus its largest violation (the spec
+        alone cannot say the plan is unusable); and whether each stays inside them."""
+        lo, hi = self.x_bounds
+        violation = np.maximum(np.maximum(lo - xs, xs - hi), 0.0).max(axis=(-2, -1))
+        inside = violation <= 1e-9
+        return np.where(inside, rho, np.minimum(rho, -violation)), inside
+
     def check_signals(self, signals: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The known signals the spec reads, each N + 1 finite samples."""
         missing = [n for n in self.signal_names if n not in signals]

@@ -57,11 +57,7 @@ class Rollouts:
         values = dict(signals) | self.signals(xs, us)
         if self._scorer is None:
             self._scorer = BatchRobustness(pb.formula, pb.dt)
-        rho = self._scorer(values)
-        lo, hi = pb.x_bounds
-        violation = np.maximum(np.maximum(lo - xs, xs - hi), 0.0).max(axis=(1, 2))
-        feasible = violation <= 1e-9
-        return np.where(feasible, rho, np.minimum(rho, -violation)), feasible
+        return pb.penalised(self._scorer(values), xs)
 
     def signals(self, xs: np.ndarray, us: np.ndarray) -> dict[str, np.ndarray]:
         """``Definition.trajectory_signals`` of ``B`` trajectories at once, each ``(B, N+1)``."""

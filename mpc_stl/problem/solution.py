@@ -57,15 +57,17 @@ def judge(
     info: dict,
 ) -> Solution:
     """The solution at decision vector ``z``: exact robustness of its trajectory under
-    ``signals``, the encoded robustness, the objective and its terms."""
+    ``signals`` (penalised outside the state bounds, as ``Problem.robustness_of``), the encoded
+    robustness, the objective and its terms."""
     xs, us = built.layout.trajectory(z)
     values = dict(signals) | problem.trajectory_signals(xs, us)
     terms = dict(zip(TERMS, np.asarray(built.costs(z, p), dtype=float).ravel(), strict=True))
+    rho, _ = problem.penalised(exact_robustness(problem.formula, values, dt=problem.dt), xs)
     return Solution(
         x=xs,
         u=us,
         t=np.arange(problem.N + 1) * problem.dt,
-        robustness=float(exact_robustness(problem.formula, values, dt=problem.dt)),
+        robustness=float(rho),
         encoded_robustness=float(built.encoded(z, p)),
         objective=float(built.objective(z, p)),
         tracking_cost=terms["tracking"],

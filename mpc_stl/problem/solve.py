@@ -183,7 +183,6 @@ class SolveLoop:
             info = {"status": "sampled rollout outside the state bounds (no time for an NLP solve)"}
             info |= {"success": False, "iterations": 0, "solve_time": 0.0}
             best = self.trajectory_solution(run, xs, us, info)
-            best = replace(best, robustness=min(best.robustness, top.score))  # as robustness_of
         return best
 
     def continuation(self, search: SearchSettings, initial_guess, warm_start) -> Solution:
