@@ -41,6 +41,9 @@ def first_plan(scenario, model, repeats: int) -> None:
     start = time.perf_counter()
     planner = NLPPlanner(scenario, model)
     build = time.perf_counter() - start
+    start = time.perf_counter()
+    NLPPlanner(scenario.variant(1), model)  # same structure: the built solver is shared
+    shared = time.perf_counter() - start
     sizes = planner.problem.sizes(planner.settings.encoding)
     print(
         f"\n== {scenario.name}: NLP {sizes['variables']} variables ({sizes['states']} states, "
@@ -59,7 +62,8 @@ def first_plan(scenario, model, repeats: int) -> None:
     median = float(np.median(times))
     iterations = [p.info.get("iterations", 0) for p in plans]
     print(
-        f"\n== {scenario.name}: nlp build {build:.2f} s; first plan median {median:.3f} s of "
+        f"\n== {scenario.name}: nlp build {build:.2f} s, {shared:.2f} s for a variant in the same "
+        f"process (solver shared; goal <= 1 s); first plan median {median:.3f} s of "
         f"{repeats} (min {min(times):.3f}, max {max(times):.3f}) = "
         f"{100 * median / CYCLE_S:.1f} % of the {CYCLE_S:g} s cycle (goal <= 5 %); "
         f"IPOPT iterations {iterations}; robustness {plans[-1].robustness:+.3f}"

@@ -191,3 +191,39 @@ def test_outputs_become_signals():
     np.testing.assert_allclose(sig["fx"], sol.x[:, 0] + np.cos(sol.x[:, 2]))
     with pytest.raises(ProblemError, match="clash"):
         Problem(Unicycle(0.1), spec, [0, 0, 0], 40, outputs={"x": front_x, "fy": front_y})
+
+
+def test_problems_of_one_structure_share_a_solver_and_solve_alike() -> None:
+    import threading
+
+    from mpc_stl.problem.backends import SHARED_BACKENDS, shared_backend
+    from mpc_stl.problem.transcription import transcribe
+
+    def nlp(spec: str = REACH_AVOID, n: int = 30) -> dict:
+        prob = Problem(DoubleIntegrator(2, dt=0.2), spec, np.zeros(4), n, u_bounds=U_BOUNDS)
+        return transcribe(prob, "smooth", prob.k).nlp
+
+    first = shared_backend("ipopt", nlp(), {})
+    assert shared_backend("ipopt", nlp(), {}) is first  # another build of the same graph
+    wider_goal = REACH_AVOID.replace("y < 5", "y < 6")
+    assert wider_goal != REACH_AVOID
+    for solver, graph, options in (
+        ("ipopt", nlp(wider_goal), {}),  # another constant in the spec
+        ("ipopt", nlp(), {"ipopt.max_iter": 5}),
+        ("sqpmethod", nlp(), {}),
+    ):
+        assert shared_backend(solver, graph, options) is not first
+        assert shared_backend("ipopt", nlp(), {}) is first  # still kept: used last
+    other = []
+    worker = threading.Thread(target=lambda: other.append(shared_backend("ipopt", nlp(), {})))
+    worker.start()
+    worker.join()
+    assert other[0] is not first  # one cache per thread: IPOPT / MUMPS calls are not shared
+    for n in range(31, 31 + SHARED_BACKENDS):  # the least recently used is dropped
+        shared_backend("ipopt", nlp(n=n), {})
+    assert shared_backend("ipopt", nlp(), {}) is not first
+    # a problem whose solver is shared solves exactly as one built first
+    one, two = reach_avoid(u_bounds=U_BOUNDS), reach_avoid(u_bounds=U_BOUNDS)
+    a, b = one.solve(), two.solve()
+    np.testing.assert_array_equal(a.x, b.x)
+    assert (a.robustness, a.iterations, a.status) == (b.robustness, b.iterations, b.status)

@@ -7,11 +7,21 @@ solve sets, so one built solver serves solves with different time limits; it als
 solver when a SIGINT / SIGTERM was requested (:mod:`mpc_stl.interrupts`), re-raised after. ``fatrop`` never
 calls it (measured with CasADi 3.6-3.8), so a time limit cannot be honoured there and is
 refused up front.
+
+Building an ``nlpsol`` (its symbolic Jacobian and Hessian) takes seconds on long horizons, and
+problems of the same structure have the same NLP graph: a study's randomized variants differ
+only in parameter values (obstacle predictions, references). :func:`shared_backend` therefore
+keeps the last few back-ends of each thread, keyed by a hash of the serialised graph, the
+solver and its options, so that such problems build their solver once per process.
 """
 
 from __future__ import annotations
 
+import hashlib
+import threading
 import time
+from collections import OrderedDict
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import casadi as ca
@@ -185,3 +195,22 @@ class Backend:
             int(stats.get("iter_count", -1)),
             self._deadline is not None and self._deadline.fired,
         )
+
+
+SHARED_BACKENDS = 2  # back-ends kept per thread (each holds its derivative functions)
+_local = threading.local()
+
+
+def shared_backend(solver: str, nlp: dict, options: Mapping) -> Backend:
+    """The back-end of ``nlp`` for ``solver`` with ``options``, built once per thread and NLP
+    graph (the least recently used of :data:`SHARED_BACKENDS` is dropped)."""
+    graph = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
+    key = (solver, hashlib.sha256(graph.encode()).hexdigest(), repr(sorted(options.items())))
+    cache: OrderedDict = _local.__dict__.setdefault("backends", OrderedDict())
+    if key in cache:
+        cache.move_to_end(key)
+    else:
+        cache[key] = Backend(solver, nlp, dict(options))
+        while len(cache) > SHARED_BACKENDS:
+            cache.popitem(last=False)
+    return cache[key]

@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_stl.errors import ProblemError
-from mpc_stl.problem.backends import Backend
+from mpc_stl.problem.backends import Backend, shared_backend
 from mpc_stl.problem.costs import Symbols, terms
 from mpc_stl.problem.definition import Definition
 from mpc_stl.stl.encoding import encode
@@ -257,5 +257,5 @@ class Transcription:
         """The solver ``solver`` built for ``built``."""
         key = (solver, encoding, built.k)
         if key not in self._backends:
-            self._backends[key] = Backend(solver, built.nlp, self.problem.solver_options)
+            self._backends[key] = shared_backend(solver, built.nlp, self.problem.solver_options)
         return self._backends[key]
