@@ -552,17 +552,23 @@ def test_auto_and_sampling_use_an_initial_guess_as_documented() -> None:
     np.testing.assert_array_equal(auto.x, one.x)
 
 
-def test_sampling_out_of_time_outside_the_state_bounds_returns_its_penalised_rollout() -> None:
-    # moving at 1 m/s towards x = 0.5 with at most 0.1 m/s^2 of braking: every trajectory
-    # leaves the state bounds; out of time after the first population, no NLP solve runs
-    prob = Problem(
+def _runaway(**options) -> Problem:
+    """Moving at 1 m/s towards x = 0.5 with at most 0.1 m/s^2 of braking: every trajectory
+    leaves the state bounds, while the spec (y above 1 within 3 s) can be met."""
+    return Problem(
         DoubleIntegrator(2, dt=0.5),
         "eventually[0,3](y > 1)",
         np.array([0.0, 0.0, 1.0, 0.0]),
         N,
         u_bounds=([-0.1, -1], [0.1, 1]),
         x_bounds=([-1, -5, -3, -3], [0.5, 5, 3, 3]),
+        **options,
     )
+
+
+def test_sampling_out_of_time_outside_the_state_bounds_returns_its_penalised_rollout() -> None:
+    # out of time after the first population, no NLP solve runs
+    prob = _runaway()
     sol = prob.solve(strategy="sampling", time_limit=1e-9)  # it raised a TypeError
     assert sol.status == "sampled rollout outside the state bounds (no time for an NLP solve)"
     assert not sol.success and sol.iterations == 0
@@ -583,18 +589,9 @@ def test_the_seed_makes_sampling_reproducible_and_auto_stops_once_sampling_reach
 
 
 def test_a_failed_solve_keeps_its_rollout_penalised_for_leaving_the_state_bounds() -> None:
-    # the spec (y above 1 within 3 s) is met, but at 1 m/s towards x = 0.5 with at most
-    # 0.1 m/s^2 of braking every trajectory leaves the state bounds: an NLP stopped after one
-    # iteration keeps a rollout, which must rank as robustness_of ranks it, not by the spec alone
-    prob = Problem(
-        DoubleIntegrator(2, dt=0.5),
-        "eventually[0,3](y > 1)",
-        np.array([0.0, 0.0, 1.0, 0.0]),
-        N,
-        u_bounds=([-0.1, -1], [0.1, 1]),
-        x_bounds=([-1, -5, -3, -3], [0.5, 5, 3, 3]),
-        solver_options={"ipopt.max_iter": 1},
-    )
+    # an NLP stopped after one iteration keeps a rollout, which must rank as robustness_of
+    # ranks it, not by the spec alone
+    prob = _runaway(solver_options={"ipopt.max_iter": 1})
     us = np.tile([-0.1, 1.0], (N, 1))
     xs = prob.dynamics.simulate(prob.x0, us)
     sol = prob.solve(strategy="local", initial_guess=(xs, us))
