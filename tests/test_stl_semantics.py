@@ -308,6 +308,12 @@ def test_incremental_robustness_bad_input() -> None:
         incremental.update({"y": np.array([0.0, np.nan, 0.0, 0.0, 0.0])})
     with pytest.raises(SignalError, match="mapping"):
         incremental.update([np.zeros(5)])
+    # a sample the bounded formula does not read (it reads 0..2 of 5) is checked as evaluate does
+    tail = np.array([0.0, 0.0, 0.0, 0.0, np.inf])
+    with pytest.raises(SignalError, match=r"'y'.*non-finite.*index 4"):
+        incremental.evaluate({"x": np.zeros(5), "y": tail})
+    with pytest.raises(SignalError, match=r"'y'.*non-finite.*index 4"):
+        incremental.update({"y": tail})
     with pytest.raises(SignalError, match="too short"):
         incremental.evaluate({"x": np.zeros(2), "y": np.ones(2)})
     assert incremental.update({"z": np.zeros(5)}) == -1.0  # a signal it does not read

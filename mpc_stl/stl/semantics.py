@@ -582,6 +582,8 @@ class IncrementalRobustness(_Compiled):
                     f"signal {name!r} has shape {a.shape}; the evaluated signals have ({self._n},)"
                 )
             if stop < self._n:
+                if not np.isfinite(a[stop:]).all():  # unread samples, validated as evaluate does
+                    _array(name, a)
                 a = a[:stop]
             # the same bytes are the same values (memcmp, ~10x faster than a float compare);
             # other bytes (or -0.0 for 0.0) are validated and recomputed: exact either way
