@@ -20,6 +20,7 @@ is one ``mapaccum`` call; they are compiled once per (dynamics, features, horizo
 from __future__ import annotations
 
 import functools
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -74,12 +75,60 @@ def _feature_map(dynamics: Dynamics, features: Features, x: ca.SX) -> ca.SX:
     return ca.vertcat(*(x[i] for i in idx))
 
 
+Numeric = Callable[..., list[np.ndarray]]
+
+
+def _numeric(fn: ca.Function) -> Numeric:
+    """``fn`` evaluated on numpy buffers (``Function.buffer``, one per thread): the arguments are
+    not converted to ``DM`` nor the results back, which cost more than evaluating the tracker's
+    functions (module docstring). The inputs and outputs must be dense; arguments broadcast to
+    the inputs' shapes (a vector is a column), the results are new arrays of the outputs'
+    shapes."""
+    dense = [fn.sparsity_in(i).is_dense() for i in range(fn.n_in())]
+    dense += [fn.sparsity_out(i).is_dense() for i in range(fn.n_out())]
+    if not all(dense):
+        raise ProblemError(f"{fn.name()}: the tracker evaluates dense functions only")
+    shapes_in = [fn.size_in(i) for i in range(fn.n_in())]
+    shapes_out = [fn.size_out(i) for i in range(fn.n_out())]
+    local = threading.local()
+
+    def call(*args: np.ndarray | float) -> list[np.ndarray]:
+        if not hasattr(local, "buffer"):
+            local.buffer, local.evaluate = fn.buffer()
+        buffer = local.buffer
+        flat = [_fortran(a, shape) for a, shape in zip(args, shapes_in, strict=True)]
+        out = [np.empty(rows * cols) for rows, cols in shapes_out]
+        for i, values in enumerate(flat):
+            buffer.set_arg(i, values)
+        for i, values in enumerate(out):
+            buffer.set_res(i, values)
+        local.evaluate()
+        if buffer.ret():
+            raise ProblemError(f"{fn.name()} failed to evaluate")
+        return [
+            values.reshape(shape, order="F") for values, shape in zip(out, shapes_out, strict=True)
+        ]
+
+    return call
+
+
+def _fortran(a: np.ndarray | float, shape: tuple[int, int]) -> np.ndarray:
+    """``a`` as the column-major floats of a ``shape`` input (a vector is a column; scalars and
+    columns broadcast)."""
+    values = np.asarray(a, dtype=float)
+    if values.ndim == 1:
+        values = values[:, None]
+    if values.shape != shape:
+        values = np.broadcast_to(values, shape)
+    return np.ravel(values, order="F")
+
+
 @dataclass(frozen=True)
 class _Compiled:
     n_features: int
-    linearize: ca.Function  # (X (nx, N), U (nu, N)) -> (A (nx, nx N), B (nx, nu N))
-    features: ca.Function  # X (nx, N+1) -> (phi (D, N+1), J (D, nx (N+1)))
-    rollout: ca.Function  # (x0, xbar, ubar, kff, Kfb, alpha, lb, ub) -> (X (nx, N), U (nu, N))
+    linearize: Numeric  # (X (nx, N), U (nu, N)) -> (A (nx, nx N), B (nx, nu N))
+    features: Numeric  # X (nx, N+1) -> (phi (D, N+1), J (D, nx (N+1)))
+    rollout: Numeric  # (x0, xbar, ubar, kff, Kfb, alpha, lb, ub) -> (X (nx, N), U (nu, N))
 
 
 @functools.lru_cache(maxsize=64)
@@ -89,21 +138,26 @@ def _compile(dynamics: Dynamics, features: Features, horizon: int) -> _Compiled:
     u = ca.SX.sym("u", nu)
     nxt = dynamics.step(x, u)
     phi = _feature_map(dynamics, features, x)
-    lin = ca.Function("lin", [x, u], [ca.jacobian(nxt, x), ca.jacobian(nxt, u)])
-    feat = ca.Function("feat", [x], [phi, ca.jacobian(phi, x)])
+    jac_x, jac_u, jac_phi = (
+        ca.densify(ca.jacobian(e, v)) for e, v in ((nxt, x), (nxt, u), (phi, x))
+    )
+    lin = ca.Function("lin", [x, u], [jac_x, jac_u])
+    feat = ca.Function("feat", [x], [ca.densify(phi), jac_phi])
     xbar, ubar, kff = ca.SX.sym("xbar", nx), ca.SX.sym("ubar", nu), ca.SX.sym("kff", nu)
     kfb = ca.SX.sym("kfb", nu * nx)
     alpha, lb, ub = ca.SX.sym("alpha"), ca.SX.sym("lb", nu), ca.SX.sym("ub", nu)
     u_cl = ubar + alpha * kff + ca.mtimes(ca.reshape(kfb, nu, nx), x - xbar)
     u_cl = ca.fmin(ca.fmax(u_cl, lb), ub)
     closed = ca.Function(
-        "closed_loop", [x, xbar, ubar, kff, kfb, alpha, lb, ub], [dynamics.step(x, u_cl), u_cl]
+        "closed_loop",
+        [x, xbar, ubar, kff, kfb, alpha, lb, ub],
+        [ca.densify(dynamics.step(x, u_cl)), u_cl],
     )
     return _Compiled(
         n_features=phi.size1(),
-        linearize=lin.map(horizon),
-        features=feat.map(horizon + 1),
-        rollout=closed.mapaccum("rollout", horizon),
+        linearize=_numeric(lin.map(horizon)),
+        features=_numeric(feat.map(horizon + 1)),
+        rollout=_numeric(closed.mapaccum("rollout", horizon)),
     )
 
 
@@ -207,11 +261,11 @@ def track(
 
     def rollout(xbar, ubar, kff, kfb, alpha):
         xs, us = fns.rollout(x0, xbar.T, ubar.T, kff, kfb, alpha, lb, ub)
-        return np.vstack([x0, np.asarray(xs).T]), np.asarray(us).T
+        return np.vstack([x0, xs.T]), us.T
 
     def cost_of(xs, us):
         phi, jac = fns.features(xs.T)
-        err = np.asarray(phi).T - means
+        err = phi.T - means
         value = np.einsum("ti,tij,tj->", err, prec, err) + np.einsum("ti,ij,tj->", us, r, us)
         return float(value), err, jac
 
@@ -222,27 +276,26 @@ def track(
     iterations = 0
     for iterations in range(1, n_iter + 1):  # noqa: B007
         a_all, b_all = fns.linearize(x[:-1].T, u.T)
-        a = np.asarray(a_all).reshape(nx, n, nx).transpose(1, 0, 2)
-        b = np.asarray(b_all).reshape(nx, n, nu).transpose(1, 0, 2)
-        j = np.asarray(jac).reshape(-1, n + 1, nx).transpose(1, 0, 2)
+        j = jac.reshape(-1, n + 1, nx).transpose(1, 0, 2)
         pj = prec @ j
-        lx = 2.0 * np.einsum("tdi,td->ti", pj, err)
-        lxx = 2.0 * np.einsum("tdi,tdj->tij", j, pj)
-        lu = 2.0 * u @ r
-        at_lb, at_ub = u <= lb + 1e-12, u >= ub - 1e-12
-        step = _backward(a, b, lx, lxx, lu, 2.0 * r, at_lb, at_ub, mu)
+        lx = 2.0 * np.einsum("tdi,td->it", pj, err)
+        lxx = 2.0 * np.einsum("tdi,tdj->itj", j, pj).reshape(nx, (n + 1) * nx)
+        lu = 2.0 * (u @ r).T
+        at_lb, at_ub = (u <= lb + 1e-12).T, (u >= ub - 1e-12).T
+        step = _backward(
+            np.asarray(a_all), np.asarray(b_all), lx, lxx, lu, 2.0 * r, at_lb, at_ub, mu
+        )
         if step is None:
             mu *= 10.0
             if mu > _MU_MAX:
                 break
             continue
-        kff, kfb, d1, d2 = step
-        gains = kfb.transpose(0, 2, 1).reshape(n, nu * nx).T  # column-major K per step
+        kff, gains, d1, d2 = step
         if -d1 <= tol * (1.0 + cost):
             converged = True
             break
         for alpha in _ALPHAS:
-            x_new, u_new = rollout(x[:-1], u, kff.T, gains, alpha)
+            x_new, u_new = rollout(x[:-1], u, kff, gains, alpha)
             new_cost, new_err, new_jac = cost_of(x_new, u_new)
             expected = -(alpha * d1 + alpha**2 * d2)
             if cost - new_cost > 1e-4 * expected:
@@ -361,39 +414,121 @@ def _track_rates(
     )
 
 
+def _cholesky(h: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Cholesky factor ``L`` (lower) of the symmetric ``h``, unrolled, and a flag that is 1 when a
+    pivot is not positive (or NaN): ``h`` is not positive definite (LAPACK ``potrf``'s test)."""
+    n = h.size1()
+    low = ca.SX.zeros(n, n)
+    failed = ca.SX(0)
+    for j in range(n):
+        pivot = h[j, j] - ca.sumsqr(low[j, :j]) if j else h[j, j]
+        failed = ca.logic_or(failed, ca.logic_not(pivot > 0))
+        low[j, j] = ca.sqrt(pivot)
+        for i in range(j + 1, n):
+            dot = ca.dot(low[i, :j], low[j, :j]) if j else 0
+            low[i, j] = (h[i, j] - dot) / low[j, j]
+    return low, failed
+
+
+def _solve_cholesky(low: ca.SX, rhs: ca.SX) -> ca.SX:
+    """``(L L^T)^-1 rhs`` by forward and back substitution, unrolled."""
+    n = low.size1()
+    y = ca.SX.zeros(rhs.shape)
+    for i in range(n):
+        y[i, :] = (rhs[i, :] - ca.mtimes(low[i, :i], y[:i, :])) / low[i, i]
+    sol = ca.SX.zeros(rhs.shape)
+    for i in reversed(range(n)):
+        sol[i, :] = (y[i, :] - ca.mtimes(low[i + 1 :, i].T, sol[i + 1 :, :])) / low[i, i]
+    return sol
+
+
+@functools.lru_cache(maxsize=64)
+def _sweep(nx: int, nu: int, horizon: int) -> Numeric:
+    """The Riccati sweep as one CasADi function: a stage of ``(V_x, V_xx, d1, d2, failed)`` and
+    step ``k``'s ``(A_k, B_k, l_x, l_xx, l_u, at_lb, at_ub, l_uu, mu)``, run by ``mapaccum`` over
+    the steps in reverse order (the caller passes them reversed).
+
+    The clamping rule of the module docstring, branch-free: with ``D = diag(free)`` it solves
+    ``(D (Q_uu + mu I) D + I - D) s = D [Q_u, Q_ux]``, whose fixed rows are 0 and whose free rows
+    are the free subspace's solution; ``failed`` turns 1 when that matrix has a pivot <= 0 (the
+    regularised free ``Q_uu`` is not positive definite)."""
+    vx, vxx = ca.SX.sym("vx", nx), ca.SX.sym("vxx", nx, nx)
+    d1, d2, failed = ca.SX.sym("d1"), ca.SX.sym("d2"), ca.SX.sym("failed")
+    a, b = ca.SX.sym("a", nx, nx), ca.SX.sym("b", nx, nu)
+    lx, lxx, lu = ca.SX.sym("lx", nx), ca.SX.sym("lxx", nx, nx), ca.SX.sym("lu", nu)
+    at_lb, at_ub = ca.SX.sym("at_lb", nu), ca.SX.sym("at_ub", nu)
+    luu, mu = ca.SX.sym("luu", nu, nu), ca.SX.sym("mu")
+    qx = lx + ca.mtimes(a.T, vx)
+    qu = lu + ca.mtimes(b.T, vx)
+    vxx_a = ca.mtimes(vxx, a)
+    qxx = lxx + ca.mtimes(a.T, vxx_a)
+    quu = luu + ca.mtimes([b.T, vxx, b])
+    qux = ca.mtimes(b.T, vxx_a)
+    held = ca.logic_or(ca.logic_and(at_lb, qu > 0), ca.logic_and(at_ub, qu < 0))
+    free = ca.diag(1 - held)
+    low, singular = _cholesky(ca.mtimes([free, quu + mu * ca.SX.eye(nu), free]) + ca.diag(held))
+    step = -ca.mtimes(free, _solve_cholesky(low, ca.mtimes(free, ca.horzcat(qu, qux))))
+    kff, kfb = step[:, 0], step[:, 1:]
+    vx_new = (
+        qx + ca.mtimes(kfb.T, ca.mtimes(quu, kff)) + ca.mtimes(kfb.T, qu) + ca.mtimes(qux.T, kff)
+    )
+    vxx_new = qxx + ca.mtimes([kfb.T, quu, kfb]) + ca.mtimes(kfb.T, qux) + ca.mtimes(qux.T, kfb)
+    stage = ca.Function(
+        "riccati_stage",
+        [vx, vxx, d1, d2, failed, a, b, lx, lxx, lu, at_lb, at_ub, luu, mu],
+        [
+            vx_new,
+            0.5 * (vxx_new + vxx_new.T),
+            d1 + ca.dot(kff, qu),
+            d2 + 0.5 * ca.mtimes([kff.T, quu, kff]),
+            ca.logic_or(failed, singular),
+            kff,
+            ca.vec(kfb),
+        ],
+    )
+    stages = stage.mapaccum("riccati_stages", horizon, 5)
+    steps = list(range(horizon - 1, -1, -1))
+
+    def reverse(m: ca.MX, width: int) -> ca.MX:
+        return m[:, [k * width + c for k in steps for c in range(width)]]
+
+    a_all, b_all = ca.MX.sym("a", nx, nx * horizon), ca.MX.sym("b", nx, nu * horizon)
+    lx_all, lxx_all = ca.MX.sym("lx", nx, horizon + 1), ca.MX.sym("lxx", nx, nx * (horizon + 1))
+    lu_all = ca.MX.sym("lu", nu, horizon)
+    lb_all, ub_all = ca.MX.sym("at_lb", nu, horizon), ca.MX.sym("at_ub", nu, horizon)
+    luu_m, mu_m = ca.MX.sym("luu", nu, nu), ca.MX.sym("mu")
+    out = stages(
+        lx_all[:, horizon],
+        lxx_all[:, horizon * nx :],
+        0,
+        0,
+        0,
+        reverse(a_all, nx),
+        reverse(b_all, nu),
+        reverse(lx_all[:, :horizon], 1),
+        reverse(lxx_all[:, : horizon * nx], nx),
+        reverse(lu_all, 1),
+        reverse(lb_all, 1),
+        reverse(ub_all, 1),
+        ca.repmat(luu_m, 1, horizon),
+        ca.repmat(mu_m, 1, horizon),
+    )
+    sweep = ca.Function(
+        "riccati",
+        [a_all, b_all, lx_all, lxx_all, lu_all, lb_all, ub_all, luu_m, mu_m],
+        [reverse(out[5], 1), reverse(out[6], 1), *(o[:, horizon - 1] for o in out[2:5])],
+    )
+    return _numeric(sweep)
+
+
 def _backward(a, b, lx, lxx, lu, luu, at_lb, at_ub, mu):
-    """Riccati sweep; returns gains ``kff (N, nu)``, ``kfb (N, nu, nx)`` and the predicted
-    cost change terms, or ``None`` when a regularised ``Q_uu`` is not positive definite."""
-    n, nx, nu = b.shape
-    kff = np.zeros((n, nu))
-    kfb = np.zeros((n, nu, nx))
-    vx, vxx = lx[-1], lxx[-1]
-    d1 = d2 = 0.0
-    reg = mu * np.eye(nu)
-    for k in range(n - 1, -1, -1):
-        ak, bk = a[k], b[k]
-        qx = lx[k] + ak.T @ vx
-        qu = lu[k] + bk.T @ vx
-        vxx_a = vxx @ ak
-        qxx = lxx[k] + ak.T @ vxx_a
-        quu = luu + bk.T @ vxx @ bk
-        qux = bk.T @ vxx_a
-        free = ~((at_lb[k] & (qu > 0)) | (at_ub[k] & (qu < 0)))
-        if free.any():
-            # all free (the common case): no fancy indexing, which dominated this loop's cost
-            f = slice(None) if free.all() else np.flatnonzero(free)
-            q_ff = (quu + reg) if free.all() else (quu + reg)[f][:, f]
-            try:
-                np.linalg.cholesky(q_ff)
-            except np.linalg.LinAlgError:
-                return None
-            sol = np.linalg.solve(q_ff, np.concatenate([qu[f, None], qux[f]], axis=1))
-            kff[k, f] = -sol[:, 0]
-            kfb[k, f] = -sol[:, 1:]
-        kk, kk_fb = kff[k], kfb[k]
-        d1 += kk @ qu
-        d2 += 0.5 * kk @ quu @ kk
-        vx = qx + kk_fb.T @ (quu @ kk) + kk_fb.T @ qu + qux.T @ kk
-        vxx = qxx + kk_fb.T @ quu @ kk_fb + kk_fb.T @ qux + qux.T @ kk_fb
-        vxx = 0.5 * (vxx + vxx.T)
-    return kff, kfb, d1, d2
+    """Riccati sweep over steps ``0..N-1`` in the CasADi layout (``a`` (nx, nx N) and ``b``
+    (nx, nu N) as ``linearize`` returns them, ``lx`` (nx, N+1), ``lxx`` (nx, nx (N+1)), ``lu``,
+    ``at_lb``, ``at_ub`` (nu, N)); returns the feed-forward ``kff`` (nu, N), the feedback gains
+    ``kfb`` (nu nx, N, column-major ``K_k`` per step, the rollout's layout) and the predicted cost
+    change terms ``d1``, ``d2``, or ``None`` when a regularised ``Q_uu`` is not positive definite."""
+    nx, nu, n = b.shape[0], lu.shape[0], lu.shape[1]
+    kff, kfb, d1, d2, failed = _sweep(nx, nu, n)(a, b, lx, lxx, lu, at_lb, at_ub, luu, mu)
+    if failed[0, 0]:
+        return None
+    return kff, kfb, float(d1[0, 0]), float(d2[0, 0])
