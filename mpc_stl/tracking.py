@@ -15,6 +15,14 @@ and one iteration is the exact finite-horizon LQR solution.
 
 Jacobians come from CasADi functions mapped over the horizon and the closed-loop forward pass
 is one ``mapaccum`` call; they are compiled once per (dynamics, features, horizon) and cached.
+The backward (Riccati) sweep is one CasADi function too (``_sweep``, cached per (nx, nu, N)): a
+stage function unrolled in SX (the clamping by a mask, the regularised ``Q_uu``'s Cholesky
+factor with a flag for a pivot <= 0) run over the steps by ``mapaccum``. Every call evaluates on
+numpy buffers (``Function.buffer``) rather than converting to ``DM`` and back, which cost more
+than the evaluations. Measured on valet-a (CPU, ``benchmarks/tracking_bench.py``; the numpy loop
+it replaced is kept there as the reference the tests compare against): one sweep of 200 steps
+0.8 ms instead of 10 ms, one reproduction 24 ms instead of about 100 ms, a ``paper`` plan of 40
+reproductions 7.7 - 8.9 s instead of 20 - 23 s, with the same evaluations and robustness.
 """
 
 from __future__ import annotations

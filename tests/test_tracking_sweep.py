@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib.util
 import itertools
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -126,7 +127,7 @@ def test_compiled_sweep_fails_where_reference_fails():
     """A regularised Q_uu with a negative pivot fails the sweep; the same direction held at its
     bounds, or enough regularisation, does not."""
     nx, nu, n = 4, 2, 20
-    a, b, lx, lxx, lu, _, at_lb, at_ub, _ = _problem(nx, nu, n, False, 7)
+    a, b, lx, lxx, lu = _problem(nx, nu, n, False, 7)[:5]
     b = 1e-3 * b  # Q_uu is about l_uu
     luu = np.diag([1.0, -1.0])
     no = np.zeros((n, nu), bool)
@@ -155,12 +156,11 @@ def test_compiled_sweep_fails_where_reference_fails():
 def test_track_with_reference_sweep_is_unchanged(monkeypatch):
     """A rate-aware iLQR run (clamped boxes, several iterations) gives the same result with the
     compiled sweep and with the reference."""
-    dyn = Unicycle(0.1)
-    n = 50
-    th = np.concatenate([np.zeros(15), np.linspace(0, 1.0, n + 1 - 15)])
-    pos = np.cumsum(np.column_stack([np.cos(th), np.sin(th)]) * 0.3, axis=0)
-    means = np.column_stack([pos, np.cos(th), np.sin(th)])
-    prec = np.tile(np.diag([50.0, 50.0, 5.0, 5.0]), (n + 1, 1, 1))
+    dyn, n = Unicycle(0.1), 50
+    along = 0.3 * np.arange(n + 1)  # an S-bend at 3 m/s: the rate boxes are active
+    heading = np.arctan(0.8 * np.cos(along / 2.0))
+    means = np.column_stack([along, 1.6 * np.sin(along / 2.0), np.cos(heading), np.sin(heading)])
+    prec = np.broadcast_to(np.diag([50.0, 50.0, 5.0, 5.0]), (n + 1, 4, 4))
     kwargs = {
         "R": 1e-2,
         "u_bounds": ([0.0, -1.0], [4.0, 1.0]),
@@ -171,9 +171,29 @@ def test_track_with_reference_sweep_is_unchanged(monkeypatch):
     compiled = tracking.track(dyn, np.zeros(3), means, prec, **kwargs)
     monkeypatch.setattr(tracking, "_backward", bench.numpy_in_library_layout)
     reference = tracking.track(dyn, np.zeros(3), means, prec, **kwargs)
-    assert compiled.iterations == reference.iterations > 5
-    assert compiled.converged == reference.converged
+    assert compiled.iterations == reference.iterations == 40
     assert compiled.cost == pytest.approx(reference.cost, rel=RTOL)
-    # 40 iterations carry the sweeps' rounding along: 1.2e-8 at most here (inputs up to 3)
-    np.testing.assert_allclose(compiled.u, reference.u, rtol=0, atol=1e-7)
-    np.testing.assert_allclose(compiled.x, reference.x, rtol=0, atol=1e-7)
+    # 40 iterations (the cap; 67 rate and 29 input bounds active) carry the sweeps' rounding
+    # along: 1.5e-10 measured here
+    np.testing.assert_allclose(compiled.u, reference.u, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(compiled.x, reference.x, rtol=0, atol=1e-8)
+
+
+def test_threads_evaluate_on_their_own_buffers():
+    """The compiled functions' numpy buffers are per thread: concurrent tracks give the
+    sequential results exactly."""
+    dyn, n = Unicycle(0.1), 60
+    along = 0.25 * np.arange(n + 1)
+    heading = np.full(n + 1, 0.2)
+    means = np.column_stack([along, 0.2 * along, np.cos(heading), np.sin(heading)])
+    prec = np.broadcast_to(np.diag([10.0, 10.0, 1.0, 1.0]), (n + 1, 4, 4))
+    starts = [np.array([0.0, offset, 0.0]) for offset in np.linspace(-1.0, 1.0, 6)]
+
+    def solve(x0):
+        return tracking.track(dyn, x0, means, prec, u_bounds=([0.0, -0.5], [3.0, 0.5])).u
+
+    expected = [solve(x0) for x0 in starts]
+    with ThreadPoolExecutor(3) as pool:
+        got = list(pool.map(solve, starts * 3))
+    for k, u in enumerate(got):
+        np.testing.assert_array_equal(u, expected[k % len(starts)])
