@@ -20,9 +20,12 @@ stage function unrolled in SX (the clamping by a mask, the regularised ``Q_uu``'
 factor with a flag for a pivot <= 0) run over the steps by ``mapaccum``. Every call evaluates on
 numpy buffers (``Function.buffer``) rather than converting to ``DM`` and back, which cost more
 than the evaluations. Measured on valet-a (CPU, ``benchmarks/tracking_bench.py``; the numpy loop
-it replaced is kept there as the reference the tests compare against): one sweep of 200 steps
-0.8 ms instead of 10 ms, one reproduction 24 ms instead of about 100 ms, a ``paper`` plan of 40
-reproductions 7.7 - 8.9 s instead of 20 - 23 s, with the same evaluations and robustness.
+it replaced is kept there as the reference the tests compare against; a shared, loaded machine,
+so ranges): one sweep of 200 steps 0.8 - 1.2 ms instead of 10 - 15 ms (12.5 - 13x in the same
+run), the unmodified reproduction 25 - 55 ms instead of 80 - 190 ms, a ``paper`` plan of 40
+reproductions 7.7 - 9.4 s instead of 19.8 - 22.8 s, with the same evaluations and robustness.
+The line search tries its step lengths one at a time: all ten in one mapped call took 2.1 ms
+against 1.4 ms for the 5.5 rollouts a line search of that plan makes on average (measured).
 """
 
 from __future__ import annotations
@@ -83,10 +86,10 @@ def _feature_map(dynamics: Dynamics, features: Features, x: ca.SX) -> ca.SX:
     return ca.vertcat(*(x[i] for i in idx))
 
 
-Numeric = Callable[..., list[np.ndarray]]
+_Numeric = Callable[..., list[np.ndarray]]
 
 
-def _numeric(fn: ca.Function) -> Numeric:
+def _numeric(fn: ca.Function) -> _Numeric:
     """``fn`` evaluated on numpy buffers (``Function.buffer``, one per thread): the arguments are
     not converted to ``DM`` nor the results back, which cost more than evaluating the tracker's
     functions (module docstring). The inputs and outputs must be dense; arguments broadcast to
@@ -134,9 +137,9 @@ def _fortran(a: np.ndarray | float, shape: tuple[int, int]) -> np.ndarray:
 @dataclass(frozen=True)
 class _Compiled:
     n_features: int
-    linearize: Numeric  # (X (nx, N), U (nu, N)) -> (A (nx, nx N), B (nx, nu N))
-    features: Numeric  # X (nx, N+1) -> (phi (D, N+1), J (D, nx (N+1)))
-    rollout: Numeric  # (x0, xbar, ubar, kff, Kfb, alpha, lb, ub) -> (X (nx, N), U (nu, N))
+    linearize: _Numeric  # (X (nx, N), U (nu, N)) -> (A (nx, nx N), B (nx, nu N))
+    features: _Numeric  # X (nx, N+1) -> (phi (D, N+1), J (D, nx (N+1)))
+    rollout: _Numeric  # (x0, xbar, ubar, kff, Kfb, alpha, lb, ub) -> (X (nx, N), U (nu, N))
 
 
 @functools.lru_cache(maxsize=64)
@@ -290,9 +293,7 @@ def track(
         lxx = 2.0 * np.einsum("tdi,tdj->itj", j, pj).reshape(nx, (n + 1) * nx)
         lu = 2.0 * (u @ r).T
         at_lb, at_ub = (u <= lb + 1e-12).T, (u >= ub - 1e-12).T
-        step = _backward(
-            np.asarray(a_all), np.asarray(b_all), lx, lxx, lu, 2.0 * r, at_lb, at_ub, mu
-        )
+        step = _backward(a_all, b_all, lx, lxx, lu, 2.0 * r, at_lb, at_ub, mu)
         if step is None:
             mu *= 10.0
             if mu > _MU_MAX:
@@ -451,10 +452,10 @@ def _solve_cholesky(low: ca.SX, rhs: ca.SX) -> ca.SX:
 
 
 @functools.lru_cache(maxsize=64)
-def _sweep(nx: int, nu: int, horizon: int) -> Numeric:
-    """The Riccati sweep as one CasADi function: a stage of ``(V_x, V_xx, d1, d2, failed)`` and
-    step ``k``'s ``(A_k, B_k, l_x, l_xx, l_u, at_lb, at_ub, l_uu, mu)``, run by ``mapaccum`` over
-    the steps in reverse order (the caller passes them reversed).
+def _sweep(nx: int, nu: int, horizon: int) -> _Numeric:
+    """The Riccati sweep as one CasADi function (``_backward``'s inputs and outputs, in step
+    order): a stage of ``(V_x, V_xx, d1, d2, failed)`` and step ``k``'s ``(A_k, B_k, l_x, l_xx,
+    l_u, at_lb, at_ub, l_uu, mu)``, run by ``mapaccum`` over the steps taken in reverse order.
 
     The clamping rule of the module docstring, branch-free: with ``D = diag(free)`` it solves
     ``(D (Q_uu + mu I) D + I - D) s = D [Q_u, Q_ux]``, whose fixed rows are 0 and whose free rows
