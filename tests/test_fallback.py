@@ -13,73 +13,42 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-import scenarios
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, PlanRequest
 from mpc_stl.receding import RunSettings, run, verify
 from mpc_stl.results import summary
 from mpc_stl.world import World
+from tests.roads import road
 
-ROAD = """
-name = "road"
-description = "A straight road with a box that the sensor sees only from 12 m"
-
-[timing]
-duration = 8.0
-dt = 0.1
-cycles = 2
-
-[sensor]
-range = 12.0
-position_noise = {noise}
-
-[map]
-bounds = {{ xmin = -5.0, xmax = 40.0, ymin = -6.0, ymax = 6.0 }}
-
-[regions.road]
-kind = "lane"
-box = {{ xmin = -5.0, xmax = 40.0, ymin = -2.0, ymax = 2.0 }}
-
-[regions.end]
-kind = "slot"
-box = {{ xmin = 30.0, xmax = 40.0, ymin = -2.0, ymax = 2.0 }}
-
-[ego]
-length = 4.2
-width = 1.8
-start = {{ x = 0.0, y = 0.0, heading_deg = 0.0 }}
-goal = {{ x = 35.0, y = 0.0, heading_deg = 0.0 }}
-goal_region = "end"
-v = [0.0, 4.0]
-omega = [-1.0, 1.0]
-accel = [-3.0, 2.0]
-omega_rate = [-2.0, 2.0]
-
-[[obstacles]]
+BOX = """[[obstacles]]
 id = "box"
 length = 2.0
 width = 2.0
 motion = "static"
 known = false
-pose = {{ x = 20.0, y = {box_y}, heading_deg = 0.0 }}
-
-[spec]
-formula = "always[0,8](not in_box) and eventually[0,8](x > 5)"
-
-[demonstrator]
-starts = [{{ x = 0.0, y = 0.0, heading_deg = 0.0 }}]
-via = [[20.0, 0.0], [35.0, 0.0]]
-arrival_time = 7.5
-"""
+pose = {{ x = 20.0, y = {box_y}, heading_deg = 0.0 }}"""
 
 
 SCHEDULED = RunSettings(monitor=False)
 
 
 def _road(tmp_path_factory, box_y: float, noise: float = 0.0):
-    path = tmp_path_factory.mktemp("road") / "road.toml"
-    path.write_text(ROAD.format(box_y=box_y, noise=noise), encoding="utf-8")
-    return scenarios.load(path)
+    return road(
+        tmp_path_factory.mktemp("road"),
+        name="road",
+        description="A straight road with a box that the sensor sees only from 12 m",
+        duration=8.0,
+        cycles=2,
+        sensor=f"range = 12.0\nposition_noise = {noise}",
+        end=40.0,
+        half_width=6.0,
+        slot=30.0,
+        goal=35.0,
+        obstacles=BOX.format(box_y=box_y),
+        spec="always[0,8](not in_box) and eventually[0,8](x > 5)",
+        via=[[20.0, 0.0], [35.0, 0.0]],
+        arrival=7.5,
+    )
 
 
 @pytest.fixture(scope="module")

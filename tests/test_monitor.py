@@ -17,56 +17,8 @@ from mpc_stl.receding import RunSettings, _Policy, run, verify, whole_task_robus
 from mpc_stl.results import summary
 from mpc_stl.table import cycle_table
 from mpc_stl.world import World
+from tests.roads import road
 from tests.test_fallback import Scripted
-
-ROAD = """
-name = "surprise"
-description = "A straight road, one planning cycle, and something the first plan cannot know"
-
-[timing]
-duration = 10.0
-dt = 0.1
-cycles = 1
-
-[sensor]
-range = {range}
-
-[map]
-bounds = {{ xmin = -5.0, xmax = 50.0, ymin = -8.0, ymax = 8.0 }}
-
-[regions.road]
-kind = "lane"
-box = {{ xmin = -5.0, xmax = 50.0, ymin = -2.0, ymax = 2.0 }}
-
-[regions.end]
-kind = "slot"
-box = {{ xmin = 35.0, xmax = 50.0, ymin = -2.0, ymax = 2.0 }}
-
-[ego]
-length = 4.2
-width = 1.8
-start = {{ x = 0.0, y = 0.0, heading_deg = 0.0 }}
-goal = {{ x = 40.0, y = 0.0, heading_deg = 0.0 }}
-goal_region = "end"
-v = [0.0, 4.0]
-omega = [-1.0, 1.0]
-accel = [-3.0, 2.0]
-omega_rate = [-2.0, 2.0]
-
-[[obstacles]]
-id = "thing"
-length = {size}
-width = {size}
-{motion}
-
-[spec]
-formula = "always[0,10](not in_thing) and eventually[0,10](x > 5)"
-
-[demonstrator]
-starts = [{{ x = 0.0, y = 0.0, heading_deg = 0.0 }}]
-via = [[20.0, 0.0], [40.0, 0.0]]
-arrival_time = 9.5
-"""
 
 BOX = 'motion = "static"\nknown = false\npose = { x = 20.0, y = 0.0, heading_deg = 0.0 }'
 # walks away from the road, turns at y = 4 and crosses it back (CV predicts it leaving)
@@ -76,9 +28,22 @@ REVERSING = (
 
 
 def _scenario(tmp_path, motion: str, *, size: float, sensor_range: float):
-    path = tmp_path / "surprise.toml"
-    path.write_text(ROAD.format(motion=motion, size=size, range=sensor_range), encoding="utf-8")
-    return scenarios.load(path)
+    return road(
+        tmp_path,
+        name="surprise",
+        description="A straight road, one planning cycle, and something the first plan cannot know",
+        duration=10.0,
+        cycles=1,
+        sensor=f"range = {sensor_range}",
+        end=50.0,
+        half_width=8.0,
+        slot=35.0,
+        goal=40.0,
+        obstacles=f'[[obstacles]]\nid = "thing"\nlength = {size}\nwidth = {size}\n{motion}',
+        spec="always[0,10](not in_thing) and eventually[0,10](x > 5)",
+        via=[[20.0, 0.0], [40.0, 0.0]],
+        arrival=9.5,
+    )
 
 
 @pytest.fixture

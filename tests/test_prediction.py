@@ -7,53 +7,10 @@ import numpy as np
 import pytest
 import shapely
 
-import scenarios
 from mpc_stl.errors import ScenarioError
 from mpc_stl.world import World
 from scenarios.model import Prediction, bounds_from_poses, rectangles
-
-SCENE = """
-name = "scene"
-
-[timing]
-duration = 8.0
-dt = 0.1
-cycles = 1
-
-[sensor]
-range = 40.0
-{sensor}
-
-{prediction}
-
-[map]
-bounds = {{ xmin = -5.0, xmax = 40.0, ymin = -10.0, ymax = 10.0 }}
-
-[regions.end]
-kind = "slot"
-box = {{ xmin = 30.0, xmax = 40.0, ymin = -2.0, ymax = 2.0 }}
-
-[ego]
-length = 4.2
-width = 1.8
-start = {{ x = 0.0, y = 0.0, heading_deg = 0.0 }}
-goal = {{ x = 35.0, y = 0.0, heading_deg = 0.0 }}
-goal_region = "end"
-v = [0.0, 4.0]
-omega = [-1.0, 1.0]
-accel = [-3.0, 2.0]
-omega_rate = [-2.0, 2.0]
-
-{obstacles}
-
-[spec]
-formula = "eventually[0,8](x > 5)"
-
-[demonstrator]
-starts = [{{ x = 0.0, y = 0.0, heading_deg = 0.0 }}]
-via = [[35.0, 0.0]]
-arrival_time = 7.5
-"""
+from tests.roads import road
 
 # stop-and-go on an L-shaped route: 1.5 m/s, stands 2-3 s, turns the corner at (15, 6)
 WALKER = """[[obstacles]]
@@ -69,10 +26,23 @@ pauses = [[2.0, 3.0]]
 
 
 def _load(tmp_path, obstacles: str, prediction: str = "", sensor: str = ""):
-    path = tmp_path / "scene.toml"
-    text = SCENE.format(obstacles=obstacles, prediction=prediction, sensor=sensor)
-    path.write_text(text, encoding="utf-8")
-    return scenarios.load(path)
+    return road(
+        tmp_path,
+        name="scene",
+        duration=8.0,
+        cycles=1,
+        sensor=f"range = 40.0\n{sensor}",
+        extra=prediction,
+        end=40.0,
+        half_width=10.0,
+        slot=30.0,
+        goal=35.0,
+        lane=False,
+        obstacles=obstacles,
+        spec="eventually[0,8](x > 5)",
+        via=[[35.0, 0.0]],
+        arrival=7.5,
+    )
 
 
 def test_reachable_growth_holds_every_accel_bounded_motion():
