@@ -21,11 +21,14 @@ Conventions
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
 import json
+import signal
 import tempfile
+import threading
 import time
 import traceback
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -431,7 +434,24 @@ def _joblib(todo: list[Cell], grid: Grid, jobs: int) -> Iterable[dict]:
     if not todo:
         return []
     parallel = Parallel(n_jobs=min(jobs, len(todo)), return_as="generator_unordered")
-    return parallel(delayed(run_cell)(cell, grid.scenarios[cell.scenario]) for cell in todo)
+    with _workers_ignore_sigint():  # the call starts the worker processes
+        return parallel(delayed(run_cell)(cell, grid.scenarios[cell.scenario]) for cell in todo)
+
+
+@contextlib.contextmanager
+def _workers_ignore_sigint() -> Iterator[None]:
+    """Start worker processes with SIGINT ignored (a process inherits an ignored signal and
+    Python keeps it so): Ctrl-C in a terminal reaches the whole process group, and the study
+    stops its workers itself (``_stop``), so a worker must not die of it with a traceback of
+    its own, even while it is still importing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # only the main thread may change signal handlers
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _dask(todo: list[Cell], grid: Grid, address: str) -> Iterator[dict]:

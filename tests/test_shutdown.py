@@ -56,6 +56,7 @@ def _start(argv: list[str]) -> subprocess.Popen:
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,  # its own process group, as a shell gives a foreground job
     )
 
 
@@ -67,8 +68,13 @@ def _wait_for(condition, what: str) -> None:
         time.sleep(0.2)
 
 
-def _stop(process: subprocess.Popen, signum: int) -> tuple[int, str]:
-    process.send_signal(signum)
+def _stop(process: subprocess.Popen, signum: int, group: bool = False) -> tuple[int, str]:
+    """Signal the process (``group``: its whole process group, as Ctrl-C in a terminal does:
+    the workers get it too) and wait for its exit status and stderr."""
+    if group:
+        os.killpg(process.pid, signum)
+    else:
+        process.send_signal(signum)
     try:
         status = process.wait(WAIT_S)
     except subprocess.TimeoutExpired:  # pragma: no cover - the failure this test is for
@@ -88,8 +94,12 @@ def _own_lines(err: str) -> list[str]:
     return [line for j, line in enumerate(lines) if j not in skip]
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
-def test_compare_stops_its_workers_and_leaves_only_complete_cells(tmp_path, signum):
+@pytest.mark.parametrize(
+    ("signum", "group"),
+    [(signal.SIGTERM, False), (signal.SIGINT, False), (signal.SIGINT, True)],
+    ids=["SIGTERM", "SIGINT", "ctrl-c"],
+)
+def test_compare_stops_its_workers_and_leaves_only_complete_cells(tmp_path, signum, group):
     out = tmp_path / "study"
     argv = ["compare", "--scenarios", "valet-a", "--seeds", "2", "--jobs", "2", "--untimed"]
     process = _start([*argv, "--out", str(out), "--quiet"])
@@ -97,13 +107,14 @@ def test_compare_stops_its_workers_and_leaves_only_complete_cells(tmp_path, sign
         _wait_for(lambda: len(_children(process.pid)) >= 2, "the worker processes")
         time.sleep(1.0)  # let the workers start their cells
         workers = _children(process.pid)
-        status, err = _stop(process, signum)
+        status, err = _stop(process, signum, group)
     finally:
         if process.poll() is None:  # pragma: no cover
             process.kill()
     assert status == 128 + signum, err
     assert _own_lines(err)[-1] == f"mpc-stl compare: stopped by {signum.name}"
     assert "Traceback" not in err
+    assert "LokyProcess" not in err  # a worker does not report the Ctrl-C it also received
     _wait_for(lambda: not any(_alive(pid) for pid in workers), "the workers to exit")
     leftovers = [p.name for p in out.rglob("*") if p.name.startswith(".")]
     assert leftovers == []  # no temporary cell file
