@@ -451,16 +451,16 @@ def _solve_cholesky(low: ca.SX, rhs: ca.SX) -> ca.SX:
     return sol
 
 
-@functools.lru_cache(maxsize=64)
-def _sweep(nx: int, nu: int, horizon: int) -> _Numeric:
-    """The Riccati sweep as one CasADi function (``_backward``'s inputs and outputs, in step
-    order): a stage of ``(V_x, V_xx, d1, d2, failed)`` and step ``k``'s ``(A_k, B_k, l_x, l_xx,
-    l_u, at_lb, at_ub, l_uu, mu)``, run by ``mapaccum`` over the steps taken in reverse order.
+@functools.lru_cache(maxsize=16)
+def _riccati_stage(nx: int, nu: int) -> ca.Function:
+    """One step of the sweep: ``(V_x, V_xx, d1, d2, failed)`` and step ``k``'s ``(A_k, B_k,
+    l_x, l_xx, l_u, at_lb, at_ub, l_uu, mu)`` -> the same five for step ``k`` and its gains
+    ``(kff_k, vec K_k)``.
 
     The clamping rule of the module docstring, branch-free: with ``D = diag(free)`` it solves
     ``(D (Q_uu + mu I) D + I - D) s = D [Q_u, Q_ux]``, whose fixed rows are 0 and whose free rows
     are the free subspace's solution; ``failed`` turns 1 when that matrix has a pivot <= 0 (the
-    regularised free ``Q_uu`` is not positive definite)."""
+    regularised free ``Q_uu`` is not positive definite) and stays 1."""
     vx, vxx = ca.SX.sym("vx", nx), ca.SX.sym("vxx", nx, nx)
     d1, d2, failed = ca.SX.sym("d1"), ca.SX.sym("d2"), ca.SX.sym("failed")
     a, b = ca.SX.sym("a", nx, nx), ca.SX.sym("b", nx, nu)
@@ -482,7 +482,7 @@ def _sweep(nx: int, nu: int, horizon: int) -> _Numeric:
         qx + ca.mtimes(kfb.T, ca.mtimes(quu, kff)) + ca.mtimes(kfb.T, qu) + ca.mtimes(qux.T, kff)
     )
     vxx_new = qxx + ca.mtimes([kfb.T, quu, kfb]) + ca.mtimes(kfb.T, qux) + ca.mtimes(qux.T, kfb)
-    stage = ca.Function(
+    return ca.Function(
         "riccati_stage",
         [vx, vxx, d1, d2, failed, a, b, lx, lxx, lu, at_lb, at_ub, luu, mu],
         [
@@ -495,7 +495,13 @@ def _sweep(nx: int, nu: int, horizon: int) -> _Numeric:
             ca.vec(kfb),
         ],
     )
-    stages = stage.mapaccum("riccati_stages", horizon, 5)
+
+
+@functools.lru_cache(maxsize=64)
+def _sweep(nx: int, nu: int, horizon: int) -> _Numeric:
+    """The Riccati sweep as one CasADi function (``_backward``'s inputs and outputs, in step
+    order): ``_riccati_stage`` run by ``mapaccum`` over the steps taken in reverse order."""
+    stages = _riccati_stage(nx, nu).mapaccum("riccati_stages", horizon, 5)
     steps = list(range(horizon - 1, -1, -1))
 
     def reverse(m: ca.MX, width: int) -> ca.MX:
