@@ -115,6 +115,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--repeat", type=int, default=5, help="runs per timing (median)")
     args = parser.parse_args()
+    if args.repeat < 1:
+        parser.error("--repeat must be >= 1")
     sc = scenarios.load("valet-a")
     model = fit_demonstrations(sc.demonstrations(seed=0), 8, seed=0)
     s = PaperSettings()

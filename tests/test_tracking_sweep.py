@@ -1,7 +1,8 @@
 """The compiled Riccati sweep of ``mpc_stl.tracking`` equals the numpy reference sweep kept in
 ``benchmarks/tracking_bench.py`` (the library's sweep before it was compiled): gains, predicted
 cost terms and the "regularised Q_uu not positive definite" failure, on random well- and
-ill-conditioned inputs with every pattern of clamped inputs, and a whole iLQR run with either."""
+ill-conditioned inputs with every pattern of clamped inputs; a whole iLQR run with either; and
+concurrent tracks, which evaluate on buffers of their own."""
 
 from __future__ import annotations
 
