@@ -21,7 +21,7 @@ factor with a flag for a pivot <= 0) run over the steps by ``mapaccum``. Every c
 numpy buffers (``Function.buffer``) rather than converting to ``DM`` and back, which cost more
 than the evaluations. Measured on valet-a (CPU, ``benchmarks/tracking_bench.py``; the numpy loop
 it replaced is kept there as the reference the tests compare against; a shared, loaded machine,
-so ranges): one sweep of 200 steps 0.8 - 1.2 ms instead of 10 - 15 ms (12.5 - 13x in the same
+so ranges): one sweep of 200 steps 0.8 - 1.2 ms instead of 10 - 16 ms (12.5 - 18x in the same
 run), the unmodified reproduction 25 - 55 ms instead of 80 - 190 ms, a ``paper`` plan of 40
 reproductions 7.7 - 9.4 s instead of 19.8 - 22.8 s, with the same evaluations and robustness.
 The line search tries its step lengths one at a time: all ten in one mapped call took 2.1 ms
