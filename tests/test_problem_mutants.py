@@ -603,17 +603,23 @@ def test_auto_and_sampling_use_an_initial_guess_as_documented() -> None:
     np.testing.assert_array_equal(auto.x, one.x)
 
 
-def test_sampling_out_of_time_outside_the_state_bounds_returns_its_penalised_rollout() -> None:
-    # moving at 1 m/s towards x = 0.5 with at most 0.1 m/s^2 of braking: every trajectory
-    # leaves the state bounds; out of time after the first population, no NLP solve runs
-    prob = Problem(
+def _runaway(**options) -> Problem:
+    """Moving at 1 m/s towards x = 0.5 with at most 0.1 m/s^2 of braking: every trajectory
+    leaves the state bounds, while the spec (y above 1 within 3 s) can be met."""
+    return Problem(
         DoubleIntegrator(2, dt=0.5),
         "eventually[0,3](y > 1)",
         np.array([0.0, 0.0, 1.0, 0.0]),
         N,
         u_bounds=([-0.1, -1], [0.1, 1]),
         x_bounds=([-1, -5, -3, -3], [0.5, 5, 3, 3]),
+        **options,
     )
+
+
+def test_sampling_out_of_time_outside_the_state_bounds_returns_its_penalised_rollout() -> None:
+    # out of time after the first population, no NLP solve runs
+    prob = _runaway()
     sol = prob.solve(strategy="sampling", time_limit=1e-9)  # it raised a TypeError
     assert sol.status == "sampled rollout outside the state bounds (no time for an NLP solve)"
     assert not sol.success and sol.iterations == 0
@@ -631,3 +637,19 @@ def test_the_seed_makes_sampling_reproducible_and_auto_stops_once_sampling_reach
     sampled = stay.solve(strategy="sampling")
     assert sampled.robustness >= 0.04
     assert stay.solve().iterations == sampled.iterations
+
+
+def test_a_failed_solve_keeps_its_rollout_penalised_for_leaving_the_state_bounds() -> None:
+    # an NLP stopped after one iteration keeps a rollout, which must rank as robustness_of
+    # ranks it, not by the spec alone
+    prob = _runaway(solver_options={"ipopt.max_iter": 1})
+    us = np.tile([-0.1, 1.0], (N, 1))
+    xs = prob.dynamics.simulate(prob.x0, us)
+    sol = prob.solve(strategy="local", initial_guess=(xs, us))
+    assert not sol.success and "best verified rollout kept" in sol.status
+    values = prob.signals | prob.trajectory_signals(sol.x, sol.u)
+    assert robustness(prob.formula, values, dt=0.5) > 0  # the spec alone is satisfied
+    violation = float(np.max(sol.x[:, 0] - 0.5))
+    assert violation > 0
+    assert sol.robustness == pytest.approx(-violation)
+    assert sol.robustness == prob.robustness_of(sol.x[None], sol.u[None])[0]
