@@ -488,22 +488,33 @@ def test_solvers_without_warm_multipliers_ignore_the_given_ones(solver: str) -> 
     nlp, args = _bowl()
     backend = Backend(solver, nlp, {})
     plain = backend.solve(args)
-    np.testing.assert_allclose(plain.z, [np.sqrt(0.05), 0.95], atol=1e-6)
+    a = np.sqrt(0.05)
+    np.testing.assert_allclose(plain.z, [a, 0.95], atol=1e-6)
+    # KKT at the optimum: grad f + lam_g grad g + lam_x = 0, with x0's bounds inactive
+    lam_g = (1 - a) / a
+    np.testing.assert_allclose(plain.lam_g, [lam_g], rtol=1e-5)
+    np.testing.assert_allclose(plain.lam_x, [0.0, 2.1 - lam_g], rtol=1e-5, atol=1e-6)
     assert plain.success and not plain.interrupted
+    assert (
+        plain.status == {"sqpmethod": "Solve_Succeeded", "fatrop": "fatrop return code 0"}[solver]
+    )
     for lam in ({"lam_x0": [30.0, -40.0]}, {"lam_g0": [50.0]}):
         warm = backend.solve(args | lam)
         np.testing.assert_array_equal(warm.z, plain.z)
         assert warm.iterations == plain.iterations
 
 
-def test_a_call_the_solver_refuses_comes_back_unsuccessful_at_the_start_point() -> None:
+@pytest.mark.parametrize("solver", ["ipopt", "sqpmethod"])
+def test_a_call_the_solver_refuses_comes_back_unsuccessful_at_the_start_point(solver: str) -> None:
+    """With the given multipliers for IPOPT; none for sqpmethod, which does not take them."""
     nlp, args = _bowl()
     start = {"x0": [1.0, 2.0, 3.0], "lam_x0": [4.0, 5.0, 6.0], "lam_g0": [7.0]}  # x0: 3 != 2
-    raw = Backend("ipopt", nlp, {}).solve(args | start)
+    raw = Backend(solver, nlp, {}).solve(args | start)
     np.testing.assert_array_equal(raw.z, start["x0"])
-    np.testing.assert_array_equal(raw.lam_x, start["lam_x0"])
-    np.testing.assert_array_equal(raw.lam_g, start["lam_g0"])
-    assert raw.status.startswith("solver error: Error in Function::call for 'stl_ipopt'")
+    kept = solver == "ipopt"
+    np.testing.assert_array_equal(raw.lam_x, start["lam_x0"] if kept else np.zeros(0))
+    np.testing.assert_array_equal(raw.lam_g, start["lam_g0"] if kept else np.zeros(0))
+    assert raw.status.startswith(f"solver error: Error in Function::call for 'stl_{solver}'")
     assert "\n" not in raw.status  # the first line of CasADi's message
     assert raw.success is False and raw.iterations == -1 and raw.interrupted is False
 
