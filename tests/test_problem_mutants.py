@@ -482,12 +482,14 @@ def _bowl() -> tuple[dict, dict]:
 
 
 @pytest.mark.parametrize("solver", ["sqpmethod", "fatrop"])
-def test_solvers_without_warm_multipliers_ignore_the_given_ones(solver: str) -> None:
+def test_solvers_without_warm_multipliers_ignore_the_given_ones(solver: str, capfd) -> None:
     """Only IPOPT reads the start multipliers; the others solve from the given start point,
-    parameters and bounds alone (given multipliers change sqpmethod's iterates, measured)."""
+    parameters and bounds alone (given multipliers change sqpmethod's iterates, measured).
+    Quietly: no solver output and no timing table."""
     nlp, args = _bowl()
     backend = Backend(solver, nlp, {})
     plain = backend.solve(args)
+    assert capfd.readouterr().out == ""
     a = np.sqrt(0.05)
     np.testing.assert_allclose(plain.z, [a, 0.95], atol=1e-6)
     # KKT at the optimum: grad f + lam_g grad g + lam_x = 0, with x0's bounds inactive
