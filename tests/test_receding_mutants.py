@@ -11,19 +11,16 @@ import numpy as np
 import pytest
 import shapely
 
-import scenarios
 from mpc_stl.errors import ProblemError
 from mpc_stl.receding import RETRY, RunSettings, Verification, _Policy, run
 from mpc_stl.world import World
-from tests.test_fallback import ROAD, Scripted
+from tests.test_fallback import Scripted, _road
 from tests.test_monitor import BOX, _scenario
 
 
 @pytest.fixture(scope="module")
 def road(tmp_path_factory):
-    path = tmp_path_factory.mktemp("road") / "road.toml"
-    path.write_text(ROAD.format(box_y=0.0, noise=0.0), encoding="utf-8")
-    return scenarios.load(path)
+    return _road(tmp_path_factory, 0.0)
 
 
 def _policy(scenario, k: int) -> _Policy:
