@@ -206,6 +206,8 @@ def mutate(module: str, args: argparse.Namespace) -> dict[str, str]:
     """Run mutmut on ``module`` in a scratch copy with the command line's selection (``--sample``,
     ``--function``, ``--matching``); returns the tested mutants' statuses."""
     tests = [t for t in MODULES[owner(module)] if (ROOT / t.split("::")[0]).exists()]
+    if args.keep is not None:
+        Path(args.keep).mkdir(parents=True, exist_ok=True)
     copy = Path(tempfile.mkdtemp(prefix="mutation-", dir=args.keep))
     _copy_repository(copy)
     _configure(copy, module, tests)
