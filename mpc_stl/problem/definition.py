@@ -28,6 +28,8 @@ from mpc_stl.validate import (
 )
 from mpc_stl.vehicles.base import pose_features_casadi
 
+BOUND_TOL = 1e-9  # a state this close outside its bounds counts as inside (rounding)
+
 
 class Definition:
     """Maximise STL robustness of a dynamics' trajectory, softly tracking a reference.
@@ -174,7 +176,7 @@ class Definition:
     def check_inside(self, x: np.ndarray, name: str) -> None:
         """A :class:`ProblemError` naming the state when ``x`` leaves the state bounds."""
         lo, hi = self.x_bounds
-        bad = np.flatnonzero((x < lo - 1e-9) | (x > hi + 1e-9))
+        bad = np.flatnonzero((x < lo - BOUND_TOL) | (x > hi + BOUND_TOL))
         if bad.size:
             i = int(bad[0])
             raise ProblemError(
@@ -188,7 +190,7 @@ class Definition:
         alone cannot say the plan is unusable); and whether each stays inside them."""
         lo, hi = self.x_bounds
         violation = np.maximum(np.maximum(lo - xs, xs - hi), 0.0).max(axis=(-2, -1))
-        inside = violation <= 1e-9
+        inside = violation <= BOUND_TOL
         return np.where(inside, rho, np.minimum(rho, -violation)), inside
 
     def check_signals(self, signals: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
