@@ -142,10 +142,10 @@ def selection(tenths: int, functions: list[str] | tuple[str, ...] = ()) -> list[
     run, starting with each function's first mutant (so no function is left out);
     ``tenths=10`` and no functions select them all (no pattern).
     """
-    prefixes = [f"*.{_mangled(name)}__mutmut_" for name in functions] or ["*__mutmut_"]
-    endings = ["*"] if tenths == 10 else [f"*{digit % 10}" for digit in range(1, tenths + 1)]
     if not functions and tenths == 10:
         return []
+    prefixes = [f"*.{_mangled(name)}__mutmut_" for name in functions] or ["*__mutmut_"]
+    endings = ["*"] if tenths == 10 else [f"*{digit % 10}" for digit in range(1, tenths + 1)]
     return [prefix + ending for prefix in prefixes for ending in endings]
 
 
