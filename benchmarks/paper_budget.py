@@ -16,13 +16,17 @@ binding requirement is visible.
 
 Writes ``OUT/results.json`` (one row per scenario x seed x budget), ``OUT/traces.npz`` (every
 candidate's reward, robustness, conjunct robustness and positions; each budget's plan)
-and prints the table.
+and prints the table. Each finished search is also kept in ``OUT/cases/`` and not run again,
+so an interrupted run resumes where it stopped and a study grows seed range by seed range
+(a kept search is used when it has a row for every one of ``--budgets``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import pickle
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -126,6 +130,24 @@ def search(name: str, seed: int, settings: PaperSettings, budgets: list[int]) ->
     }
 
 
+def kept_search(
+    folder: Path, name: str, seed: int, settings: PaperSettings, budgets: list[int]
+) -> dict:
+    """``search``, read from ``folder`` when it was already run with a large enough budget."""
+    path = folder / f"{Path(name).stem}_s{seed}_{settings.skips}.pkl"
+    if path.exists():
+        with path.open("rb") as f:
+            found = pickle.load(f)
+        if set(budgets) <= {row["budget"] for row in found["rows"]}:
+            return found | {"rows": [r for r in found["rows"] if r["budget"] in budgets]}
+    started = time.perf_counter()
+    found = search(name, seed, settings, budgets)
+    with replacing(path) as tmp, tmp.open("wb") as f:
+        pickle.dump(found, f)
+    print(f"{name} seed {seed}: {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
+    return found
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", default="valet-a,valet-b")
@@ -138,10 +160,12 @@ def main() -> None:
     budgets = sorted(int(b) for b in args.budgets.split(","))
     settings = PaperSettings(skips=args.skips == "true")
     cases = [(n, int(s)) for n in args.scenarios.split(",") for s in args.seeds.split(",")]
-    done = Parallel(n_jobs=args.jobs)(
-        delayed(search)(name, seed, settings, budgets) for name, seed in cases
+    kept = args.out / "cases"
+    kept.mkdir(parents=True, exist_ok=True)
+    done = Parallel(n_jobs=args.jobs, return_as="generator")(
+        delayed(kept_search)(kept, name, seed, settings, budgets) for name, seed in cases
     )
-    args.out.mkdir(parents=True, exist_ok=True)
+    done = list(done)
     rows = [row for d in done for row in d["rows"]]
     timing = {
         f"{d['rows'][0]['scenario']}_s{d['rows'][0]['seed']}": d["seconds_per_evaluation"]
