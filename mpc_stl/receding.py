@@ -41,6 +41,16 @@ verified, or late (timed runs), is replaced by the emergency stop (the brake abo
 rollout is checked with shapely against the predicted obstacle footprints (``stop_verified``). While braking, the loop retries every
 ``retry_period``. Event rows carry their ``trigger``; ``RunResult.events`` lists them.
 The ``single`` mode runs open loop, without the monitor.
+
+Past violations the ego did not cause (``RunSettings.excuse_standing``, on by default). No plan
+can change the past: once a pedestrian has walked up to the car standing still, the whole-task
+robustness of every plan is capped by that moment, and a loop that only executes verified
+plans would stand still to the end. So the verification, the monitor and the planner read the
+obstacles' signals with every obstacle box moved ``FAR_AWAY`` at the past and present samples
+where the ego stood still (``standing_samples``: its state the same as one sample before): an
+approach to a standing ego is the other agent's. Samples where the ego moved, and every future
+sample, are judged as they are. The run's ``spec_robustness`` stays the strict whole-task
+value on the true signals; ``spec_robustness_excused`` is the same with the rule applied.
 """
 
 from __future__ import annotations
@@ -59,8 +69,11 @@ from mpc_stl.stl.semantics import robustness as exact_robustness
 from mpc_stl.validate import MAX_SEED, MAX_STEPS, describe, integer, number
 from mpc_stl.verify import GeometryReport, check_trajectory, clearance_to
 from mpc_stl.world import Perception, World, ego_signals
+from scenarios.model import BOUND_SUFFIXES, FAR_AWAY
 
 MODES = ("cycles", "periodic", "single")
+STILL_TOL = 1e-9
+"""Largest change of any state component between two samples of an ego that stands still."""
 RETRY = "retry after braking"
 """The monitor's event while braking: a new plan may replace the brake, nothing waits for it."""
 BUDGETS = ("cycle", "paper")
@@ -90,6 +103,7 @@ class RunSettings:
     monitor_horizon: float = 3.0  # s of the executing plan whose clearance is checked
     clearance_threshold: float = 0.0  # m: disc centres vs the predicted (grown) boxes
     retry_period: float = 0.5  # s between replans while braking
+    excuse_standing: bool = True  # past obstacle approaches to the standing ego are not its own
     budget: str = "cycle"  # "cycle" (the step's duration) or "paper" (PAPER_BUDGETS_S)
     budget_scale: float = 1.0
 
@@ -117,6 +131,10 @@ class RunSettings:
         number(self.monitor_horizon, "monitor_horizon", positive=True, unit="s")
         number(self.clearance_threshold, "clearance_threshold", unit="m")
         number(self.retry_period, "retry_period", positive=True, unit="s")
+        if not isinstance(self.excuse_standing, bool):
+            raise ProblemError(
+                f"excuse_standing must be True or False, got {describe(self.excuse_standing)}"
+            )
 
     @property
     def open_loop(self) -> bool:
@@ -269,6 +287,7 @@ class RunResult:
     spec_robustness: float  # whole-task spec on the executed trajectory and true signals
     geometry: GeometryReport
     reference_trajectory: np.ndarray  # (n_samples, nx): before optimisation (first candidate)
+    spec_robustness_excused: float | None = None  # the same, standing samples excused
     config: dict = field(default_factory=dict)  # planner, solver (or None), settings
     world: dict = field(default_factory=lambda: {"name": "builtin"})  # World.describe()
     world_files: dict[str, bytes] = field(default_factory=dict, repr=False)  # World.finish()
@@ -297,6 +316,32 @@ def _boundaries(n_steps: int, mode: str, cycles: int, period_steps: int) -> list
     else:
         edges = np.append(np.arange(0, n_steps, period_steps), n_steps)
     return sorted(set(edges.tolist()))
+
+
+def standing_samples(states: np.ndarray) -> np.ndarray:
+    """``(len(states),)`` booleans: the samples the ego reached without moving (every state
+    component within ``STILL_TOL`` of the sample before). Sample 0 is never one."""
+    states = np.asarray(states, dtype=float)
+    out = np.zeros(len(states), dtype=bool)
+    out[1:] = np.all(np.abs(np.diff(states, axis=0)) <= STILL_TOL, axis=1)
+    return out
+
+
+def excuse_standing(
+    signals: dict[str, np.ndarray], obstacle_ids: Iterable[str], standing: np.ndarray
+) -> dict[str, np.ndarray]:
+    """``signals`` with every obstacle's box a point ``FAR_AWAY`` at the samples where
+    ``standing`` (of any length up to the signals') is true; other signals unchanged."""
+    standing = np.asarray(standing, dtype=bool)
+    if not standing.any():
+        return signals
+    out = dict(signals)
+    for oid in obstacle_ids:
+        for suffix in BOUND_SUFFIXES:
+            values = np.array(out[f"{oid}_{suffix}"], dtype=float)
+            values[: standing.size][standing[: values.size]] = FAR_AWAY
+            out[f"{oid}_{suffix}"] = values
+    return out
 
 
 def whole_task_robustness(formula, trajectory: np.ndarray, signals: dict, dt: float, ego) -> float:
@@ -331,6 +376,7 @@ class _Policy:
         self.scenario = world.scenario
         self.vehicle = self.scenario.ego.vehicle
         self.n = self.scenario.n_samples
+        self.obstacle_ids = tuple(o.id for o in self.scenario.obstacles)
         dt = self.scenario.dt
         self.horizon_steps = max(1, round(settings.monitor_horizon / dt))
         self.retry_steps = max(1, round(settings.retry_period / dt))
@@ -342,6 +388,18 @@ class _Policy:
         # the exact robustness of the executing trajectory, kept per sub-formula so that a
         # changed prediction re-evaluates only what reads the changed obstacles
         self._robustness = IncrementalRobustness(formula, dt)
+
+    def standing(self) -> np.ndarray:
+        """The executed samples up to now that ``excuse_standing`` excuses (none when off)."""
+        if not self.settings.excuse_standing:
+            return np.zeros(self.world.k + 1, dtype=bool)
+        return standing_samples(self.world.states)
+
+    def signals(self, perception: Perception, bounds: np.ndarray | None = None) -> dict:
+        """The perceived signals every decision of the closed loop reads: ``perception``'s,
+        with the obstacle boxes removed where the ego stood still (see the module docstring)."""
+        signals = perception.signals(self.n, bounds)
+        return excuse_standing(signals, self.obstacle_ids, self.standing())
 
     def _execute(
         self,
@@ -419,9 +477,10 @@ class _Policy:
         STL signals), with the obstacle index and the sample where it occurs."""
         k = self.world.k
         stop = min(self.n, k + self.horizon_steps + 1)
+        k += bool(self.standing()[-1])  # now is excused while the ego stands: from the next on
         centres = self._centres[k:stop][None, :, :, :]  # (1, m, discs, 2)
         box = bounds[:, k:stop, None, :]  # (n_obs, m, 1, 4)
-        if box.shape[0] == 0:
+        if box.shape[0] == 0 or box.shape[1] == 0:
             return np.inf, -1, k
         dx = np.maximum(box[..., 0] - centres[..., 0], centres[..., 0] - box[..., 1])
         dy = np.maximum(box[..., 2] - centres[..., 1], centres[..., 1] - box[..., 3])
@@ -467,7 +526,7 @@ class _Policy:
             return None
         if np.max(np.abs(bounds[:, k + 1 :] - self._bounds[:, k + 1 :]), initial=0.0) <= 1e-9:
             return None  # the predicted future the plan was verified on: nothing to re-check
-        value = self._robustness.update(perception.signals(self.n, bounds))
+        value = self._robustness.update(self.signals(perception, bounds))
         if not value > settings.accept_threshold:
             cause = f"robustness {value:+.3f} on new perception"
             return cause, max(1, self.horizon_steps - self._stop_steps())
@@ -522,7 +581,7 @@ def run(
                 duration = (next_edge - edges[segment]) * dt
                 budget = settings.budget_s(segment, duration)
             perception = world.perceive()
-            signals = world.true_signals(n) if settings.open_loop else perception.signals(n)
+            signals = world.true_signals(n) if settings.open_loop else policy.signals(perception)
             request = PlanRequest(k, world.states, world.inputs, signals, budget_s=budget)
             started = time.perf_counter()
             plan = planner.plan(request)
@@ -563,6 +622,16 @@ def run(
     times = np.arange(n) * dt
     truth = world.true_signals(n)
     world_files = world.finish()
+    excused = None
+    if settings.excuse_standing:
+        standing = standing_samples(trajectory[:, : scenario.ego.vehicle.nx])
+        excused = whole_task_robustness(
+            policy.formula,
+            trajectory,
+            excuse_standing(truth, policy.obstacle_ids, standing),
+            dt,
+            scenario.ego,
+        )
     return RunResult(
         scenario=scenario,
         planner=planner.name,
@@ -572,6 +641,7 @@ def run(
         trajectory=trajectory,
         obstacles=world.obstacle_tracks(n),
         spec_robustness=whole_task_robustness(policy.formula, trajectory, truth, dt, scenario.ego),
+        spec_robustness_excused=excused,
         geometry=check_trajectory(scenario, times, trajectory),
         reference_trajectory=reference,
         config=dict(config or {"planner": planner.name}),

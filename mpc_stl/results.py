@@ -18,7 +18,9 @@ Files:
   kept previous plan / emergency stop, ``planning_time_s``, ``time_left_s`` (the plan's budget),
   ``stop_verified``: the brake's rollout clears every predicted obstacle footprint),
   ``result`` (``reached_goal``, ``collision``, ``min_clearance_m``, ``spec_robustness``,
-  ``spec_satisfied``, ``worst_cycle_share``), ``verification`` (``GeometryReport.to_dict()``:
+  ``spec_satisfied``, ``spec_robustness_excused`` (the spec with obstacle approaches to the
+  standing ego excused, what the loop verified against; null when the rule is off),
+  ``worst_cycle_share``), ``verification`` (``GeometryReport.to_dict()``:
   collision time / obstacle, clearance per obstacle, forbidden and red-light entries),
   ``world`` (the simulator that ran: ``name`` ``builtin`` or ``irsim``, and for IR-SIM its
   version, substeps, the measured obstacle gap and IR-SIM's own collision times) and
@@ -136,6 +138,7 @@ def summary(result: RunResult, *, files: list[str] | None = None) -> dict:
             "min_clearance_m": geometry.min_clearance_m,
             "spec_robustness": result.spec_robustness,
             "spec_satisfied": result.spec_satisfied,
+            "spec_robustness_excused": result.spec_robustness_excused,
             "worst_cycle_share": result.worst_cycle_share,
         },
         "verification": geometry.to_dict(),

@@ -97,6 +97,7 @@ class Cell:
     budget: str = "cycle"  # RunSettings.budget
     budget_scale: float = 1.0
     period: float = PERIOD_S  # RunSettings.period (periodic mode)
+    monitor: bool = True  # RunSettings.monitor
 
     def __post_init__(self) -> None:  # JSON gives lists back
         object.__setattr__(self, "overrides", tuple((k, v) for k, v in self.overrides))
@@ -113,6 +114,7 @@ class Cell:
         budget = "" if self.budget == "cycle" else f"_b{self.budget}"
         budget += "" if self.budget_scale == 1 else f"_x{self.budget_scale:g}"
         budget += "" if self.period == PERIOD_S else f"_p{self.period:g}"
+        budget += "" if self.monitor else "_nomonitor"
         stem = (
             f"{self.scenario}_{self.planner}_{self.solver}_{self.mode}{cycles}{timed}{budget}"
             f"{knobs}_s{self.seed}"
@@ -157,6 +159,7 @@ def make_grid(
     cycles: int | None = None,
     period: float = PERIOD_S,
     timed: bool = True,
+    monitor: bool = True,
     overrides: Mapping[str, str] | None = None,
     budget: str = "cycle",
     budget_scale: float = 1.0,
@@ -178,7 +181,12 @@ def make_grid(
     if not isinstance(timed, bool):
         raise ProblemError(f"timed must be True or False, got {describe(timed)}")
     RunSettings(  # checks
-        mode=mode, cycles=cycles, period=period, budget=budget, budget_scale=budget_scale
+        mode=mode,
+        cycles=cycles,
+        period=period,
+        monitor=monitor,
+        budget=budget,
+        budget_scale=budget_scale,
     )
     n_cells = len(set(scenario_names)) * len(set(planners)) * len(set(solvers)) * seeds
     if n_cells > MAX_CELLS:
@@ -214,6 +222,7 @@ def make_grid(
             budget,
             float(budget_scale),
             float(period) if mode == "periodic" else PERIOD_S,  # only periodic runs read it
+            monitor,
         )
         for name in loaded
         for planner, solver in configs
@@ -275,6 +284,7 @@ def run_cell(cell: Cell, scenario) -> dict:
                 timed=cell.timed,
                 budget=cell.budget,
                 budget_scale=cell.budget_scale,
+                monitor=cell.monitor,
             )
             result = run_scenario(
                 variant,

@@ -98,6 +98,7 @@ def result_block(result: RunResult) -> str:
         ("collision", collision),
         ("min clearance", f"{geometry.min_clearance_m:.3f} m"),
         ("spec robustness", f"{result.spec_robustness:+.3f} ({verdict}, whole task, executed)"),
+        *_excused_line(result),
         ("forbidden entries", _spans(geometry.forbidden_entries)),
         ("red-light entries", _spans(geometry.red_entries)),
         (
@@ -107,3 +108,17 @@ def result_block(result: RunResult) -> str:
     ]
     width = max(len(key) for key, _ in lines)
     return "\n".join(f"  {key.ljust(width)}  {value}" for key, value in lines)
+
+
+def _excused_line(result: RunResult) -> list[tuple[str, str]]:
+    """The excused spec robustness, when it differs from the strict one (an obstacle came at
+    the ego while it stood still; docs/safety.md)."""
+    excused = result.spec_robustness_excused
+    if excused is None or excused == result.spec_robustness:
+        return []
+    return [
+        (
+            "spec, standing excused",
+            f"{excused:+.3f} (obstacle approaches to the standing ego removed)",
+        )
+    ]

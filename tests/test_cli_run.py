@@ -143,6 +143,13 @@ def test_no_monitor_turns_the_runtime_monitor_off(stub_run, tmp_path, monkeypatc
     monkeypatch.chdir(tmp_path)
     assert main(["run", "valet-a", "--no-monitor", "--quiet"]) == 0
     assert stub_run[0]["settings"].monitor is False
+    assert stub_run[0]["settings"].excuse_standing is True
+
+
+def test_strict_history_turns_the_standing_excuse_off(stub_run, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "valet-a", "--strict-history", "--quiet"]) == 0
+    assert stub_run[0]["settings"].excuse_standing is False
 
 
 def test_existing_folder_needs_overwrite(stub_run, tmp_path, capsys):

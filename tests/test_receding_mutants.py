@@ -23,12 +23,12 @@ def road(tmp_path_factory):
     return _road(tmp_path_factory, 0.0)
 
 
-def _policy(scenario, k: int) -> _Policy:
+def _policy(scenario, k: int, settings: RunSettings | None = None) -> _Policy:
     """A policy whose world stands at sample ``k`` (the ego at rest)."""
     world = World(scenario)
     for _ in range(k):
         world.step(scenario.ego.vehicle.rest())
-    return _Policy(scenario.formula(), world, RunSettings())
+    return _Policy(scenario.formula(), world, settings or RunSettings())
 
 
 def _signed(point: np.ndarray, box: np.ndarray) -> float:
@@ -42,7 +42,7 @@ def _signed(point: np.ndarray, box: np.ndarray) -> float:
 def test_clearance_is_the_smallest_signed_distance_over_the_monitor_horizon(road, seed) -> None:
     rng = np.random.default_rng(seed)
     k = 7
-    policy = _policy(road, k)
+    policy = _policy(road, k, RunSettings(excuse_standing=False))  # now is in the window
     n, h = policy.n, policy.horizon_steps
     centres = rng.uniform(-6, 6, size=(n, 3, 2))
     low = rng.uniform(-5, 4, size=(4, n, 2))
@@ -66,6 +66,14 @@ def test_clearance_is_the_smallest_signed_distance_over_the_monitor_horizon(road
     assert any(v < 0 for v in brute.values()) and any(v > 0 for v in brute.values())
     # no obstacle perceived: nothing to be close to
     assert policy._clearance(bounds[:0]) == (np.inf, -1, k)
+    # with standing samples excused and the ego standing now, the window starts one later
+    centres[k, 0] = bounds[1, k, [0, 2]] + size[1, k] / 2  # deep inside a box now
+    assert policy._clearance(bounds)[1:] == (1, k)
+    excused = _policy(road, k)
+    excused._centres = centres
+    brute_next = {key: v for key, v in brute.items() if key[0] > k}
+    (s_next, o_next), best_next = min(brute_next.items(), key=lambda item: item[1])
+    assert excused._clearance(bounds) == (pytest.approx(best_next, abs=1e-9), o_next, s_next)
 
 
 class _Prediction:

@@ -56,6 +56,7 @@ RESULT_KEYS = {
     "min_clearance_m",
     "spec_robustness",
     "spec_satisfied",
+    "spec_robustness_excused",
     "worst_cycle_share",
 }
 CYCLE_KEYS = {

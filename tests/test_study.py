@@ -221,6 +221,27 @@ def test_period_reaches_the_runs_and_the_report_command(tmp_path, monkeypatch):
     assert make_grid(*args, period=2.0).cells[0].key == make_grid(*args).cells[0].key
 
 
+def test_no_monitor_reaches_the_runs_and_makes_its_own_cells(tmp_path, monkeypatch):
+    """``compare --no-monitor`` (the paper's loop) runs its cells without the monitor, in
+    their own records, and report.md's command says it; a study without it keeps its keys."""
+    calls = []
+
+    def record(scenario, **kwargs):
+        calls.append(kwargs["settings"])
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(study, "run_scenario", record)
+    argv = ["compare", "--scenarios", "valet-a", "--seeds", "1", "--no-monitor"]
+    assert main([*argv, "--out", str(tmp_path), "--quiet"]) == 0
+    assert [s.monitor for s in calls] == [False]
+    args = (["valet-a"], ["nlp"], ["ipopt"], 1)
+    off, on = make_grid(*args, monitor=False).cells[0], make_grid(*args).cells[0]
+    assert off.key.endswith("_nomonitor_s0") and "monitor" not in on.key
+    assert " --no-monitor " in (tmp_path / "report.md").read_text()
+    stored = json.loads((tmp_path / "cells" / f"{off.key}.json").read_text())
+    assert study.Cell(**stored["cell"]) == off
+
+
 def test_cli_unwritable_out_exits_2_with_one_line(tmp_path, capsys):
     blocker = tmp_path / "a-file"
     blocker.write_text("not a directory")

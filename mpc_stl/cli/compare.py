@@ -50,6 +50,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     options.add_schedule(p)
     options.add_timing(p)
+    options.add_monitor(p)
     p.add_argument(
         "--jobs",
         type=options.integer(1, MAX_JOBS),
@@ -88,6 +89,7 @@ def command(args: argparse.Namespace, baseline: str) -> list[str]:
     argv += ["--mode", args.mode] + (["--cycles", str(args.cycles)] if args.cycles else [])
     argv += ["--period", f"{args.period:g}"] if args.mode == "periodic" else []
     argv += ["--untimed"] if args.untimed else []
+    argv += ["--no-monitor"] if args.no_monitor else []
     argv += [] if args.budget == "cycle" else ["--budget", args.budget]
     argv += [] if args.budget_scale == 1 else ["--budget-scale", f"{args.budget_scale:g}"]
     argv += [f"--set={key}={value}" for key, value in args.overrides]
@@ -106,6 +108,7 @@ def execute(args: argparse.Namespace) -> int:
         cycles=args.cycles,
         period=args.period,
         timed=not args.untimed,
+        monitor=not args.no_monitor,
         overrides=dict(args.overrides),
         budget=args.budget,
         budget_scale=args.budget_scale,

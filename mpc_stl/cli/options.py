@@ -107,6 +107,17 @@ def add_timing(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_monitor(parser: argparse.ArgumentParser) -> None:
+    """``--no-monitor``, shared by ``run`` and ``compare``."""
+    parser.add_argument(
+        "--no-monitor",
+        action="store_true",
+        help="drive each plan to the next planning step without the runtime monitor's "
+        "per-step checks (no event-triggered replans or emergency stops, no retries while "
+        "braking: the paper's loop; docs/safety.md)",
+    )
+
+
 def add_settings(parser: argparse.ArgumentParser) -> None:
     """The repeatable ``--set KEY=VALUE`` option of ``run`` and ``compare``."""
     parser.add_argument(

@@ -89,11 +89,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="replace an existing output folder (only one that mpc-stl run wrote)",
     )
+    options.add_monitor(p)
     p.add_argument(
-        "--no-monitor",
+        "--strict-history",
         action="store_true",
-        help="drive each plan to the next planning step without the runtime monitor's "
-        "per-step checks (no event-triggered replans or emergency stops; docs/safety.md)",
+        help="verify plans on the whole executed history, also where an obstacle came at the "
+        "ego while it stood still (by default those samples are excused; docs/safety.md)",
     )
     p.add_argument("--animate", action="store_true", help="also write run.gif")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -129,6 +130,7 @@ def execute(args: argparse.Namespace) -> int:
         seed=args.seed,
         timed=not args.untimed,
         monitor=not args.no_monitor,
+        excuse_standing=not args.strict_history,
         budget=args.budget,
         budget_scale=args.budget_scale,
     )
@@ -163,6 +165,7 @@ def execute(args: argparse.Namespace) -> int:
     files = write_run(result, out, overwrite=args.overwrite, animate=args.animate)
     timing = "" if settings.timed else ", untimed"
     timing += "" if settings.monitor else ", monitor off"
+    timing += "" if settings.excuse_standing else ", strict history"
     if settings.budget != "cycle" or settings.budget_scale != 1:
         timing += f", budget {settings.budget} x {settings.budget_scale:g}"
     solver = f", solver {args.solver}" if entry.uses_solver else ""
