@@ -663,3 +663,62 @@ def test_the_most_robust_point_the_constraints_allow_is_sound(case, combo):
     w, g = np.asarray(res["x"]).ravel(), np.asarray(res["g"]).ravel()
     _check_feasible(enc, g, w, tol=1e-6)
     assert -float(res["f"]) <= exact + 1e-6
+
+
+# --------------------------------------------------------------------------- known signals
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=_cases(), combo=st.sampled_from(COMBOS), seed=st.integers(0, 2**32 - 1))
+def test_with_known_signals_the_encoding_stays_sound_and_keeps_the_sign(case, combo, seed):
+    """``known=("c",)``: disjunctions with operands that read only ``c`` are built as a lower
+    bound with the max's sign; still below the exact robustness at every feasible point, and
+    at the warm start of the exact encodings positive exactly where the exact value is (away
+    from a tie at 0)."""
+    formula, dt, start, values = case
+    symbols = _symbols(len(values["a"]))
+    kwargs = {"min_encoding": combo[0], "max_encoding": combo[1]}
+    enc = encode(formula, symbols, dt, start * dt, known=("c",), **kwargs)
+    f = _functions(enc, symbols)
+    sig = _stack(values)
+    exact = robustness(formula, values, dt, start * dt)
+    _, _, w_guess = (np.asarray(v).ravel() for v in f(sig, np.zeros(enc.w.numel())))
+    rob, g, _ = (np.asarray(v).ravel() for v in f(sig, w_guess))
+    _check_feasible(enc, g, w_guess)
+    assert rob[0] <= exact + 1e-9
+    if combo == ("epigraph", "bilinear") and abs(exact) > 1e-9:
+        plain = encode(formula, symbols, dt, start * dt, **kwargs)
+        if plain.w.numel() == enc.w.numel() and not np.any(np.isclose(values["c"], 0.0)):
+            assert (rob[0] > 0) == (exact > 0) or abs(rob[0]) < 1e-9
+    rng = np.random.default_rng(seed)
+    for _ in range(3):
+        w = _feasible_point(enc, f, sig, rng)
+        rob, g, _ = (np.asarray(v).ravel() for v in f(sig, w))
+        _check_feasible(enc, g, w)
+        assert rob[0] <= exact + 1e-9
+
+
+@pytest.mark.parametrize("max_encoding", ["smooth", "bilinear"])
+def test_a_known_guard_does_not_flatten_the_robustness(max_encoding):
+    """``(red > 0.5) implies (x < 0)`` with the light red and ``x`` deep on the forbidden
+    side: the exact robustness is stuck at -0.5 whatever ``x`` does (the plain encoding's
+    gradient in ``x`` vanishes); with ``red`` known the value follows ``x`` (a sound lower
+    bound with the same sign), and with the light green it is the guard's +0.5."""
+    x, red = ca.SX.sym("x"), ca.SX.sym("red")
+    spec = "(red > 0.5) implies (x < 0)"
+    cases = [  # known, red, value, d value / dx
+        ((), 1.0, -0.5, 0.0),
+        (("red",), 1.0, -3.0, -1.0),
+        (("red",), 0.0, 0.5, 0.0),
+    ]
+    for known, light, value, slope in cases:
+        exact = robustness(spec, {"x": np.array([3.0]), "red": np.array([light])}, 1.0)
+        enc = encode(spec, {"x": x, "red": red}, 1.0, max_encoding=max_encoding, known=known)
+        rob = enc.robustness
+        f = ca.Function("f", [x, red, enc.w], [rob, ca.jacobian(rob, x), enc.w_guess])
+        _, _, guess = f(3.0, light, np.zeros(enc.w.numel()))
+        r, grad, _ = f(3.0, light, guess)
+        assert float(r) <= exact + 1e-9 and (float(r) > 0) == (exact > 0)
+        assert float(r) == pytest.approx(value, abs=1e-3)
+        if max_encoding == "smooth":  # bilinear: the slope lives in the simplex weights
+            assert float(grad) == pytest.approx(slope, abs=1e-3)

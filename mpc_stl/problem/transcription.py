@@ -144,6 +144,7 @@ def transcribe(problem: Definition, encoding: str, k: float) -> Built:
         min_encoding="epigraph",
         max_encoding=encoding,
         k=k,
+        known=problem.signal_names,
     )
     s = ca.SX.sym("s")
     sym = Symbols(X, U, u_prev, means, prec, s)

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
@@ -103,11 +103,15 @@ def encode(
     max_encoding: str = "smooth",
     k: float = 10.0,
     smooth_max: str = "boltzmann",
+    known: Collection[str] = (),
 ) -> Encoding:
     """Encode the robustness of ``formula`` at time ``t`` (seconds) as CasADi SX.
 
     ``formula`` is a tree or spec text (parsed). ``signals[name]`` is an SX column or numeric
-    vector, sample ``i`` at time ``i * dt``. Raises SignalError for unknown / short / malformed
+    vector, sample ``i`` at time ``i * dt``. ``known`` names the signals whose values are
+    fixed at solve time (NLP parameters: obstacles, lights); a disjunction with operands that
+    read only those is encoded as a sign-preserving lower bound that keeps its gradient (see
+    ``_Builder._disjunction``); without ``known`` the encoding is the plain one. Raises SignalError for unknown / short / malformed
     signals and bounds that are not multiples of ``dt``; ProblemError for unknown encoding
     names or a bad ``k``; SpecError for a text that does not parse.
     """
@@ -131,7 +135,16 @@ def encode(
         )
     start = to_steps(t, dt, "evaluation time t")
     builder = _Builder(
-        root, columns, n, start, dt, min_encoding, max_encoding, float(k), smooth_max
+        root,
+        columns,
+        n,
+        start,
+        dt,
+        min_encoding,
+        max_encoding,
+        float(k),
+        smooth_max,
+        frozenset(known),
     )
     value = builder.value(root, start)
     return builder.result(value.expr)
@@ -293,9 +306,12 @@ class _Builder(SampleTree):
         max_encoding: str,
         k: float,
         smooth_max: str,
+        known: frozenset[str] = frozenset(),
     ) -> None:
         super().__init__(root, dt)
         self.columns = columns
+        self.known = known
+        self._fixed: dict[int, bool] = {}
         self.min_encoding = min_encoding
         self.max_encoding = max_encoding
         self.k = k
@@ -351,7 +367,7 @@ class _Builder(SampleTree):
         if isinstance(node, And):
             return self.minimum([self.value(c, i) for c in node.operands])
         if isinstance(node, Or):
-            return self.maximum([self.value(c, i) for c in node.operands])
+            return self._disjunction(node, i)
         if isinstance(node, Always | Eventually) and self._chained(node):
             return self._suffix(node, i)
         if isinstance(node, Always):
@@ -361,6 +377,32 @@ class _Builder(SampleTree):
         if isinstance(node, Until | Release):
             return self._until(node, i)
         raise TypeError(f"unexpected node in negation normal form: {node!r}")
+
+    def _is_fixed(self, node: Formula) -> bool:
+        """Whether ``node`` reads only ``known`` signals (its value is fixed at solve time)."""
+        key = self._key[id(node)]
+        if key not in self._fixed:
+            self._fixed[key] = node.signals <= self.known
+        return self._fixed[key]
+
+    def _disjunction(self, node: Or, i: int) -> _Term:
+        """The max over the operands. With ``known`` signals, the operands that read only them
+        have a value ``c`` fixed at solve time, and ``max(c, rest)`` is built as ``c`` where
+        ``c >= 0`` and as ``max(rest)`` where ``c < 0``: a lower bound of the max with its sign
+        (but at ``c = 0``), whose gradient does not vanish behind a negative constant (a red
+        light's ``(light_red > 0.5) implies not in_junction`` is flat at -0.5 otherwise)."""
+        terms = [self.value(c, i) for c in node.operands]
+        if not self.known:
+            return self.maximum(terms)
+        fixed = [t for c, t in zip(node.operands, terms, strict=True) if self._is_fixed(c)]
+        if not fixed or len(fixed) == len(terms):
+            return self.maximum(terms)
+        rest = [t for c, t in zip(node.operands, terms, strict=True) if not self._is_fixed(c)]
+        free = self.maximum(rest)
+        c = fixed[0].expr if len(fixed) == 1 else ca.mmax(ca.vertcat(*[t.expr for t in fixed]))
+        if c.is_constant():
+            return _const(c) if float(c) >= 0 else free
+        return _Term(ca.if_else(c >= 0, c, free.expr), ca.if_else(c >= 0, c, free.guess))
 
     def _values(self, node: Formula, indices: range) -> list[_Term]:
         self._prefetch(node, indices)
@@ -377,6 +419,8 @@ class _Builder(SampleTree):
             return
         if not all(isinstance(c, Predicate) for c in node.operands):
             return
+        if isinstance(node, Or) and self.known and any(map(self._is_fixed, node.operands)):
+            return  # built per sample by _disjunction
         key = self._key[id(node)]
         rows = [j for j in indices if (key, j) not in self._memo]
         terms = {j: [self.value(c, j).expr for c in node.operands] for j in rows}
