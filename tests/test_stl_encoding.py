@@ -204,11 +204,20 @@ def test_smooth_encoding_equals_numpy_smooth_on_wide_windows(formula, kind):
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(case=_cases(), combo=st.sampled_from(COMBOS), seed=st.integers(0, 2**32 - 1))
-def test_encoded_robustness_is_sound_at_random_feasible_points(case, combo, seed):
+@given(
+    case=_cases(),
+    combo=st.sampled_from(COMBOS),
+    seed=st.integers(0, 2**32 - 1),
+    known=st.sampled_from([(), ("c",)]),
+)
+def test_encoded_robustness_is_sound_at_random_feasible_points(case, combo, seed, known):
+    """Also with ``known=("c",)``: disjunctions with operands that read only ``c`` are built as
+    a lower bound with the max's sign; still sound, and at the exact warm start positive
+    exactly where the exact value is (away from a tie at 0)."""
     formula, dt, start, values = case
     symbols = _symbols(len(values["a"]))
-    enc = encode(formula, symbols, dt, start * dt, min_encoding=combo[0], max_encoding=combo[1])
+    kwargs = {"min_encoding": combo[0], "max_encoding": combo[1], "known": known}
+    enc = encode(formula, symbols, dt, start * dt, **kwargs)
     f = _functions(enc, symbols)
     sig = _stack(values)
     exact = robustness(formula, values, dt, start * dt)
@@ -217,8 +226,12 @@ def test_encoded_robustness_is_sound_at_random_feasible_points(case, combo, seed
     rob, g, _ = (np.asarray(v).ravel() for v in f(sig, w_guess))
     _check_feasible(enc, g, w_guess)
     assert not ca.depends_on(enc.w_guess, enc.w)  # a warm start from the signals alone
-    if combo == ("epigraph", "bilinear"):
+    if combo == ("epigraph", "bilinear") and not known:
         assert rob[0] == pytest.approx(exact, abs=1e-9)
+    exact_combo = combo == ("epigraph", "bilinear") and known
+    if exact_combo and abs(exact) > 1e-9 and not np.any(np.isclose(values["c"], 0.0)):
+        assert (rob[0] > 0) == (exact > 0) or abs(rob[0]) < 1e-9
+    assert rob[0] <= exact + 1e-9
     rng = np.random.default_rng(seed)
     for _ in range(3):
         w = _feasible_point(enc, f, sig, rng)
@@ -666,36 +679,6 @@ def test_the_most_robust_point_the_constraints_allow_is_sound(case, combo):
 
 
 # --------------------------------------------------------------------------- known signals
-
-
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(case=_cases(), combo=st.sampled_from(COMBOS), seed=st.integers(0, 2**32 - 1))
-def test_with_known_signals_the_encoding_stays_sound_and_keeps_the_sign(case, combo, seed):
-    """``known=("c",)``: disjunctions with operands that read only ``c`` are built as a lower
-    bound with the max's sign; still below the exact robustness at every feasible point, and
-    at the warm start of the exact encodings positive exactly where the exact value is (away
-    from a tie at 0)."""
-    formula, dt, start, values = case
-    symbols = _symbols(len(values["a"]))
-    kwargs = {"min_encoding": combo[0], "max_encoding": combo[1]}
-    enc = encode(formula, symbols, dt, start * dt, known=("c",), **kwargs)
-    f = _functions(enc, symbols)
-    sig = _stack(values)
-    exact = robustness(formula, values, dt, start * dt)
-    _, _, w_guess = (np.asarray(v).ravel() for v in f(sig, np.zeros(enc.w.numel())))
-    rob, g, _ = (np.asarray(v).ravel() for v in f(sig, w_guess))
-    _check_feasible(enc, g, w_guess)
-    assert rob[0] <= exact + 1e-9
-    if combo == ("epigraph", "bilinear") and abs(exact) > 1e-9:
-        plain = encode(formula, symbols, dt, start * dt, **kwargs)
-        if plain.w.numel() == enc.w.numel() and not np.any(np.isclose(values["c"], 0.0)):
-            assert (rob[0] > 0) == (exact > 0) or abs(rob[0]) < 1e-9
-    rng = np.random.default_rng(seed)
-    for _ in range(3):
-        w = _feasible_point(enc, f, sig, rng)
-        rob, g, _ = (np.asarray(v).ravel() for v in f(sig, w))
-        _check_feasible(enc, g, w)
-        assert rob[0] <= exact + 1e-9
 
 
 @pytest.mark.parametrize("max_encoding", ["smooth", "bilinear"])
