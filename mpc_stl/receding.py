@@ -46,9 +46,10 @@ Past violations the ego did not cause (``RunSettings.excuse_standing``, on by de
 can change the past: once a pedestrian has walked up to the car standing still, the whole-task
 robustness of every plan is capped by that moment, and a loop that only executes verified
 plans would stand still to the end. So the verification, the monitor and the planner read the
-obstacles' signals with every obstacle box moved ``FAR_AWAY`` at the past and present samples
-where the ego stood still (``standing_samples``: its state the same as one sample before): an
-approach to a standing ego is the other agent's. Samples where the ego moved, and every future
+obstacles' signals with an obstacle's box moved ``FAR_AWAY`` at the past and present samples
+where the ego stood still (``standing_samples``: its state the same as one sample before) and
+one of its disc centres was inside that box: an approach to a standing ego is the other
+agent's. Samples where the ego moved, and every future
 sample, are judged as they are. The run's ``spec_robustness`` stays the strict whole-task
 value on the true signals; ``spec_robustness_excused`` is the same with the rule applied.
 """
@@ -328,18 +329,36 @@ def standing_samples(states: np.ndarray) -> np.ndarray:
 
 
 def excuse_standing(
-    signals: dict[str, np.ndarray], obstacle_ids: Iterable[str], standing: np.ndarray
+    signals: dict[str, np.ndarray],
+    obstacle_ids: Iterable[str],
+    standing: np.ndarray,
+    centres: np.ndarray,
 ) -> dict[str, np.ndarray]:
-    """``signals`` with every obstacle's box a point ``FAR_AWAY`` at the samples where
-    ``standing`` (of any length up to the signals') is true; other signals unchanged."""
+    """``signals`` with an obstacle's box a point ``FAR_AWAY`` at each sample where
+    ``standing`` is true and one of the ego's disc ``centres`` (``(m, discs, 2)``, samples
+    ``0 .. m-1``, as long as ``standing``) lies in that box (its avoidance predicate violated);
+    every other value unchanged, so a spec that measures a gap to an obstacle (parking between
+    two cars) reads the true box wherever the ego keeps clear of it."""
     standing = np.asarray(standing, dtype=bool)
     if not standing.any():
         return signals
+    m = standing.size
     out = dict(signals)
     for oid in obstacle_ids:
+        box = np.stack([np.asarray(out[f"{oid}_{s}"], float)[:m] for s in BOUND_SUFFIXES], -1)
+        x, y = centres[..., 0], centres[..., 1]
+        inside = (
+            (x >= box[:, None, 0])
+            & (x <= box[:, None, 1])
+            & (y >= box[:, None, 2])
+            & (y <= box[:, None, 3])
+        ).any(axis=1)
+        excused = standing & inside
+        if not excused.any():
+            continue
         for suffix in BOUND_SUFFIXES:
             values = np.array(out[f"{oid}_{suffix}"], dtype=float)
-            values[: standing.size][standing[: values.size]] = FAR_AWAY
+            values[:m][excused] = FAR_AWAY
             out[f"{oid}_{suffix}"] = values
     return out
 
@@ -397,9 +416,12 @@ class _Policy:
 
     def signals(self, perception: Perception, bounds: np.ndarray | None = None) -> dict:
         """The perceived signals every decision of the closed loop reads: ``perception``'s,
-        with the obstacle boxes removed where the ego stood still (see the module docstring)."""
+        with an obstacle's box removed where it covered the standing ego (see the module
+        docstring)."""
         signals = perception.signals(self.n, bounds)
-        return excuse_standing(signals, self.obstacle_ids, self.standing())
+        standing = self.standing()
+        centres = self.vehicle.disc_centres(self.world.states)
+        return excuse_standing(signals, self.obstacle_ids, standing, centres)
 
     def _execute(
         self,
@@ -624,11 +646,12 @@ def run(
     world_files = world.finish()
     excused = None
     if settings.excuse_standing:
-        standing = standing_samples(trajectory[:, : scenario.ego.vehicle.nx])
+        states = trajectory[:, : scenario.ego.vehicle.nx]
+        centres = scenario.ego.vehicle.disc_centres(states)
         excused = whole_task_robustness(
             policy.formula,
             trajectory,
-            excuse_standing(truth, policy.obstacle_ids, standing),
+            excuse_standing(truth, policy.obstacle_ids, standing_samples(states), centres),
             dt,
             scenario.ego,
         )

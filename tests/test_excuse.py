@@ -54,15 +54,25 @@ def test_standing_samples_are_those_reached_without_moving():
     assert standing_samples(states[:1]).tolist() == [False]  # sample 0 never
 
 
-def test_excuse_moves_only_obstacle_boxes_at_standing_samples():
-    signals = {f"ped_{s}": np.arange(5.0) for s in ("xlb", "xub", "ylb", "yub")}
+def test_excuse_moves_only_the_boxes_that_cover_the_standing_ego():
+    """Sample 1: the ego stands and ``ped``'s box covers a disc centre: moved away. Sample 2:
+    covered but the ego moved; sample 3: standing but clear. ``car``'s box never covers it (a
+    parked neighbour a parking spec measures its gap to): unchanged everywhere."""
+    centres = np.zeros((4, 1, 2))  # one disc at the origin
+    ped = {"xlb": [-1, -1, -1, 5], "xub": [1, 1, 1, 6], "ylb": [-1, -1, -1, 5], "yub": [1, 1, 1, 6]}
+    signals = {f"ped_{s}": np.array([*v, 9.0], float) for s, v in ped.items()}
+    signals |= {f"car_{s}": np.full(5, 3.0 + (s[1] == "u")) for s in ("xlb", "xub", "ylb", "yub")}
     signals["light_red"] = np.ones(5)
-    out = excuse_standing(signals, ["ped"], np.array([False, True, False]))
+    standing = np.array([False, True, False, True])
+    out = excuse_standing(signals, ["ped", "car"], standing, centres)
     for s in ("xlb", "xub", "ylb", "yub"):
-        assert out[f"ped_{s}"].tolist() == [0.0, FAR_AWAY, 2.0, 3.0, 4.0]
-        assert signals[f"ped_{s}"].tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]  # not modified
+        expected = np.array([*ped[s], 9.0], float)
+        expected[1] = FAR_AWAY
+        assert out[f"ped_{s}"].tolist() == expected.tolist()
+        assert signals[f"ped_{s}"][1] != FAR_AWAY  # the input is not modified
+        assert np.array_equal(out[f"car_{s}"], signals[f"car_{s}"])
     assert out["light_red"] is signals["light_red"]
-    assert excuse_standing(signals, ["ped"], np.zeros(3, bool)) is signals
+    assert excuse_standing(signals, ["ped"], np.zeros(4, bool), centres) is signals
 
 
 def test_strict_history_stands_still_for_good_after_the_pedestrian_brushed_past(brush):
@@ -83,11 +93,11 @@ def test_excused_the_car_drives_on_and_the_strict_value_is_still_reported(brush)
     strict = whole_task_robustness(brush.formula(), result.trajectory, truth, brush.dt, brush.ego)
     assert result.spec_robustness == pytest.approx(strict) and strict < 0
     standing = standing_samples(result.trajectory[:, :3])
-    excused = excuse_standing(truth, ["ped"], standing)
+    centres = brush.ego.vehicle.disc_centres(result.trajectory[:, :3])
+    excused = excuse_standing(truth, ["ped"], standing, centres)
     value = whole_task_robustness(brush.formula(), result.trajectory, excused, brush.dt, brush.ego)
     assert result.spec_robustness_excused == pytest.approx(value) and value > 0
     # every sample inside the margin is one where the car stood still
-    centres = brush.ego.vehicle.disc_centres(result.trajectory)
     ped = np.stack([truth[f"ped_{s}"] for s in ("xlb", "xub", "ylb", "yub")], axis=-1)
     inside = np.any(
         (centres[..., 0] > ped[:, None, 0])
