@@ -1,13 +1,15 @@
 """The paper-versus-nlp study of docs/paper.md: one table and one figure from its parts.
 
-    python benchmarks/paper_study.py --budget runs/paper-budget --single-nlp runs/single-nlp
-        --cycles runs/cycles-paper-1x runs/cycles-nlp [runs/cycles-paper-4x ...]
+    python benchmarks/paper_study.py --budget runs/paper-budget/results.json [more.json]
+        --single-nlp runs/single-nlp
+        --cycles "runs/cycles-paper-1x=paper, cycles, x1" "runs/cycles-nlp=nlp, cycles" ...
         [--out docs/study-paper]
 
-The single-cycle ``paper`` rows come from ``benchmarks/paper_budget.py`` (one seeded search per
-variant, read off at each budget: the plan the planner returns with that budget); every other
+The single-cycle ``paper`` rows come from ``benchmarks/paper_budget.py``'s ``results.json`` files
+(one seeded search per variant, read off at each budget: the plan the planner returns with that
+budget; a (scenario, variant, budget) in two files counts once); every other
 row from an ``mpc-stl compare`` study's ``results.csv`` (a multi-cycle study's command is in its
-``report.md``). Writes ``OUT/summary.md`` (the table, also printed) and ``OUT/paper-study.png``
+``report.md``), given as ``DIR=LABEL``. Writes ``OUT/summary.md`` (the table, also printed) and ``OUT/paper-study.png``
 (success per configuration and the spread of the spec robustness).
 """
 
@@ -31,22 +33,23 @@ def _flag(value: str | bool) -> bool:
     return value is True or value == "True"
 
 
-def budget_rows(folder: Path) -> list[dict]:
+def budget_rows(files: list[Path]) -> list[dict]:
     """Single-cycle ``paper`` runs: one per scenario x variant x budget."""
-    data = json.loads((folder / "results.json").read_text())
-    per_eval = data["s_per_eval"]
-    return [
-        {
-            "scenario": r["scenario"],
-            "config": f"paper, single, {r['budget']} reproductions",
-            "success": r["success"],
-            "collision": r["collision"],
-            "reached_goal": r["reached_goal"],
-            "spec_robustness": r["spec_robustness"],
-            "seconds": per_eval[f"{r['scenario']}_s{r['seed']}"] * r["budget"],
-        }
-        for r in data["rows"]
-    ]
+    found = {}
+    for path in files:
+        data = json.loads(path.read_text())
+        per_eval = data["s_per_eval"]
+        for r in data["rows"]:
+            found[(r["scenario"], r["seed"], r["budget"])] = {
+                "scenario": r["scenario"],
+                "config": f"paper, single, {r['budget']} reproductions",
+                "success": r["success"],
+                "collision": r["collision"],
+                "reached_goal": r["reached_goal"],
+                "spec_robustness": r["spec_robustness"],
+                "seconds": per_eval[f"{r['scenario']}_s{r['seed']}"] * r["budget"],
+            }
+    return list(found.values())
 
 
 def study_rows(folder: Path, label: str | None = None) -> list[dict]:
@@ -130,14 +133,15 @@ def figure(rows: list[dict], out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--budget", type=Path, required=True)
+    parser.add_argument("--budget", type=Path, nargs="+", required=True)
     parser.add_argument("--single-nlp", type=Path, required=True)
-    parser.add_argument("--cycles", type=Path, nargs="*", default=[])
+    parser.add_argument("--cycles", nargs="*", default=[], metavar="DIR=LABEL")
     parser.add_argument("--out", type=Path, default=Path("docs/study-paper"))
     args = parser.parse_args()
     rows = budget_rows(args.budget) + study_rows(args.single_nlp, "nlp, single")
-    for folder in args.cycles:
-        rows += study_rows(folder)
+    for given in args.cycles:
+        folder, _, label = given.partition("=")
+        rows += study_rows(Path(folder), label or None)
     args.out.mkdir(parents=True, exist_ok=True)
     text = table(rows)
     write_text(args.out / "summary.md", text + "\n")
