@@ -120,7 +120,7 @@ def figure(rows: list[dict], out: Path) -> None:
                 alpha=0.5,
                 color="C1" if configs[j].startswith("paper") else "C0",
             )
-        axes[i, 1].set_xscale("symlog", linthresh=1.0)
+        axes[i, 1].set_xscale("symlog", linthresh=0.1)
         axes[i, 1].axvline(0.0, color="k", lw=0.8)
         axes[i, 1].set_yticks(y, [""] * len(configs))
         axes[i, 1].set_xlabel("spec robustness of the run (space, exact; symlog)")
