@@ -68,6 +68,7 @@ from mpc_stl.stl.ast import Formula
 from mpc_stl.stl.semantics import IncrementalRobustness
 from mpc_stl.stl.semantics import robustness as exact_robustness
 from mpc_stl.validate import MAX_SEED, MAX_STEPS, describe, integer, number
+from mpc_stl.vehicles.base import VehicleModel
 from mpc_stl.verify import GeometryReport, check_trajectory, clearance_to
 from mpc_stl.world import Perception, World, ego_signals
 from scenarios.model import BOUND_SUFFIXES, FAR_AWAY
@@ -363,6 +364,20 @@ def excuse_standing(
     return out
 
 
+def excused_signals(
+    signals: dict[str, np.ndarray],
+    obstacle_ids: Iterable[str],
+    vehicle: VehicleModel,
+    states: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """``excuse_standing`` for an ego that drove ``states`` (samples ``0 ..``): its standing
+    samples and disc centres, from the vehicle model."""
+    states = np.asarray(states, dtype=float)
+    return excuse_standing(
+        signals, obstacle_ids, standing_samples(states), vehicle.disc_centres(states)
+    )
+
+
 def whole_task_robustness(formula, trajectory: np.ndarray, signals: dict, dt: float, ego) -> float:
     """Exact space robustness of the spec on an ``(n, nx + nu)`` ego trajectory and signals."""
     values = dict(signals) | ego_signals(trajectory, ego)
@@ -408,20 +423,19 @@ class _Policy:
         # changed prediction re-evaluates only what reads the changed obstacles
         self._robustness = IncrementalRobustness(formula, dt)
 
-    def standing(self) -> np.ndarray:
-        """The executed samples up to now that ``excuse_standing`` excuses (none when off)."""
-        if not self.settings.excuse_standing:
-            return np.zeros(self.world.k + 1, dtype=bool)
-        return standing_samples(self.world.states)
+    def standing_now(self) -> bool:
+        """Whether ``excuse_standing`` excuses the current sample (the ego has not moved into
+        it); only the last two states are compared, as this runs at every monitored step."""
+        return self.settings.excuse_standing and bool(standing_samples(self.world.states[-2:])[-1])
 
     def signals(self, perception: Perception, bounds: np.ndarray | None = None) -> dict:
         """The perceived signals every decision of the closed loop reads: ``perception``'s,
         with an obstacle's box removed where it covered the standing ego (see the module
         docstring)."""
         signals = perception.signals(self.n, bounds)
-        standing = self.standing()
-        centres = self.vehicle.disc_centres(self.world.states)
-        return excuse_standing(signals, self.obstacle_ids, standing, centres)
+        if not self.settings.excuse_standing:
+            return signals
+        return excused_signals(signals, self.obstacle_ids, self.vehicle, self.world.states)
 
     def _execute(
         self,
@@ -499,7 +513,7 @@ class _Policy:
         STL signals), with the obstacle index and the sample where it occurs."""
         k = self.world.k
         stop = min(self.n, k + self.horizon_steps + 1)
-        k += bool(self.standing()[-1])  # now is excused while the ego stands: from the next on
+        k += self.standing_now()  # now is excused while the ego stands: from the next on
         centres = self._centres[k:stop][None, :, :, :]  # (1, m, discs, 2)
         box = bounds[:, k:stop, None, :]  # (n_obs, m, 1, 4)
         if box.shape[0] == 0 or box.shape[1] == 0:
@@ -646,15 +660,10 @@ def run(
     world_files = world.finish()
     excused = None
     if settings.excuse_standing:
-        states = trajectory[:, : scenario.ego.vehicle.nx]
-        centres = scenario.ego.vehicle.disc_centres(states)
-        excused = whole_task_robustness(
-            policy.formula,
-            trajectory,
-            excuse_standing(truth, policy.obstacle_ids, standing_samples(states), centres),
-            dt,
-            scenario.ego,
-        )
+        vehicle = scenario.ego.vehicle
+        states = trajectory[:, : vehicle.nx]
+        excused_truth = excused_signals(truth, policy.obstacle_ids, vehicle, states)
+        excused = whole_task_robustness(policy.formula, trajectory, excused_truth, dt, scenario.ego)
     return RunResult(
         scenario=scenario,
         planner=planner.name,
