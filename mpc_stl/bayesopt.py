@@ -6,6 +6,11 @@ respects the integer dimensions and takes ~0.05 s, which is what a planning cycl
 ``gp_restarts`` sets how many extra L-BFGS starts fit the Gaussian process's hyperparameters
 per suggestion (bayes_opt's default: 5); the fit is ~90 % of a suggestion's time, so the
 ``nlp`` planner, which screens against a cycle budget, fits once (``gp_restarts=0``).
+
+A suggestion runs with BLAS limited to one thread: the fit's Cholesky factorisations are of a
+few hundred rows, where OpenBLAS's threads only wait for each other, and on a loaded 2-core
+machine they waited so long that a 160 x 160 factorisation took 54 ms instead of 0.16 ms
+(measured: a 160-reproduction search of the ``paper`` planner spent 120 of its 220 s there).
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from __future__ import annotations
 import warnings
 
 from bayes_opt import BayesianOptimization, acquisition
+from threadpoolctl import threadpool_limits
 
 
 class SampledUCB(acquisition.UpperConfidenceBound):
@@ -23,9 +29,10 @@ class SampledUCB(acquisition.UpperConfidenceBound):
         self.n_random = n_random
 
     def suggest(self, gp, target_space, n_random=None, n_smart=0, fit_gp=True, random_state=None):
-        return super().suggest(
-            gp, target_space, self.n_random, 0, fit_gp=fit_gp, random_state=random_state
-        )
+        with threadpool_limits(limits=1, user_api="blas"):
+            return super().suggest(
+                gp, target_space, self.n_random, 0, fit_gp=fit_gp, random_state=random_state
+            )
 
 
 def make_optimizer(

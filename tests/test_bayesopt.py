@@ -1,0 +1,34 @@
+"""The shared Bayesian-optimisation set-up: seeded, and BLAS single-threaded while it suggests."""
+
+from __future__ import annotations
+
+from threadpoolctl import threadpool_info, threadpool_limits
+
+from mpc_stl.bayesopt import make_optimizer
+
+
+def _fitted(seed: int):
+    optimizer = make_optimizer({"a": (-1.0, 1.0), "k": (0, 4, int)}, seed, samples=200)
+    for params in optimizer.random_sample(6):
+        optimizer.register(params=params, target=-((params["a"] - 0.3) ** 2) - params["k"])
+    return optimizer
+
+
+def test_suggestions_run_with_one_blas_thread(monkeypatch):
+    optimizer = _fitted(0)
+    seen = []
+    fit = optimizer._gp.fit
+
+    def recording(*args, **kwargs):
+        seen.extend(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+        return fit(*args, **kwargs)
+
+    monkeypatch.setattr(optimizer._gp, "fit", recording)
+    with threadpool_limits(limits=2):  # what a caller may have set; a 1-core machine has 1
+        suggestion = optimizer.suggest()
+    assert seen and set(seen) == {1}
+    assert -1.0 <= suggestion["a"] <= 1.0 and suggestion["k"] in range(5)
+
+
+def test_suggestions_are_seeded():
+    assert _fitted(3).suggest() == _fitted(3).suggest()
