@@ -48,15 +48,16 @@ def _pct(value: float) -> str:
 
 def _table(summaries: Sequence[Summary], baseline: str) -> list[str]:
     lines = [
-        "| planner:solver | runs | errors | success | collisions | median cycle time [s] "
+        "| planner:solver | runs | errors | success | success, standing excused | collisions "
+        "| median cycle time [s] "
         "| p95 cycle time [s] | worst cycle / budget | median robustness | fallbacks "
         f"| events (stops) | time / {baseline} | success / {baseline} |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for s in summaries:
         lines.append(
             f"| {s.config} | {s.runs} | {s.errors} | {_pct(s.success_rate)} "
-            f"| {_pct(s.collision_rate)} | {_num(s.median_cycle_time_s)} "
+            f"| {_pct(s.success_rate_excused)} | {_pct(s.collision_rate)} | {_num(s.median_cycle_time_s)} "
             f"| {_num(s.p95_cycle_time_s)} | {_num(s.worst_cycle_share, 2)} "
             f"| {_num(s.median_spec_robustness)} | {s.fallbacks} "
             f"| {s.events} ({s.emergency_stops}) | {_num(s.time_ratio, 2)} | {_num(s.success_ratio, 2)} |"
@@ -105,7 +106,10 @@ def write_report(
         f"- baseline for the ratios: `{baseline}` (same scenario)",
         "",
         "Success = goal reached, no collision (shapely check of the executed footprint) and "
-        "whole-task spec robustness > 0; its rate counts errored runs as failures. The other "
+        "whole-task spec robustness > 0; its rate counts errored runs as failures. *Success, "
+        "standing excused* reads the spec with the samples excused where an obstacle came at "
+        "the standing ego (`spec_robustness_excused`, docs/safety.md; n/a for cells recorded "
+        "before it was kept). The other "
         "columns are over completed runs. Cycle times pool every planning cycle of every run; "
         "*worst cycle / budget* is the largest planning time over its cycle's budget "
         "(> 1: not real-time). Ratios: this configuration's median cycle time (success rate) "

@@ -55,9 +55,11 @@ KEY_COLUMNS = ("scenario", "planner", "solver", "mode", "seed")
 OUTCOME_COLUMNS = (
     "status",
     "success",
+    "success_excused",
     "reached_goal",
     "collision",
     "spec_robustness",
+    "spec_robustness_excused",
     "min_clearance_m",
     "fallbacks",
     "cycles",
@@ -305,14 +307,17 @@ def _outcome(result: RunResult) -> dict:
     """The outcome and timing columns of a finished run."""
     times = np.array([c.optimization_time_s for c in result.cycles])
     geometry = result.geometry
+    clean = bool(geometry.reached_goal and not geometry.collision)
+    excused = result.spec_robustness_excused
+    excused = float(result.spec_robustness if excused is None else excused)
     return {
         "status": "ok",
-        "success": bool(
-            geometry.reached_goal and not geometry.collision and result.spec_robustness > 0
-        ),
+        "success": clean and result.spec_robustness > 0,
+        "success_excused": clean and excused > 0,
         "reached_goal": bool(geometry.reached_goal),
         "collision": bool(geometry.collision),
         "spec_robustness": float(result.spec_robustness),
+        "spec_robustness_excused": excused,
         "min_clearance_m": float(geometry.min_clearance_m),
         "fallbacks": sum(c.fallback is not None for c in result.cycles),
         "cycles": len(result.cycles),
@@ -517,6 +522,7 @@ class Summary:
     runs: int
     errors: int
     success_rate: float  # over all runs: an errored run did not succeed
+    success_rate_excused: float  # the same with standing samples excused (NaN: not recorded)
     collision_rate: float  # over completed runs
     median_cycle_time_s: float  # pooled over every cycle of every completed run
     p95_cycle_time_s: float
@@ -563,6 +569,11 @@ def _summary(scenario: str, config: str, group: list[dict]) -> Summary:
         runs=len(group),
         errors=len(group) - len(completed),
         success_rate=sum(bool(r["row"]["success"]) for r in completed) / len(group),
+        success_rate_excused=(
+            sum(bool(r["row"]["success_excused"]) for r in completed) / len(group)
+            if all(r["row"].get("success_excused") is not None for r in completed)
+            else float("nan")
+        ),
         collision_rate=_mean([r["row"]["collision"] for r in completed]),
         median_cycle_time_s=float(np.median(times)) if times.size else float("nan"),
         p95_cycle_time_s=float(np.percentile(times, 95)) if times.size else float("nan"),

@@ -18,6 +18,7 @@ from mpc_stl.receding import (
     whole_task_robustness,
 )
 from mpc_stl.results import summary
+from mpc_stl.study import _outcome
 from mpc_stl.table import result_block
 from mpc_stl.world import true_signals
 from scenarios.model import FAR_AWAY
@@ -82,6 +83,9 @@ def test_strict_history_stands_still_for_good_after_the_pedestrian_brushed_past(
     after = [c for c in result.cycles if c.t_start > 5.0]  # the pedestrian is behind the car
     assert after and all(c.fallback == "brake" for c in after)
     assert result.spec_robustness_excused is None
+    outcome = _outcome(result)  # a study's row: with the rule off, both values are the strict one
+    assert outcome["spec_robustness_excused"] == outcome["spec_robustness"]
+    assert outcome["success_excused"] == outcome["success"] is False
 
 
 def test_excused_the_car_drives_on_and_the_strict_value_is_still_reported(brush):
@@ -109,6 +113,9 @@ def test_excused_the_car_drives_on_and_the_strict_value_is_still_reported(brush)
     assert inside.any() and np.all(standing[inside])
     assert summary(result)["result"]["spec_robustness_excused"] == pytest.approx(value)
     assert "standing excused" in result_block(result)
+    outcome = _outcome(result)  # a study's row keeps both: strict success fails, excused passes
+    assert outcome["success"] is False and outcome["success_excused"] is True
+    assert outcome["spec_robustness_excused"] == pytest.approx(value)
 
 
 def test_a_moving_ego_is_not_excused(brush):

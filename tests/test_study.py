@@ -9,12 +9,13 @@ import csv
 import json
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from mpc_stl import study
 from mpc_stl.cli import main
 from mpc_stl.receding import MODES
-from mpc_stl.study import COLUMNS, NO_SOLVER, TIMING_COLUMNS, make_grid, run_study
+from mpc_stl.study import COLUMNS, NO_SOLVER, TIMING_COLUMNS, aggregate, make_grid, run_study
 from scenarios.loader import builtin_dir
 
 GRID_ARGS = ["--scenarios", "valet-a", "--planners", "nlp", "--solvers", "ipopt"]
@@ -284,3 +285,20 @@ def test_dask_cluster_gives_the_same_results_as_joblib(study_dir, tmp_path):
     remote = _rows(tmp_path / "results.csv")
     assert _without_timing(remote) == _without_timing(local)
     assert f"dask scheduler {address}" in (tmp_path / "report.md").read_text()
+
+
+def _record_of(success: bool, excused: bool | None) -> dict:
+    row = {"scenario": "s", "planner": "nlp", "solver": "ipopt", "status": "ok"}
+    row |= {"success": success, "collision": False, "worst_cycle_share": 0.1}
+    row |= {"spec_robustness": 0.1, "fallbacks": 0, "events": 0, "emergency_stops": 0}
+    if excused is not None:
+        row["success_excused"] = excused
+    return {"row": row, "cycle_times_s": [0.1]}
+
+
+def test_the_excused_success_rate_is_aggregated_next_to_the_strict_one():
+    (summary,) = aggregate([_record_of(False, True), _record_of(True, True)], "nlp:ipopt")
+    assert summary.success_rate == 0.5 and summary.success_rate_excused == 1.0
+    # a cell recorded before the excused value was kept: n/a, not a guess
+    (old,) = aggregate([_record_of(True, None), _record_of(True, True)], "nlp:ipopt")
+    assert old.success_rate == 1.0 and np.isnan(old.success_rate_excused)
