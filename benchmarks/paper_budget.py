@@ -60,8 +60,8 @@ def search(name: str, seed: int, settings: PaperSettings, budgets: list[int]) ->
     candidates = []
     evaluate = planner._evaluate
 
-    def recording(model, request, delta):
-        candidate = evaluate(model, request, delta)
+    def recording(*args):
+        candidate = evaluate(*args)
         candidates.append(candidate)
         return candidate
 

@@ -10,6 +10,7 @@ unbounded weight).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -80,6 +81,7 @@ def reproduce(
     n_iter: int = 30,
     tol: float = 1e-4,
     rate_limits: bool = True,
+    deadline: float = math.inf,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The HSMM reproduction (paper Sec. 2.1) as the vehicle would execute it.
 
@@ -90,7 +92,8 @@ def reproduce(
     drives; ``False``: the earlier reproduction, whose iLQR knows no rate limits. Either way the
     inputs are passed through the vehicle's limits (from ``u_prev``; a no-op for the rate-aware
     tracker) and rolled out: states ``(n_steps, nx)`` and inputs ``(n_steps - 1, nu)`` that the
-    world reproduces exactly.
+    world reproduces exactly. ``deadline``: as for ``tracking.track`` (raises
+    ``tracking.DeadlinePassed``).
     """
     means, precisions = soft_reference(model, n_steps, x_now, min_std)
     x_now = np.asarray(x_now, dtype=float)
@@ -109,6 +112,7 @@ def reproduce(
         u_init=vehicle.inputs_along(poses),
         n_iter=n_iter,
         tol=tol,
+        deadline=deadline,
         **rates,
     ).u
     u = np.empty_like(tracked)

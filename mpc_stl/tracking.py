@@ -31,7 +31,9 @@ against 1.4 ms for the 5.5 rollouts a line search of that plan makes on average 
 from __future__ import annotations
 
 import functools
+import math
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -46,6 +48,10 @@ Features = Callable[[ca.SX], ca.SX] | Sequence[str | int] | None
 
 _ALPHAS = 0.5 ** np.arange(10)
 _MU_MIN, _MU_MAX = 1e-9, 1e10
+
+
+class DeadlinePassed(Exception):
+    """``track`` reached its ``deadline`` before it finished: there is no result in time."""
 
 
 @dataclass(frozen=True)
@@ -223,6 +229,7 @@ def track(
     du_bounds: tuple[np.ndarray | float, np.ndarray | float] | None = None,
     u_prev: np.ndarray | None = None,
     rate_weight: float = 1e-3,
+    deadline: float = math.inf,
 ) -> TrackingResult:
     """Track ``means`` (N+1, D) weighted by ``precisions`` (N+1, D, D) from ``x0``.
 
@@ -238,6 +245,9 @@ def track(
     the predicted one) fell below ``tol``. ``du_bounds``: ``(lower, upper)`` per-step input
     changes (containing 0), enforced exactly from ``u_prev`` (default: zeros, at rest) by the
     augmented formulation of the module docstring; ``rate_weight`` weighs the squared changes.
+    ``deadline`` (a ``time.perf_counter()`` value): :class:`DeadlinePassed` is raised when an
+    iteration would start after it, so a caller with a wall-clock budget is never late by more
+    than one iteration.
     """
     x0, means, prec, r, lb, ub, u = _check_inputs(
         dynamics, x0, means, precisions, R, u_bounds, u_init
@@ -257,6 +267,7 @@ def track(
             u,
             n_iter,
             tol,
+            deadline,
         )
     if u_prev is not None:
         raise ProblemError("u_prev is the start of the rate limits: give du_bounds with it")
@@ -286,6 +297,8 @@ def track(
     converged = False
     iterations = 0
     for iterations in range(1, n_iter + 1):  # noqa: B007
+        if time.perf_counter() > deadline:
+            raise DeadlinePassed
         a_all, b_all = fns.linearize(x[:-1].T, u.T)
         j = jac.reshape(-1, n + 1, nx).transpose(1, 0, 2)
         pj = prec @ j
@@ -376,6 +389,7 @@ def _track_rates(
     u_guess,
     n_iter,
     tol,
+    deadline,
 ) -> TrackingResult:
     """``track`` with exact rate limits (module docstring): iLQR on the augmented model."""
     nx, nu = dynamics.nx, dynamics.nu
@@ -413,6 +427,7 @@ def _track_rates(
         n_iter=n_iter,
         tol=tol,
         u_init=changes,
+        deadline=deadline,
     )
     return TrackingResult(
         x=result.x[:, :nx],

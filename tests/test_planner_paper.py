@@ -4,6 +4,7 @@ exact robustness fields, budgets, determinism, mid-task requests, bad input."""
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -12,11 +13,13 @@ import scenarios
 from hsmm import HSMM
 from mpc_stl.dynamics import Unicycle
 from mpc_stl.errors import ProblemError
+from mpc_stl.planners import paper
 from mpc_stl.planners.base import PlanRequest
 from mpc_stl.planners.paper import PaperPlanner, PaperSettings
 from mpc_stl.receding import RunSettings, run
-from mpc_stl.references import fit_demonstrations
+from mpc_stl.references import fit_demonstrations, reproduce
 from mpc_stl.stl.semantics import robustness
+from mpc_stl.tracking import DeadlinePassed
 from mpc_stl.world import ego_signals, true_signals
 
 SMALL = PaperSettings(budget=6, initial_points=2, target=None, seed=3)
@@ -143,6 +146,31 @@ def test_time_budget_and_target_stop_the_search(setup):
     easy = PaperPlanner(scenario, model, dataclasses.replace(SMALL, target=-1e9))
     reached = easy.plan(start_request(scenario, signals))
     assert reached.status == "target reached" and reached.evaluations == 1
+
+
+def test_a_reproduction_past_the_time_budget_is_abandoned(setup, monkeypatch):
+    """Every reproduction of the search gets the plan's deadline; one that runs past it (here
+    the third, made to raise as the tracker does) is dropped, and the plan is the best of those
+    finished in time, marked as stopped by the budget."""
+    scenario, model, signals = setup
+    deadlines = []
+
+    def late(*args, deadline, **kwargs):
+        deadlines.append(deadline)
+        if len(deadlines) == 3:
+            raise DeadlinePassed
+        return reproduce(*args, deadline=deadline, **kwargs)
+
+    monkeypatch.setattr(paper, "reproduce", late)
+    started = time.perf_counter()
+    plan = PaperPlanner(scenario, model, SMALL).plan(start_request(scenario, signals, 1e6))
+    assert plan.evaluations == 2 and plan.timed_out and plan.status == "time budget spent"
+    assert deadlines[0] == float("inf")  # the unmodified reproduction: every plan has it
+    assert all(started + 1e6 <= d <= time.perf_counter() + 1e6 for d in deadlines[1:])
+    assert_rollout(scenario, plan.x, plan.u)
+    assert plan.robustness == pytest.approx(
+        robustness(scenario.formula(), spec_values(scenario, signals, plan.x, plan.u), scenario.dt)
+    )
 
 
 @pytest.mark.parametrize(

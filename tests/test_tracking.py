@@ -4,8 +4,8 @@ import pytest
 
 from hsmm import HSMM, pose_to_features
 from hsmm.plot import plot_model
-from mpc_stl import DoubleIntegrator, ProblemError, Unicycle
-from mpc_stl.tracking import track
+from mpc_stl import DoubleIntegrator, ProblemError, Unicycle, tracking
+from mpc_stl.tracking import DeadlinePassed, track
 from mpc_stl.vehicles.base import pose_features_casadi
 
 
@@ -222,3 +222,29 @@ def test_rate_aware_tracking_bad_input():
         track(dyn, [0, 0, 0], means, prec, u_prev=[0, 0])
     with pytest.raises(ProblemError, match="rate_weight"):
         track(dyn, [0, 0, 0], means, prec, du_bounds=(-1, 1), rate_weight=0.0)
+
+
+@pytest.mark.parametrize("rates", [False, True])
+def test_a_passed_deadline_stops_the_tracker_and_a_future_one_changes_nothing(rates, monkeypatch):
+    """The deadline is checked before every iteration: the clock passes it during the third,
+    so the tracker raises instead of returning late; with a deadline that never comes the
+    result is the one without a deadline."""
+    dyn = Unicycle(0.1)
+    n = 30
+    th = np.linspace(0, 0.8, n + 1)
+    pos = np.cumsum(np.column_stack([np.cos(th), np.sin(th)]) * 0.3, axis=0)
+    means = np.column_stack([pos, np.cos(th), np.sin(th)])
+    prec = np.tile(np.diag([50.0, 50.0, 5.0, 5.0]), (n + 1, 1, 1))
+    kwargs = {"R": 1e-2, "u_bounds": ([0.0, -1.0], [4.0, 1.0]), "tol": 1e-12}
+    if rates:
+        kwargs |= {"du_bounds": ([-0.3, -0.2], [0.2, 0.2]), "u_prev": np.array([0.5, 0.0])}
+    x0 = np.zeros(3)
+    free = track(dyn, x0, means, prec, **kwargs)
+    assert free.iterations >= 3
+    same = track(dyn, x0, means, prec, deadline=float("inf"), **kwargs)
+    np.testing.assert_array_equal(same.u, free.u)
+    ticks = iter(range(1000))  # a clock that advances one second per reading
+    monkeypatch.setattr(tracking.time, "perf_counter", lambda: float(next(ticks)))
+    with pytest.raises(DeadlinePassed):
+        track(dyn, x0, means, prec, deadline=1.5, **kwargs)
+    assert next(ticks) == 3  # read before iterations 1, 2 and 3 only

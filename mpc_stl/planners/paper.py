@@ -8,7 +8,11 @@ evaluation modifies the HSMM, reproduces the remaining task from the current pos
 from the unmodified model (so the result is never worse than the plain reproduction) and a few
 random modifications of delta ("we initially modify the parameters delta_1 randomly"), then
 follows the GP's upper confidence bound until the budget of reproductions is spent, the reward
-reaches the target, or the request's time budget runs out.
+reaches the target, or the request's time budget runs out. The time budget is a wall: a new
+reproduction starts only when one more of the mean length so far still fits, and one that runs
+past the budget anyway is abandoned at its next iLQR iteration (``tracking.DeadlinePassed``),
+so a plan is late by at most one iLQR iteration (milliseconds) or by the unmodified
+reproduction, which every plan makes first.
 
 Every reproduction is executable as planned: the iLQR enforces the ego's input bounds and its
 rate limits from the last executed input (``tracking.track(du_bounds=...)``, the previous input
@@ -20,6 +24,7 @@ of that rollout (the reward is only the search's objective, reported in ``info``
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from dataclasses import dataclass
@@ -33,7 +38,10 @@ from mpc_stl.planners.base import Plan, PlanRequest
 from mpc_stl.planners.registry import PlannerEntry
 from mpc_stl.references import reproduce
 from mpc_stl.stl.semantics import robustness as stl_robustness
+from mpc_stl.tracking import DeadlinePassed
 from mpc_stl.world import ego_signals
+
+_TIME_SPENT = "time budget spent"
 
 
 @dataclass(frozen=True)
@@ -159,9 +167,9 @@ class PaperPlanner:
         nominal = self._evaluate(self.model, request, {})
         bounds = self._bounds(request)
         if bounds:
-            best, evaluations, status = self._search(request, nominal, bounds, started)
+            best, evaluations, status, timed_out = self._search(request, nominal, bounds, started)
         else:
-            best, evaluations, status = nominal, 1, "nothing to optimise"
+            best, evaluations, status, timed_out = nominal, 1, "nothing to optimise", False
         return Plan(
             x=best.x,
             u=best.u,
@@ -171,6 +179,7 @@ class PaperPlanner:
             status=status,
             success=True,  # every reproduction is a plan the vehicle can drive
             evaluations=evaluations,
+            timed_out=timed_out,
             info={
                 "reward": best.reward,
                 "reward_semantics": "varnai",
@@ -182,10 +191,12 @@ class PaperPlanner:
 
     def _search(
         self, request: PlanRequest, nominal: _Candidate, bounds: dict, started: float
-    ) -> tuple[_Candidate, int, str]:
-        """Bayesian optimisation of delta from the unmodified model and random modifications."""
+    ) -> tuple[_Candidate, int, str, bool]:
+        """Bayesian optimisation of delta from the unmodified model and random modifications;
+        the best candidate, the evaluations, why it stopped, and whether the time budget did."""
         s = self.settings
         best, evaluations = nominal, 1
+        deadline = math.inf if request.budget_s is None else started + request.budget_s
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             optimizer = make_optimizer(bounds, s.seed + request.step, s.acquisition_samples)
@@ -193,12 +204,15 @@ class PaperPlanner:
             queue = optimizer.random_sample(s.initial_points)
             while (status := self._stop(best, evaluations, request, started)) is None:
                 params = queue.pop(0) if queue else optimizer.suggest()
-                candidate = self._evaluate(self._modified(params), request, params)
+                try:
+                    candidate = self._evaluate(self._modified(params), request, params, deadline)
+                except DeadlinePassed:  # abandoned: its plan would be late
+                    return best, evaluations, _TIME_SPENT, True
                 evaluations += 1
                 optimizer.register(params=params, target=candidate.reward)
                 if candidate.score > best.score:
                     best = candidate
-        return best, evaluations, status
+        return best, evaluations, status, status == _TIME_SPENT
 
     def _stop(
         self, best: _Candidate, evaluations: int, request: PlanRequest, started: float
@@ -212,7 +226,7 @@ class PaperPlanner:
             return "evaluation budget spent"
         elapsed = time.perf_counter() - started
         if request.budget_s is not None and elapsed * (1 + 1 / evaluations) > request.budget_s:
-            return "time budget spent"
+            return _TIME_SPENT
         return None
 
     # ------------------------------------------------------------------ helpers
@@ -266,10 +280,12 @@ class PaperPlanner:
                 skip.append(i)
         return self.model.with_means(means).with_timing(duration_shifts=shifts, skip=skip or None)
 
-    def _rollout(self, model: HSMM, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
+    def _rollout(
+        self, model: HSMM, request: PlanRequest, deadline: float = math.inf
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Whole-task ``(x, u)``: the history, then the model's reproduction from the current
         pose (``references.reproduce`` with a capped iLQR) with its inputs passed through the
-        rate limits and rolled out."""
+        rate limits and rolled out. Raises ``DeadlinePassed`` after ``deadline``."""
         s = self.settings
         x_future, u = reproduce(
             model,
@@ -282,11 +298,14 @@ class PaperPlanner:
             n_iter=s.track_iterations,
             tol=s.track_tol,
             rate_limits=s.rate_limits,
+            deadline=deadline,
         )
         return np.vstack([request.x_history[:-1], x_future]), np.vstack([request.u_history, u])
 
-    def _evaluate(self, model: HSMM, request: PlanRequest, delta: dict) -> _Candidate:
-        x, u = self._rollout(model, request)
+    def _evaluate(
+        self, model: HSMM, request: PlanRequest, delta: dict, deadline: float = math.inf
+    ) -> _Candidate:
+        x, u = self._rollout(model, request, deadline)
         trajectory = np.hstack([x, np.vstack([u, u[-1:]])])
         values = dict(request.signals) | ego_signals(trajectory, self.scenario.ego)
         return _Candidate(
