@@ -202,7 +202,9 @@ class PaperPlanner:
             optimizer = make_optimizer(bounds, s.seed + request.step, s.acquisition_samples)
             optimizer.register(params=dict.fromkeys(bounds, 0.0), target=nominal.reward)
             queue = optimizer.random_sample(s.initial_points)
-            while (status := self._stop(best, evaluations, request, started)) is None:
+            while (status := self._stop(best, evaluations)) is None:
+                if self._late(evaluations, request, started):
+                    return best, evaluations, _TIME_SPENT, True
                 params = queue.pop(0) if queue else optimizer.suggest()
                 try:
                     candidate = self._evaluate(self._modified(params), request, params, deadline)
@@ -212,22 +214,23 @@ class PaperPlanner:
                 optimizer.register(params=params, target=candidate.reward)
                 if candidate.score > best.score:
                     best = candidate
-        return best, evaluations, status, status == _TIME_SPENT
+        return best, evaluations, status, False
 
-    def _stop(
-        self, best: _Candidate, evaluations: int, request: PlanRequest, started: float
-    ) -> str | None:
-        """Why the search ends now, or ``None``. The time check expects the next evaluation
-        to take the mean time per evaluation so far."""
+    def _stop(self, best: _Candidate, evaluations: int) -> str | None:
+        """Why the search ends now by its target or its evaluation budget, or ``None``."""
         s = self.settings
         if s.target is not None and best.reward >= s.target:
             return "target reached"
         if evaluations >= s.budget:
             return "evaluation budget spent"
-        elapsed = time.perf_counter() - started
-        if request.budget_s is not None and elapsed * (1 + 1 / evaluations) > request.budget_s:
-            return _TIME_SPENT
         return None
+
+    def _late(self, evaluations: int, request: PlanRequest, started: float) -> bool:
+        """Whether one more evaluation, at the mean time per evaluation so far, would pass the
+        request's time budget."""
+        if request.budget_s is None:
+            return False
+        return (time.perf_counter() - started) * (1 + 1 / evaluations) > request.budget_s
 
     # ------------------------------------------------------------------ helpers
     def _check(self, request: PlanRequest) -> None:
