@@ -27,6 +27,7 @@ from mpc_stl.stl import (
     Var,
     parse,
     robustness,
+    semantics,
     trace,
     windows,
 )
@@ -198,6 +199,21 @@ def test_robustness_at_t_is_the_trace_and_time_invariant(formula, data) -> None:
         assert robustness(formula, shifted, dt, semantics="smooth", k=4.0) == pytest.approx(
             at_t, abs=1e-12
         )
+
+
+@SETTINGS
+@given(formula=formulas, data=st.data())
+def test_exact_robustness_of_a_formula_object_is_its_compiled_plan_and_the_tree_walk(
+    formula, data
+) -> None:
+    """A Formula's exact robustness at t = 0 runs a compiled plan kept per formula object; it
+    equals the tree walk (``trace``) bit for bit, and another dt compiles anew."""
+    dt = 0.5
+    signals = draw_signals(data, formula, dt)
+    value = robustness(formula, signals, dt)
+    assert value == trace(formula, signals, dt)[0]
+    assert semantics._compiled(formula, dt) is semantics._compiled(formula, dt)
+    assert semantics._compiled(formula, 0.25) is not semantics._compiled(formula, dt)
 
 
 @pytest.mark.parametrize("smooth_max", ["boltzmann", "lse"])
@@ -454,6 +470,29 @@ def test_bad_input_errors(call, error, match) -> None:
     with pytest.raises(error, match=match) as info:
         call()
     assert isinstance(info.value, ValueError)
+
+
+@pytest.mark.parametrize(
+    ("spec", "signals", "dt"),
+    [
+        ("y > 0", X, 1),
+        ("x > 0", {"x": [0, 1, np.nan]}, 1),
+        ("x > 0", {"x": np.zeros((3, 2))}, 1),
+        ("x > 0", {"x": []}, 1),
+        ("x > y", {"x": [1, 2], "y": [1, 2, 3]}, 1),
+        ("always[0,20](x > 0)", X, 1),
+        ("always[0,0.25](x > 0)", X, 0.1),
+        ("x > 0", X, 0),
+        ("always[0,5](1 / (x - 3) > 0)", X, 1),
+        ("x > 0", [1, 2], 1),
+    ],
+)
+def test_the_compiled_path_rejects_what_the_tree_walk_rejects(spec, signals, dt) -> None:
+    with pytest.raises((SignalError, SpecError)) as walked:
+        robustness(spec, signals, dt)  # a string: parsed and walked
+    with pytest.raises(type(walked.value)) as compiled:
+        robustness(parse(spec), signals, dt)
+    assert str(compiled.value) == str(walked.value)
 
 
 # --------------------------------------------------------------------------- reducers and windows

@@ -106,7 +106,7 @@ class NLPPlanner:
         self._timing: HSMM = model  # the timing the previous plan followed
         self._used_reference = self.nominal  # and the reference it tracked
         self._resume: HSMM | None = None  # a budget-cut first search's best timing, to go on from
-        self._tail = 0.0  # seconds from the last solver stop to the plan's return (measured)
+        self._tail = 0.0  # seconds from the deadline to the plan's return after a stop (measured)
         # the robustness a full search ended at when it satisfied the spec but not the margin
         self._search_ceiling: float | None = None
         self._unoptimised: np.ndarray | None = None
@@ -197,8 +197,8 @@ class NLPPlanner:
         limit: every screening step and NLP solve stops at it)."""
         start = time.perf_counter()
         deadline = np.inf
-        if request.budget_s is not None:  # keep room for judging the result after a stop
-            reserve = min(max(0.05 * request.budget_s, self._tail), 0.5 * request.budget_s)
+        if request.budget_s is not None:  # keep room for the plan's own work after a stop
+            reserve = min(max(0.02 * request.budget_s, self._tail), 0.5 * request.budget_s)
             deadline = start + request.budget_s - reserve
         margin = self.settings.margin - 1e-6
         signals = self._signals(request)
@@ -246,8 +246,11 @@ class NLPPlanner:
                 score, model, _, (x, u) = candidates[0]
                 fallback = (score, model, x, u)
             for _, model, reference, guess in candidates[: self.settings.solve_budget]:
-                if time.perf_counter() >= deadline:
-                    break
+                shortest = self.problem.shortest_solve_s(
+                    self.settings.solver, self.settings.encoding
+                )
+                if time.perf_counter() + shortest >= deadline:
+                    break  # no time left for an iteration and judging its result
                 sol = self._solve(request, signals, reference, deadline, guess=guess)
                 solves += 1
                 if best is None or self.problem.rank(sol) > self.problem.rank(best):
@@ -285,8 +288,8 @@ class NLPPlanner:
 
     def _finish(self, start: float, deadline: float, **fields) -> Plan:
         """The plan of ``fields`` with its planning time; a plan stopped at the ``deadline``
-        updates the measured tail (deadline to return: the last iteration and judging the
-        result), which the next deadline keeps in reserve."""
+        updates the measured tail (deadline to return: what runs after the last stop; the NLP
+        solve itself returns by the deadline), which the next deadline keeps in reserve."""
         now = time.perf_counter()
         if fields["timed_out"] and np.isfinite(deadline):
             self._tail = max(0.5 * self._tail, now - deadline)
@@ -363,8 +366,9 @@ class NLPPlanner:
             return params, model, reference, self._guess(reference, request)
 
         fixed = []  # the probes, scored in one vectorised pass
+        clock = _Steps(deadline)
         for params in probes[:budget]:
-            if time.perf_counter() >= deadline:
+            if clock.late():
                 break
             fixed.append(candidate(params))
         fixed = [c for c in fixed if c is not None]
@@ -377,8 +381,9 @@ class NLPPlanner:
         optimizer = make_optimizer(bounds, s.seed + request.step, gp_restarts=0)
         for score, c in zip(ranked, fixed, strict=True):
             self._register(optimizer, c[0], score[0])
+        clock = _Steps(deadline)
         for _ in range(len(probes[:budget]), budget):
-            if time.perf_counter() >= deadline:
+            if clock.late():
                 break
             found = candidate(optimizer.suggest())
             if found is None:
@@ -395,6 +400,25 @@ class NLPPlanner:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             optimizer.register(params=params, target=score)
+
+
+class _Steps:
+    """Stops a loop before a step that would end past ``deadline``: a step is predicted to
+    take as long as the longest one so far (halved at every step, so one slow step does not
+    stop the loop for good)."""
+
+    def __init__(self, deadline: float) -> None:
+        self.deadline = deadline
+        self._last: float | None = None
+        self._step = 0.0
+
+    def late(self) -> bool:
+        """Called before each step: the next one would end past the deadline."""
+        now = time.perf_counter()
+        if self._last is not None:
+            self._step = max(0.5 * self._step, now - self._last)
+        self._last = now
+        return now + self._step >= self.deadline
 
 
 ENTRY = PlannerEntry("nlp", NLPSettings, uses_solver=True, factory=NLPPlanner)

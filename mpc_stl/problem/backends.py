@@ -17,6 +17,7 @@ solver and its options, so that such problems build their solver once per proces
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import threading
 import time
@@ -91,15 +92,41 @@ def check_solver(
         )
 
 
-class _Deadline(ca.Callback):
-    """CasADi iteration callback that asks the solver to stop once ``deadline`` has passed."""
+_RECENT = 3  # iterations whose longest duration predicts the next one's
 
-    def __init__(self, n_x: int, n_g: int, n_p: int) -> None:
+
+class _Deadline(ca.Callback):
+    """CasADi iteration callback that asks the solver to stop before an iteration that would
+    end past ``deadline``.
+
+    An iteration is predicted to take as long as the longest of the last :data:`_RECENT`
+    (measured between callbacks, the first from the solve's start, which includes the solver's
+    set-up), so a stopped solve returns before the deadline, not one iteration after it. The
+    time from a solve's start to the end of its first iteration is kept across solves
+    (``first_s``): a solve with less time left than that is not started.
+    """
+
+    def __init__(self, n_x: int, n_g: int, n_p: int, clock=time.perf_counter) -> None:
         ca.Callback.__init__(self)
         self._sizes = {"x": n_x, "lam_x": n_x, "g": n_g, "lam_g": n_g, "lam_p": n_p, "f": 1}
+        self._clock = clock
         self.deadline = np.inf
         self.fired = False  # it asked the solver to stop (reset before every solve)
+        self._last = self._armed = 0.0
+        self._steps: list[float] = []
+        self._iterations = np.inf
+        self.first_s: float | None = None  # start to the end of iteration 1, measured
         self.construct("deadline", {})
+
+    def arm(self, deadline: float, iterations: float = np.inf) -> None:
+        """Start timing a solve that must end by ``deadline`` (or after ``iterations``)."""
+        self.deadline, self.fired, self._iterations = deadline, False, iterations
+        self._last = self._armed = self._clock()
+        self._steps = []
+
+    def too_short(self, deadline: float) -> bool:
+        """Less time is left before ``deadline`` than a solve's first iteration took."""
+        return self.first_s is not None and self._clock() + self.first_s > deadline
 
     def get_n_in(self) -> int:
         return ca.nlpsol_n_out()
@@ -116,8 +143,19 @@ class _Deadline(ca.Callback):
     def get_sparsity_in(self, i: int) -> ca.Sparsity:
         return ca.Sparsity.dense(self._sizes.get(ca.nlpsol_out(i), 0), 1)
 
+    def late(self) -> bool:
+        """One more iteration would end past the deadline (records this iteration's time)."""
+        now = self._clock()
+        self._steps = [*self._steps[1 - _RECENT :], now - self._last]
+        self._last = now
+        if len(self._steps) == 2:  # the callbacks after the set-up and after iteration 1
+            first = now - self._armed
+            self.first_s = first if self.first_s is None else max(0.5 * self.first_s, first)
+        done = len(self._steps) - 1  # the first callback comes before iteration 1
+        return now + max(self._steps) > self.deadline or done >= self._iterations
+
     def eval(self, arg: list) -> list:
-        self.fired = self.fired or time.perf_counter() > self.deadline or interrupts.pending()
+        self.fired = self.fired or self.late() or interrupts.pending()
         return [1 if self.fired else 0]
 
 
@@ -132,6 +170,19 @@ class RawResult:
     success: bool
     iterations: int
     interrupted: bool
+
+
+def _at_start(args: dict, status: str, iterations: int, interrupted: bool) -> RawResult:
+    """An unsuccessful result at the start point and multipliers of ``args``."""
+    return RawResult(
+        np.asarray(args["x0"], dtype=float),
+        np.asarray(args.get("lam_x0", np.zeros(0)), dtype=float),
+        np.asarray(args.get("lam_g0", np.zeros(0)), dtype=float),
+        status,
+        False,
+        iterations,
+        interrupted,
+    )
 
 
 class Backend:
@@ -160,6 +211,22 @@ class Backend:
                 f"solver {solver!r} cannot be built for this problem: {err}"
             ) from None
 
+    @property
+    def first_iteration_s(self) -> float:
+        """Seconds from a solve's start to the end of its first iteration (0: not measured)."""
+        first = None if self._deadline is None else self._deadline.first_s
+        return first or 0.0
+
+    def time_first_iteration(self, args: dict) -> None:
+        """Measure the time to the end of a solve's first iteration from ``args`` (a solve
+        stopped there), so that the first timed solve already knows it; a no-op once measured
+        and for solvers without an iteration callback."""
+        if self._deadline is not None and self._deadline.first_s is None:
+            self._deadline.arm(np.inf, iterations=1)
+            with contextlib.suppress(RuntimeError):  # an evaluation error: nothing measured
+                self._fn(**args)
+            interrupts.check()
+
     def solve(self, args: dict, deadline: float = np.inf) -> RawResult:
         """Solve from ``args`` (``x0``, ``p``, bounds, multipliers); never raises for a solver
         failure: an evaluation error comes back as an unsuccessful result at the start point."""
@@ -167,20 +234,14 @@ class Backend:
         if self.solver != "ipopt":
             args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
         if self._deadline is not None:
-            self._deadline.deadline, self._deadline.fired = deadline, False
+            if self._deadline.too_short(deadline):
+                return _at_start(args, "time limit reached before the first iteration", 0, True)
+            self._deadline.arm(deadline)
         try:
             res = self._fn(**args)
         except RuntimeError as err:  # evaluation errors inside the solver
             interrupts.check()
-            return RawResult(
-                np.asarray(args["x0"], dtype=float),
-                np.asarray(args.get("lam_x0", np.zeros(0)), dtype=float),
-                np.asarray(args.get("lam_g0", np.zeros(0)), dtype=float),
-                f"solver error: {err}".splitlines()[0],
-                False,
-                -1,
-                False,
-            )
+            return _at_start(args, f"solver error: {err}".splitlines()[0], -1, False)
         interrupts.check()
         stats = self._fn.stats()
         status = stats.get("return_status", "unknown")

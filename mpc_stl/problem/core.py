@@ -21,7 +21,7 @@ from mpc_stl.problem.backends import check_solver
 from mpc_stl.problem.definition import Definition, as_vector
 from mpc_stl.problem.rollouts import Rollouts
 from mpc_stl.problem.solution import Solution, rank
-from mpc_stl.problem.solve import SolveLoop
+from mpc_stl.problem.solve import JudgingTime, SolveLoop
 from mpc_stl.problem.strategies import SearchSettings, check_strategy
 from mpc_stl.problem.transcription import Transcription, check_encoding
 from mpc_stl.validate import integer
@@ -38,6 +38,7 @@ class Problem(Definition):
         super().__init__(*args, **kwargs)
         self._transcription = Transcription(self)
         self._rollouts = Rollouts(self)
+        self._judging = JudgingTime()
 
     def prepare(self, solver: str = "ipopt", encoding: str = "smooth") -> None:
         """Build the NLP and its solver now (seconds for long horizons), so that later solves
@@ -46,6 +47,19 @@ class Problem(Definition):
         check_encoding(encoding)
         built = self._transcription.built(encoding)
         self._transcription.backend(built, encoding, solver)
+        nu = self.dynamics.nu
+        fixed = (np.asarray([self.x0]), np.zeros((0, nu)))
+        loop = self._loop(solver, encoding, self.x0, self.signals, self.reference, None, fixed)
+        loop.time_first_iteration()  # so that the first timed solve knows it
+
+    def shortest_solve_s(self, solver: str = "ipopt", encoding: str = "smooth") -> float:
+        """Seconds a timed solve needs for one NLP iteration and judging its result (measured
+        on this problem: the first iteration when ``prepare`` built the solver, the judging at
+        the first timed solve; 0 where not measured yet). A shorter time limit does no
+        iteration."""
+        built = self._transcription.built(encoding)
+        first = self._transcription.backend(built, encoding, solver).first_iteration_s
+        return self._judging.seconds + first
 
     def sizes(self, encoding: str = "smooth") -> dict[str, int]:
         """The NLP's sizes for ``encoding`` (built on first use): see ``Built.sizes``."""
@@ -106,21 +120,28 @@ class Problem(Definition):
         fixed = (np.asarray([x0]), np.zeros((0, nu)))
         if fixed_steps:
             fixed = self.check_fixed(fixed_steps, fixed_x, fixed_u, x0)
-        loop = SolveLoop.start(
+        loop = self._loop(solver, encoding, x0, sig, ref, u_prev, fixed, time_limit)
+        best = loop.solve(strategy, search, initial_guess, warm_start, restarts, seed)
+        return replace(best, solve_time=time.perf_counter() - start, iterations=loop.run.iterations)
+
+    def _loop(
+        self, solver, encoding, x0, signals, reference, u_prev, fixed, time_limit=None
+    ) -> SolveLoop:
+        """The solve loop of one call with checked values (``u_prev`` None: zero)."""
+        return SolveLoop.start(
             self,
             self._transcription,
             self._rollouts,
+            self._judging,
             solver=solver,
             encoding=encoding,
             x0=x0,
-            signals=sig,
-            reference=ref,
-            u_prev=u_prev,
+            signals=signals,
+            reference=reference,
+            u_prev=np.zeros(self.dynamics.nu) if u_prev is None else u_prev,
             fixed=fixed,
             time_limit=time_limit,
         )
-        best = loop.solve(strategy, search, initial_guess, warm_start, restarts, seed)
-        return replace(best, solve_time=time.perf_counter() - start, iterations=loop.run.iterations)
 
     def robustness_of(
         self, xs: np.ndarray, us: np.ndarray, signals: Mapping[str, np.ndarray] | None = None

@@ -51,6 +51,33 @@ class Run:
         return time.perf_counter() > self.deadline
 
 
+class JudgingTime:
+    """How long judging a stopped solve takes (the exact semantics of its point and of the
+    rollouts of its and the start's inputs), measured on this problem: a timed attempt stops
+    its solver that long before the deadline, so that the solve returns by it."""
+
+    def __init__(self, clock=time.perf_counter) -> None:
+        self._clock = clock
+        self._seconds: float | None = None
+
+    @property
+    def seconds(self) -> float:
+        """The current estimate (0 before the first timed attempt)."""
+        return self._seconds or 0.0
+
+    def reserve(self, estimate) -> float:
+        """Seconds to keep; before any measurement, three times ``estimate()`` (one judge)."""
+        if self._seconds is None:
+            started = self._clock()
+            estimate()
+            self._seconds = 3.0 * (self._clock() - started)
+        return self._seconds
+
+    def record(self, seconds: float) -> None:
+        """A measured judging time (a longer one is kept until halved by shorter ones)."""
+        self._seconds = seconds if self._seconds is None else max(0.5 * self._seconds, seconds)
+
+
 def deadline(time_limit: float | None) -> float:
     """The wall-clock deadline of a solve with ``time_limit`` seconds (None: no limit)."""
     if time_limit is None:
@@ -82,12 +109,18 @@ class SolveLoop:
     """The strategies and attempts of one solve (see the module docstring)."""
 
     def __init__(
-        self, problem: Definition, transcription: Transcription, rollouts: Rollouts, run: Run
+        self,
+        problem: Definition,
+        transcription: Transcription,
+        rollouts: Rollouts,
+        run: Run,
+        judging: JudgingTime,
     ) -> None:
         self.problem = problem
         self.transcription = transcription
         self.rollouts = rollouts
         self.run = run
+        self.judging = judging
 
     @classmethod
     def start(
@@ -95,6 +128,7 @@ class SolveLoop:
         problem: Definition,
         transcription: Transcription,
         rollouts: Rollouts,
+        judging: JudgingTime,
         *,
         solver: str,
         encoding: str,
@@ -112,7 +146,7 @@ class SolveLoop:
         fixed_x, fixed_u = fixed
         limits = bounds(problem, built, x0, fixed_x, fixed_u)
         run = Run(built, p, signals, x0, limits, solver, encoding, limit, fixed_x, fixed_u, u_prev)
-        return cls(problem, transcription, rollouts, run)
+        return cls(problem, transcription, rollouts, run, judging)
 
     # ------------------------------------------------------------------ strategies
     def solve(
@@ -244,14 +278,19 @@ class SolveLoop:
     def attempt(self, run: Run, initial_guess, warm_start: Solution | None) -> Solution:
         """One NLP solve of ``run`` from a guess, a warm start or the default start point."""
         pb, built = self.problem, run.built
-        lbz, ubz, lbg, ubg = run.bounds
-        z0, lam_x0, lam_g0 = self.initial_point(run, initial_guess, warm_start)
-        z0 = np.clip(z0, lbz, ubz)
-        args = {"x0": z0, "p": run.p, "lbx": lbz, "ubx": ubz, "lbg": lbg, "ubg": ubg}
-        args |= {"lam_x0": lam_x0, "lam_g0": lam_g0}
+        args = self.arguments(run, initial_guess, warm_start)
+        z0, lam_x0, lam_g0 = args["x0"], args["lam_x0"], args["lam_g0"]
+        stop = run.deadline
+        if np.isfinite(stop):  # keep the time to judge the result of a stop
+            info0 = {"status": "", "success": False, "iterations": 0, "solve_time": 0.0}
+            info0 |= {"solver": run.solver, "encoding": built.description}
+            stop -= self.judging.reserve(
+                lambda: judge(pb, built, run.p, run.sig, z0, lam_x0, lam_g0, info0)
+            )
         start = time.perf_counter()
-        raw = self.transcription.backend(built, run.encoding, run.solver).solve(args, run.deadline)
-        elapsed = time.perf_counter() - start
+        raw = self.transcription.backend(built, run.encoding, run.solver).solve(args, stop)
+        returned = time.perf_counter()
+        elapsed = returned - start
         run.iterations += max(raw.iterations, 0)
         z, lam_x, lam_g = raw.z, raw.lam_x, raw.lam_g
         if raw.iterations < 0:  # an evaluation error: nothing but the start point is known
@@ -270,7 +309,23 @@ class SolveLoop:
             best = max(candidates, key=lambda c: c.robustness)
             status = f"{status} (best verified rollout kept)"
             best = replace(best, status=status, iterate=(raw.z, raw.lam_x, raw.lam_g))
+            self.judging.record(time.perf_counter() - returned)
         return best
+
+    def arguments(self, run: Run, initial_guess, warm_start: Solution | None) -> dict:
+        """The solver's arguments: start point (inside the bounds), multipliers, parameters,
+        bounds."""
+        lbz, ubz, lbg, ubg = run.bounds
+        z0, lam_x0, lam_g0 = self.initial_point(run, initial_guess, warm_start)
+        args = {"x0": np.clip(z0, lbz, ubz), "p": run.p, "lbx": lbz, "ubx": ubz}
+        return args | {"lbg": lbg, "ubg": ubg, "lam_x0": lam_x0, "lam_g0": lam_g0}
+
+    def time_first_iteration(self) -> None:
+        """Measure the back-end's first iteration from the default start point (see
+        ``Backend.time_first_iteration``)."""
+        run = self.run
+        backend = self.transcription.backend(run.built, run.encoding, run.solver)
+        backend.time_first_iteration(self.arguments(run, None, None))
 
     def rollout_point(self, run: Run, z: np.ndarray) -> np.ndarray:
         """``z`` with its states replaced by the model's response to its free inputs after

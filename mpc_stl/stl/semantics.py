@@ -407,6 +407,8 @@ def robustness(
     Only the samples the formula reads are evaluated: ``[t, t + horizon]`` for a bounded formula,
     ``[t, end]`` otherwise.
     """
+    if isinstance(formula, Formula) and semantics == "space" and not params and _is_zero(t):
+        return _compiled(formula, dt).value(signals)  # the hot path: no tree walk
     nnf, ev, h = _prepare(formula, signals, dt, semantics, params)
     if not (is_real(t) and math.isfinite(t) and t >= 0):
         raise SignalError(f"t must be a finite time >= 0 in seconds, got {_plain(t)}")
@@ -460,6 +462,22 @@ class _Compiled:
         if self.horizon >= n:
             raise _too_short(self.horizon, n, self.dt)
         return self.horizon + 1 if self.bounded else n
+
+    def _evaluate(self, signals: Mapping[str, Any]) -> tuple[_Evaluator, list[np.ndarray], int]:
+        """Every sub-formula's trace on the samples that the robustness at ``t = 0`` reads
+        (signals validated as :func:`robustness` does); also the signals' length."""
+        arrays, n = _arrays(self.signals, signals)
+        stop = self._stop(n)
+        _check_size(self._nnf, stop)
+        window = {name: a[:stop] for name, a in arrays.items()}
+        ev = _Evaluator(window, stop, self.dt, self._ev.ops)
+        traces: list[np.ndarray] = [np.empty(0)] * len(self._plan)
+        self._run(ev, traces, range(len(self._plan)))
+        return ev, traces, n
+
+    def value(self, signals: Mapping[str, Any]) -> float:
+        """Robustness at ``t = 0``, equal to :func:`robustness` (the same kernels)."""
+        return float(self._evaluate(signals)[1][-1][0])
 
     def _run(self, ev: _Evaluator, traces: list[np.ndarray], entries: Iterable[int]) -> None:
         """(Re)compute ``traces[i]`` for the plan entries ``entries`` (in plan order)."""
@@ -554,15 +572,11 @@ class IncrementalRobustness(_Compiled):
     def evaluate(self, signals: Mapping[str, Any]) -> float:
         """Robustness at ``t = 0`` of ``signals`` (validated as :func:`robustness` does),
         keeping every trace for ``update``."""
-        arrays, n = _arrays(self.signals, signals)
-        stop = self._stop(n)
-        _check_size(self._nnf, stop)
-        self._n = n
-        self._arrays = {name: a[:stop].copy() for name, a in arrays.items()}
+        ev, self._traces, self._n = self._evaluate(signals)
+        self._arrays = {name: a.copy() for name, a in ev.arrays.items()}
         self._bytes = {name: a.tobytes() for name, a in self._arrays.items()}
-        self._live = _Evaluator(self._arrays, stop, self.dt, self._ev.ops)
-        self._traces = [np.empty(0)] * len(self._plan)
-        self._run(self._live, self._traces, range(len(self._plan)))
+        ev.arrays = self._arrays
+        self._live = ev
         return float(self._traces[-1][0])
 
     def update(self, changes: Mapping[str, Any]) -> float:
@@ -594,6 +608,27 @@ class IncrementalRobustness(_Compiled):
                 dirty |= self._affected[name]
         self._run(self._live, self._traces, sorted(dirty))
         return float(self._traces[-1][0])
+
+
+_COMPILED: dict[int, tuple[Formula, float, _Compiled]] = {}
+_COMPILED_KEPT = 32  # formulas whose compiled plans are kept
+
+
+def _compiled(formula: Formula, dt: float) -> _Compiled:
+    """The compiled plan of ``formula`` at ``dt``, built once per formula object (keyed by its
+    identity: hashing a formula walks its tree; the kept reference keeps the identity valid)."""
+    hit = _COMPILED.get(id(formula))
+    if hit is not None and hit[0] is formula and hit[1] == dt:
+        return hit[2]
+    plan = _Compiled(formula, dt)
+    _COMPILED[id(formula)] = (formula, dt, plan)
+    while len(_COMPILED) > _COMPILED_KEPT:
+        del _COMPILED[next(iter(_COMPILED))]
+    return plan
+
+
+def _is_zero(t: Any) -> bool:
+    return is_real(t) and t == 0
 
 
 def batch_robustness(formula: Formula | str, signals: Mapping[str, Any], dt: float) -> np.ndarray:

@@ -1,0 +1,143 @@
+"""A timed NLP solve returns by its deadline: the solver is stopped before an iteration that
+would end past it, and the time to judge a stopped solve is kept in reserve (fake clocks)."""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from mpc_stl.problem import backends
+from mpc_stl.problem.backends import _Deadline
+from mpc_stl.problem.solve import JudgingTime, SolveLoop
+from tests.test_strategies import reach_avoid
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def _iterations_until_stop(callback: _Deadline, clock: Clock, durations: list[float]) -> int:
+    """Run iterations of the given durations; the number done when the callback says stop."""
+    for done, seconds in enumerate(durations, start=1):
+        clock.now += seconds
+        if callback.eval([]) == [1]:
+            return done
+    return len(durations)
+
+
+def test_the_solver_is_stopped_before_an_iteration_that_would_end_late() -> None:
+    clock = Clock()
+    callback = _Deadline(2, 1, 0, clock=clock)
+    callback.arm(35.0)
+    # iterations of 10 s: after the third (t = 30) a fourth would end at 40 > 35
+    assert _iterations_until_stop(callback, clock, [10.0] * 10) == 3
+    assert callback.fired and clock.now <= 35.0
+    # the longest of the last three predicts: a slow iteration (12 s) keeps it cautious
+    clock.now = 0.0
+    callback.arm(30.0)
+    assert _iterations_until_stop(callback, clock, [5.0, 12.0, 5.0, 5.0, 5.0, 5.0]) == 3
+    assert clock.now == 22.0  # 22 + 12 > 30 (the last one alone would allow 22 + 5)
+    # arming again resets the stop and the measured iterations; no deadline never stops
+    clock.now = 0.0
+    callback.arm(np.inf)
+    assert not callback.fired
+    assert _iterations_until_stop(callback, clock, [1e6] * 5) == 5 and not callback.fired
+
+
+def test_the_judging_reserve_is_measured_then_follows_the_measurements() -> None:
+    clock = Clock()
+    judging = JudgingTime(clock=clock)
+    assert judging.seconds == 0.0
+
+    def one_judge() -> None:
+        clock.now += 0.01
+
+    # before any measurement: three judges' worth, measured once
+    assert judging.reserve(one_judge) == pytest.approx(0.03)
+    assert judging.reserve(one_judge) == pytest.approx(0.03) and clock.now == pytest.approx(0.01)
+    judging.record(0.05)  # a longer one is kept
+    assert judging.seconds == pytest.approx(0.05)
+    judging.record(0.01)  # a shorter one halves it
+    assert judging.seconds == pytest.approx(0.025)
+    judging.record(0.02)
+    assert judging.seconds == pytest.approx(0.02)
+
+
+def test_a_timed_solve_stops_its_solver_the_judging_reserve_before_the_deadline(
+    monkeypatch,
+) -> None:
+    prob = reach_avoid()
+    prob.prepare()
+    runs, stops = [], []
+    attempt, solve = SolveLoop.attempt, backends.Backend.solve
+
+    def spy_attempt(self, run, *args):
+        runs.append(run.deadline)
+        return attempt(self, run, *args)
+
+    def spy_solve(self, args, deadline=np.inf):
+        stops.append(deadline)
+        return solve(self, args, deadline)
+
+    monkeypatch.setattr(SolveLoop, "attempt", spy_attempt)
+    monkeypatch.setattr(backends.Backend, "solve", spy_solve)
+    prob.solve(strategy="local")
+    assert stops == runs == [np.inf]  # untimed: no deadline, nothing kept
+    first = prob.shortest_solve_s()
+    assert first > 0  # prepare measured the first iteration; no judging measured yet
+    # a stopped solve: the reserve was estimated before it and measured after it
+    runs.clear(), stops.clear()
+    cut = prob.solve(strategy="local", time_limit=1e-4)
+    assert cut.timed_out and prob.shortest_solve_s() > first
+    assert stops[0] < runs[0] < np.inf
+    # later solves keep the measured reserve
+    monkeypatch.setattr(JudgingTime, "reserve", lambda self, estimate: 0.25)
+    runs.clear(), stops.clear()
+    prob.solve(strategy="local", time_limit=30.0)
+    assert stops[0] == pytest.approx(runs[0] - 0.25, abs=1e-12)
+
+
+def test_the_first_iteration_is_measured_and_a_solve_it_does_not_fit_is_not_started() -> None:
+    clock = Clock()
+    callback = _Deadline(2, 1, 0, clock=clock)
+    assert not callback.too_short(0.0)  # nothing measured: every solve starts
+    callback.arm(np.inf)
+    _iterations_until_stop(callback, clock, [3.0, 7.0, 1.0, 1.0])  # set-up 3 s, iteration 1 7 s
+    assert callback.first_s == 10.0
+    assert callback.too_short(clock.now + 9.0) and not callback.too_short(clock.now + 11.0)
+    callback.arm(np.inf)
+    _iterations_until_stop(callback, clock, [1.0, 1.0])  # a quicker one halves the estimate
+    assert callback.first_s == 5.0
+
+
+def test_a_backend_with_no_time_for_its_first_iteration_returns_the_start_point() -> None:
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    nlp = {"x": x, "p": p, "f": (x[0] - p) ** 2 + (x[1] - 2 * p) ** 2, "g": x[0] ** 2 + x[1]}
+    args = {"x0": [3.0, -2.0], "p": 1.0, "lbx": [-10, 0.95], "ubx": [10, 10], "ubg": 1.0}
+    args |= {"lbg": -np.inf, "lam_x0": [1.0, 2.0], "lam_g0": [3.0]}
+    backend = backends.Backend("ipopt", nlp, {})
+    full = backend.solve(args)
+    assert full.success and full.iterations > 1
+    skipped = backend.solve(args, deadline=time.perf_counter())
+    assert skipped.interrupted and not skipped.success and skipped.iterations == 0
+    assert skipped.status == "time limit reached before the first iteration"
+    np.testing.assert_array_equal(skipped.z, args["x0"])
+    np.testing.assert_array_equal(skipped.lam_x, args["lam_x0"])
+    np.testing.assert_array_equal(skipped.lam_g, args["lam_g0"])
+
+
+def test_prepare_measures_the_first_iteration_once() -> None:
+    prob = reach_avoid()
+    prob.prepare()
+    backend = prob._transcription.backend(prob._transcription.built("smooth"), "smooth", "ipopt")
+    first = backend._deadline.first_s
+    assert first is not None and first > 0
+    prob.prepare()  # measured already: not again
+    assert backend._deadline.first_s == first
