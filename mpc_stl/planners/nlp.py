@@ -34,6 +34,12 @@ from mpc_stl.references import reproduce, smooth_path, soft_reference
 from mpc_stl.stl.semantics import robustness as exact_robustness
 
 SEARCHES = ("timing", "sampling")
+# Solver options for the planner's whole-task vehicle NLP (thousands of KKT rows, banded by
+# the samples): MUMPS with the AMD ordering instead of its automatic choice. Same iterations
+# and solutions; valet-a / valet-b CPU per warm re-plan -28 % / -38 %, per cold solve -15 % /
+# -10 to -30 % (docs/realtime.md). Not a Problem default: on the small stlpy examples it was
+# up to 35 % slower.
+_SOLVER_OPTIONS = {"ipopt": {"ipopt.mumps_pivot_order": 0}}
 
 
 @dataclass(frozen=True)
@@ -100,6 +106,7 @@ class NLPPlanner:
             k=s.k,
             features=vehicle.features_casadi,
             outputs=vehicle.disc_outputs(),
+            solver_options=_SOLVER_OPTIONS.get(s.solver),
         )
         self.problem.prepare(s.solver, s.encoding)
         self._previous: Solution | None = None
