@@ -99,6 +99,10 @@ def check_run(
     knobs = entry.make_settings(overrides, solver=solver, seed=settings.seed)
     if entry.uses_solver:
         check_solver(
-            knobs.solver, settings.timed, limit="the planning budget", remedy="run --untimed"
+            knobs.solver,
+            settings.timed,
+            limit="the planning budget",
+            remedy="run --untimed",
+            realtime=True,
         )
     return knobs

@@ -126,11 +126,16 @@ def test_a_solver_that_cannot_keep_the_budget_is_refused_up_front(
     assert "--untimed" in err and "Traceback" not in err and not stub_run
     assert main(["run", "valet-a", "--solver", "fatrop", "--untimed"]) == 0
     assert stub_run[0]["solver"] == "fatrop" and not stub_run[0]["settings"].timed
+    # sqpmethod is stopped between iterations, but one iteration takes minutes
+    assert main(["run", "valet-a", "--solver", "sqpmethod"]) == 2
+    err = capsys.readouterr().err
+    assert "solver 'sqpmethod' cannot be stopped at the planning budget" in err
+    assert "use ipopt, or run --untimed" in err and len(stub_run) == 1
 
 
 def test_default_folder_and_progress_on_stderr(stub_run, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    assert main(["run", "valet-a", "--seed", "3", "--solver", "sqpmethod"]) == 0
+    assert main(["run", "valet-a", "--seed", "3", "--solver", "sqpmethod", "--untimed"]) == 0
     folder = tmp_path / "runs" / "valet-a-nlp-seed3"
     assert (folder / "summary.json").is_file()
     assert stub_run[0]["solver"] == "sqpmethod" and stub_run[0]["settings"].seed == 3

@@ -456,6 +456,15 @@ def test_bad_solvers() -> None:
         check_solver("fatrop", timed=True)
     check_solver("fatrop")
     check_solver("sqpmethod", timed=True)
+    check_solver("ipopt", timed=True, realtime=True)
+    check_solver("sqpmethod", realtime=True)  # untimed: any solver
+    message = (
+        "solver 'sqpmethod' cannot be stopped at the budget (it stops only between SQP "
+        "iterations, and one iteration, a qrqp QP solve, took over 6 min on valet-a); use "
+        "ipopt, or run untimed"
+    )
+    with pytest.raises(ProblemError, match="^" + re.escape(message) + "$"):
+        check_solver("sqpmethod", True, limit="the budget", remedy="run untimed", realtime=True)
     built = Transcription(small()).built("smooth")
     with pytest.raises(ProblemError, match=r"^solver 'ipopt' cannot be built for this problem: "):
         Backend("ipopt", built.nlp, {"no_such_option": 1})

@@ -103,7 +103,9 @@ def test_a_cell_that_raises_is_recorded_and_can_be_retried(tmp_path, monkeypatch
         raise RuntimeError("solver exploded\nsecond line")
 
     monkeypatch.setattr(study, "run_scenario", fails)
-    grid = make_grid(["valet-a"], ["nlp", "paper"], ["ipopt", "sqpmethod"], 1, seed_offset=3)
+    grid = make_grid(
+        ["valet-a"], ["nlp", "paper"], ["ipopt", "sqpmethod"], 1, seed_offset=3, timed=False
+    )
     labels = ["nlp:ipopt", "nlp:sqpmethod", f"paper:{NO_SOLVER}"]
     assert [c.label() for c in grid.cells] == labels
     outcome = run_study(grid, tmp_path, progress=False)

@@ -32,7 +32,16 @@ from mpc_stl import interrupts
 from mpc_stl.errors import ProblemError
 
 SOLVERS = ("ipopt", "fatrop", "sqpmethod")
-INTERRUPTIBLE = frozenset({"ipopt", "sqpmethod"})
+INTERRUPTIBLE = frozenset({"ipopt", "sqpmethod"})  # a deadline stops them between iterations
+# ... and whose single iterations are short enough for a real-time planning budget
+REALTIME = frozenset({"ipopt"})
+_WHY_NOT = {
+    "fatrop": "it has no iteration callback",
+    "sqpmethod": (
+        "it stops only between SQP iterations, and one iteration, a qrqp QP solve, took over "
+        "6 min on valet-a"
+    ),
+}
 
 _IPOPT_OPTIONS = {
     "ipopt.print_level": 0,
@@ -80,15 +89,18 @@ def check_solver(
     *,
     limit: str = "a time limit",
     remedy: str = "give no time_limit",
+    realtime: bool = False,
 ) -> None:
     """A :class:`ProblemError` unless ``solver`` is one of :data:`SOLVERS` and, when ``timed``,
-    can be stopped at ``limit`` (the message ends with the caller's ``remedy``)."""
+    can be stopped at ``limit`` (the message ends with the caller's ``remedy``); ``realtime``:
+    at a receding-horizon planning budget, which needs short iterations (:data:`REALTIME`)."""
     if solver not in SOLVERS:
         raise ProblemError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
-    if timed and solver not in INTERRUPTIBLE:
+    allowed = REALTIME if realtime else INTERRUPTIBLE
+    if timed and solver not in allowed:
         raise ProblemError(
-            f"solver {solver!r} cannot be stopped at {limit} (it has no iteration callback); "
-            f"use {' or '.join(sorted(INTERRUPTIBLE))}, or {remedy}"
+            f"solver {solver!r} cannot be stopped at {limit} ({_WHY_NOT[solver]}); "
+            f"use {' or '.join(sorted(allowed))}, or {remedy}"
         )
 
 
@@ -220,8 +232,8 @@ class Backend:
     def time_first_iteration(self, args: dict) -> None:
         """Measure the time to the end of a solve's first iteration from ``args`` (a solve
         stopped there), so that the first timed solve already knows it; a no-op once measured
-        and for solvers without an iteration callback."""
-        if self._deadline is not None and self._deadline.first_s is None:
+        and for solvers outside :data:`REALTIME` (whose one iteration may take minutes)."""
+        if self.solver in REALTIME and self._deadline.first_s is None:
             self._deadline.arm(np.inf, iterations=1)
             with contextlib.suppress(RuntimeError):  # an evaluation error: nothing measured
                 self._fn(**args)
