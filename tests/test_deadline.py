@@ -110,11 +110,17 @@ def test_the_first_iteration_is_measured_and_a_solve_it_does_not_fit_is_not_star
     assert not callback.too_short(0.0)  # nothing measured: every solve starts
     callback.arm(np.inf)
     _iterations_until_stop(callback, clock, [3.0, 7.0, 1.0, 1.0])  # set-up 3 s, iteration 1 7 s
-    assert callback.first_s == 10.0
+    assert callback.first_s == {False: 10.0}
     assert callback.too_short(clock.now + 9.0) and not callback.too_short(clock.now + 11.0)
+    assert not callback.too_short(clock.now + 9.0, warm=True)  # warm starts: not measured yet
     callback.arm(np.inf)
     _iterations_until_stop(callback, clock, [1.0, 1.0])  # a quicker one halves the estimate
-    assert callback.first_s == 5.0
+    assert callback.first_s == {False: 5.0}
+    callback.arm(np.inf, warm=True)
+    _iterations_until_stop(callback, clock, [0.5, 1.0])  # warm starts are timed apart
+    assert callback.first_s == {False: 5.0, True: 1.5}
+    assert callback.too_short(clock.now + 1.0, warm=True)
+    assert not callback.too_short(clock.now + 2.0, warm=True)
 
 
 def test_a_backend_with_no_time_for_its_first_iteration_returns_the_start_point() -> None:
@@ -137,7 +143,7 @@ def test_prepare_measures_the_first_iteration_once() -> None:
     prob = reach_avoid()
     prob.prepare()
     backend = prob._transcription.backend(prob._transcription.built("smooth"), "smooth", "ipopt")
-    first = backend._deadline.first_s
-    assert first is not None and first > 0
+    first = backend._deadline.first_s[False]  # a cold start's
+    assert first > 0 and backend.first_iteration_s == first
     prob.prepare()  # measured already: not again
-    assert backend._deadline.first_s == first
+    assert backend._deadline.first_s[False] == first

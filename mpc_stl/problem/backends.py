@@ -115,7 +115,8 @@ class _Deadline(ca.Callback):
     (measured between callbacks, the first from the solve's start, which includes the solver's
     set-up), so a stopped solve returns before the deadline, not one iteration after it. The
     time from a solve's start to the end of its first iteration is kept across solves
-    (``first_s``): a solve with less time left than that is not started.
+    (``first_s``, one estimate for cold starts and one for warm starts, which begin next to a
+    solution): a solve with less time left than that is not started.
     """
 
     def __init__(self, n_x: int, n_g: int, n_p: int, clock=time.perf_counter) -> None:
@@ -127,18 +128,23 @@ class _Deadline(ca.Callback):
         self._last = self._armed = 0.0
         self._steps: list[float] = []
         self._iterations = np.inf
-        self.first_s: float | None = None  # start to the end of iteration 1, measured
+        self._warm = False  # the solve being timed starts from given multipliers
+        self.first_s: dict[bool, float] = {}  # warm? -> start to the end of iteration 1
         self.construct("deadline", {})
 
-    def arm(self, deadline: float, iterations: float = np.inf) -> None:
-        """Start timing a solve that must end by ``deadline`` (or after ``iterations``)."""
+    def arm(self, deadline: float, warm: bool = False, iterations: float = np.inf) -> None:
+        """Start timing a solve (``warm``: from given multipliers) that must end by
+        ``deadline`` (or after ``iterations``)."""
         self.deadline, self.fired, self._iterations = deadline, False, iterations
+        self._warm = warm
         self._last = self._armed = self._clock()
         self._steps = []
 
-    def too_short(self, deadline: float) -> bool:
-        """Less time is left before ``deadline`` than a solve's first iteration took."""
-        return self.first_s is not None and self._clock() + self.first_s > deadline
+    def too_short(self, deadline: float, warm: bool = False) -> bool:
+        """Less time is left before ``deadline`` than a solve's first iteration took (of a
+        warm or a cold start; unmeasured: never)."""
+        first = self.first_s.get(warm)
+        return first is not None and self._clock() + first > deadline
 
     def get_n_in(self) -> int:
         return ca.nlpsol_n_out()
@@ -161,8 +167,8 @@ class _Deadline(ca.Callback):
         self._steps = [*self._steps[1 - _RECENT :], now - self._last]
         self._last = now
         if len(self._steps) == 2:  # the callbacks after the set-up and after iteration 1
-            first = now - self._armed
-            self.first_s = first if self.first_s is None else max(0.5 * self.first_s, first)
+            first, kept = now - self._armed, self.first_s.get(self._warm)
+            self.first_s[self._warm] = first if kept is None else max(0.5 * kept, first)
         done = len(self._steps) - 1  # the first callback comes before iteration 1
         return now + max(self._steps) > self.deadline or done >= self._iterations
 
@@ -225,15 +231,16 @@ class Backend:
 
     @property
     def first_iteration_s(self) -> float:
-        """Seconds from a solve's start to the end of its first iteration (0: not measured)."""
-        first = None if self._deadline is None else self._deadline.first_s
+        """Seconds from a cold solve's start to the end of its first iteration (0: not
+        measured)."""
+        first = None if self._deadline is None else self._deadline.first_s.get(False)
         return first or 0.0
 
     def time_first_iteration(self, args: dict) -> None:
         """Measure the time to the end of a solve's first iteration from ``args`` (a solve
         stopped there), so that the first timed solve already knows it; a no-op once measured
         and for solvers outside :data:`REALTIME` (whose one iteration may take minutes)."""
-        if self.solver in REALTIME and self._deadline.first_s is None:
+        if self.solver in REALTIME and False not in self._deadline.first_s:
             self._deadline.arm(np.inf, iterations=1)
             with contextlib.suppress(RuntimeError):  # an evaluation error: nothing measured
                 self._fn(**args)
@@ -246,9 +253,10 @@ class Backend:
         if self.solver != "ipopt":
             args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
         if self._deadline is not None:
-            if self._deadline.too_short(deadline):
+            warm = bool(np.any(args.get("lam_x0", 0.0)) or np.any(args.get("lam_g0", 0.0)))
+            if self._deadline.too_short(deadline, warm):
                 return _at_start(args, "time limit reached before the first iteration", 0, True)
-            self._deadline.arm(deadline)
+            self._deadline.arm(deadline, warm)
         try:
             res = self._fn(**args)
         except RuntimeError as err:  # evaluation errors inside the solver
