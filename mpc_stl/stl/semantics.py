@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -612,6 +613,7 @@ class IncrementalRobustness(_Compiled):
 
 _COMPILED: dict[int, tuple[Formula, float, _Compiled]] = {}
 _COMPILED_KEPT = 32  # formulas whose compiled plans are kept
+_COMPILED_LOCK = threading.Lock()
 
 
 def _compiled(formula: Formula, dt: float) -> _Compiled:
@@ -621,9 +623,10 @@ def _compiled(formula: Formula, dt: float) -> _Compiled:
     if hit is not None and hit[0] is formula and hit[1] == dt:
         return hit[2]
     plan = _Compiled(formula, dt)
-    _COMPILED[id(formula)] = (formula, dt, plan)
-    while len(_COMPILED) > _COMPILED_KEPT:
-        del _COMPILED[next(iter(_COMPILED))]
+    with _COMPILED_LOCK:  # planners in threads (studies) share the cache
+        _COMPILED[id(formula)] = (formula, dt, plan)
+        while len(_COMPILED) > _COMPILED_KEPT:
+            del _COMPILED[next(iter(_COMPILED))]
     return plan
 
 
