@@ -51,30 +51,21 @@ def test_the_solver_is_stopped_before_an_iteration_that_would_end_late() -> None
     assert _iterations_until_stop(callback, clock, [1e6] * 5) == 5 and not callback.fired
 
 
-def test_the_judging_reserve_is_measured_then_follows_the_measurements() -> None:
-    clock = Clock()
-    judging = JudgingTime(clock=clock)
-    assert judging.seconds == 0.0
-
-    def one_judge() -> None:
-        clock.now += 0.01
-
-    # before any measurement: three judges' worth, measured once
-    assert judging.reserve(one_judge) == pytest.approx(0.03)
-    assert judging.reserve(one_judge) == pytest.approx(0.03) and clock.now == pytest.approx(0.01)
-    judging.record(0.05)  # a longer one is kept
-    assert judging.seconds == pytest.approx(0.05)
+def test_the_judging_reserve_follows_the_measurements() -> None:
+    judging = JudgingTime()
+    assert not judging.measured and judging.seconds == 0.0
+    judging.record(0.05)
+    assert judging.measured and judging.seconds == pytest.approx(0.05)
     judging.record(0.01)  # a shorter one halves it
     assert judging.seconds == pytest.approx(0.025)
-    judging.record(0.02)
-    assert judging.seconds == pytest.approx(0.02)
+    judging.record(0.04)  # a longer one is kept
+    assert judging.seconds == pytest.approx(0.04)
 
 
 def test_a_timed_solve_stops_its_solver_the_judging_reserve_before_the_deadline(
     monkeypatch,
 ) -> None:
     prob = reach_avoid()
-    prob.prepare()
     runs, stops = [], []
     attempt, solve = SolveLoop.attempt, backends.Backend.solve
 
@@ -88,20 +79,22 @@ def test_a_timed_solve_stops_its_solver_the_judging_reserve_before_the_deadline(
 
     monkeypatch.setattr(SolveLoop, "attempt", spy_attempt)
     monkeypatch.setattr(backends.Backend, "solve", spy_solve)
+    # without prepare, the first timed solve measures the judging before its solver starts
+    assert not prob._judging.measured
+    cut = prob.solve(strategy="local", time_limit=1e-4)
+    assert cut.timed_out and prob._judging.measured
+    assert stops[0] < runs[0] < np.inf
+    runs.clear(), stops.clear()
     prob.solve(strategy="local")
     assert stops == runs == [np.inf]  # untimed: no deadline, nothing kept
-    first = prob.shortest_solve_s()
-    assert first > 0  # prepare measured the first iteration; no judging measured yet
-    # a stopped solve: the reserve was estimated before it and measured after it
-    runs.clear(), stops.clear()
-    cut = prob.solve(strategy="local", time_limit=1e-4)
-    assert cut.timed_out and prob.shortest_solve_s() > first
-    assert stops[0] < runs[0] < np.inf
-    # later solves keep the measured reserve
-    monkeypatch.setattr(JudgingTime, "reserve", lambda self, estimate: 0.25)
+    # prepare measures the judging and the first iteration: the solver gets the deadline
+    # minus the judging reserve, and a candidate solve needs both
+    prob.prepare()
+    reserve = prob._judging.seconds
+    assert prob.shortest_solve_s() > reserve > 0
     runs.clear(), stops.clear()
     prob.solve(strategy="local", time_limit=30.0)
-    assert stops[0] == pytest.approx(runs[0] - 0.25, abs=1e-12)
+    assert stops[0] == pytest.approx(runs[0] - reserve, abs=1e-12)
 
 
 def test_the_first_iteration_is_measured_and_a_solve_it_does_not_fit_is_not_started() -> None:

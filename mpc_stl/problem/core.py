@@ -50,13 +50,12 @@ class Problem(Definition):
         nu = self.dynamics.nu
         fixed = (np.asarray([self.x0]), np.zeros((0, nu)))
         loop = self._loop(solver, encoding, self.x0, self.signals, self.reference, None, fixed)
-        loop.time_first_iteration()  # so that the first timed solve knows it
+        loop.calibrate()  # so that the first timed solve knows its reserve
 
     def shortest_solve_s(self, solver: str = "ipopt", encoding: str = "smooth") -> float:
         """Seconds a timed solve needs for one NLP iteration and judging its result (measured
-        on this problem: the first iteration when ``prepare`` built the solver, the judging at
-        the first timed solve; 0 where not measured yet). A shorter time limit does no
-        iteration."""
+        on this problem by ``prepare``, or at the first timed solve; 0 where not measured yet).
+        A shorter time limit does no iteration."""
         built = self._transcription.built(encoding)
         first = self._transcription.backend(built, encoding, solver).first_iteration_s
         return self._judging.seconds + first

@@ -56,22 +56,17 @@ class JudgingTime:
     rollouts of its and the start's inputs), measured on this problem: a timed attempt stops
     its solver that long before the deadline, so that the solve returns by it."""
 
-    def __init__(self, clock=time.perf_counter) -> None:
-        self._clock = clock
+    def __init__(self) -> None:
         self._seconds: float | None = None
 
     @property
-    def seconds(self) -> float:
-        """The current estimate (0 before the first timed attempt)."""
-        return self._seconds or 0.0
+    def measured(self) -> bool:
+        return self._seconds is not None
 
-    def reserve(self, estimate) -> float:
-        """Seconds to keep; before any measurement, three times ``estimate()`` (one judge)."""
-        if self._seconds is None:
-            started = self._clock()
-            estimate()
-            self._seconds = 3.0 * (self._clock() - started)
-        return self._seconds
+    @property
+    def seconds(self) -> float:
+        """The current estimate (0 before the first measurement)."""
+        return self._seconds or 0.0
 
     def record(self, seconds: float) -> None:
         """A measured judging time (a longer one is kept until halved by shorter ones)."""
@@ -282,11 +277,9 @@ class SolveLoop:
         z0, lam_x0, lam_g0 = args["x0"], args["lam_x0"], args["lam_g0"]
         stop = run.deadline
         if np.isfinite(stop):  # keep the time to judge the result of a stop
-            info0 = {"status": "", "success": False, "iterations": 0, "solve_time": 0.0}
-            info0 |= {"solver": run.solver, "encoding": built.description}
-            stop -= self.judging.reserve(
-                lambda: judge(pb, built, run.p, run.sig, z0, lam_x0, lam_g0, info0)
-            )
+            if not self.judging.measured:
+                self.time_judging(args)
+            stop -= self.judging.seconds
         start = time.perf_counter()
         raw = self.transcription.backend(built, run.encoding, run.solver).solve(args, stop)
         returned = time.perf_counter()
@@ -301,16 +294,34 @@ class SolveLoop:
         info["timed_out"] = raw.interrupted
         best = judge(pb, built, run.p, run.sig, z, lam_x, lam_g, info)
         if not raw.success or dynamics_residual(pb, built, z) > 1e-6:
-            # best verified point: roll the solver's and the initial inputs through the model
-            candidates = [
-                judge(pb, built, run.p, run.sig, self.rollout_point(run, zc), lx, lg, info)
-                for zc, lx, lg in ((z, lam_x, lam_g), (z0, lam_x0, lam_g0))
-            ]
-            best = max(candidates, key=lambda c: c.robustness)
+            best = self.best_rollout(run, (z, lam_x, lam_g), (z0, lam_x0, lam_g0), info)
             status = f"{status} (best verified rollout kept)"
             best = replace(best, status=status, iterate=(raw.z, raw.lam_x, raw.lam_g))
             self.judging.record(time.perf_counter() - returned)
         return best
+
+    def best_rollout(self, run: Run, solved: tuple, start: tuple, info: dict) -> Solution:
+        """The more robust of the rollouts of the solver's and the start point's inputs through
+        the model (each ``(z, lam_x, lam_g)``), judged: a verified point when the solver's is
+        not."""
+        pb, built = self.problem, run.built
+        candidates = [
+            judge(pb, built, run.p, run.sig, self.rollout_point(run, zc), lx, lg, info)
+            for zc, lx, lg in (solved, start)
+        ]
+        return max(candidates, key=lambda c: c.robustness)
+
+    def time_judging(self, args: dict) -> None:
+        """Measure the judging of a stopped solve (a point judged, then ``best_rollout``) on
+        the start point of ``args``."""
+        run = self.run
+        info = {"status": "", "success": False, "iterations": 0, "solve_time": 0.0}
+        info |= {"solver": run.solver, "encoding": run.built.description}
+        start = (args["x0"], args["lam_x0"], args["lam_g0"])
+        started = time.perf_counter()
+        judge(self.problem, run.built, run.p, run.sig, *start, info)
+        self.best_rollout(run, start, start, info)
+        self.judging.record(time.perf_counter() - started)
 
     def arguments(self, run: Run, initial_guess, warm_start: Solution | None) -> dict:
         """The solver's arguments: start point (inside the bounds), multipliers, parameters,
@@ -320,12 +331,16 @@ class SolveLoop:
         args = {"x0": np.clip(z0, lbz, ubz), "p": run.p, "lbx": lbz, "ubx": ubz}
         return args | {"lbg": lbg, "ubg": ubg, "lam_x0": lam_x0, "lam_g0": lam_g0}
 
-    def time_first_iteration(self) -> None:
-        """Measure the back-end's first iteration from the default start point (see
-        ``Backend.time_first_iteration``)."""
+    def calibrate(self) -> None:
+        """Measure from the default start point what a timed solve keeps in reserve: the
+        back-end's first iteration (``Backend.time_first_iteration``) and the judging of a
+        stopped solve (once per problem)."""
         run = self.run
+        args = self.arguments(run, None, None)
         backend = self.transcription.backend(run.built, run.encoding, run.solver)
-        backend.time_first_iteration(self.arguments(run, None, None))
+        backend.time_first_iteration(args)
+        if not self.judging.measured:
+            self.time_judging(args)
 
     def rollout_point(self, run: Run, z: np.ndarray) -> np.ndarray:
         """``z`` with its states replaced by the model's response to its free inputs after
