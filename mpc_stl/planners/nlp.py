@@ -32,6 +32,7 @@ from mpc_stl.problem import ENCODINGS, Problem, Solution
 from mpc_stl.problem.backends import SOLVERS
 from mpc_stl.references import reproduce, smooth_path, soft_reference
 from mpc_stl.stl.semantics import robustness as exact_robustness
+from mpc_stl.timing import decayed_max
 
 SEARCHES = ("timing", "sampling")
 # Solver options for the planner's whole-task vehicle NLP (thousands of KKT rows, banded by
@@ -299,7 +300,7 @@ class NLPPlanner:
         solve itself returns by the deadline), which the next deadline keeps in reserve."""
         now = time.perf_counter()
         if fields["timed_out"] and np.isfinite(deadline):
-            self._tail = max(0.5 * self._tail, now - deadline)
+            self._tail = decayed_max(self._tail, now - deadline)
         return Plan(planning_time=now - start, **fields)
 
     def _shifts(self, timing: HSMM | None) -> list[float]:
@@ -423,7 +424,7 @@ class _Steps:
         """Called before each step: the next one would end past the deadline."""
         now = time.perf_counter()
         if self._last is not None:
-            self._step = max(0.5 * self._step, now - self._last)
+            self._step = decayed_max(self._step, now - self._last)
         self._last = now
         return now + self._step >= self.deadline
 

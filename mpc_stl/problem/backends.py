@@ -30,6 +30,7 @@ import numpy as np
 
 from mpc_stl import interrupts
 from mpc_stl.errors import ProblemError
+from mpc_stl.timing import decayed_max
 
 SOLVERS = ("ipopt", "fatrop", "sqpmethod")
 INTERRUPTIBLE = frozenset({"ipopt", "sqpmethod"})  # a deadline stops them between iterations
@@ -167,8 +168,7 @@ class _Deadline(ca.Callback):
         self._steps = [*self._steps[1 - _RECENT :], now - self._last]
         self._last = now
         if len(self._steps) == 2:  # the callbacks after the set-up and after iteration 1
-            first, kept = now - self._armed, self.first_s.get(self._warm)
-            self.first_s[self._warm] = first if kept is None else max(0.5 * kept, first)
+            self.first_s[self._warm] = decayed_max(self.first_s.get(self._warm), now - self._armed)
         done = len(self._steps) - 1  # the first callback comes before iteration 1
         return now + max(self._steps) > self.deadline or done >= self._iterations
 

@@ -26,6 +26,7 @@ from mpc_stl.problem.transcription import (
     parameters,
     point,
 )
+from mpc_stl.timing import decayed_max
 from mpc_stl.validate import number
 
 
@@ -70,7 +71,7 @@ class JudgingTime:
 
     def record(self, seconds: float) -> None:
         """A measured judging time (a longer one is kept until halved by shorter ones)."""
-        self._seconds = seconds if self._seconds is None else max(0.5 * self._seconds, seconds)
+        self._seconds = decayed_max(self._seconds, seconds)
 
 
 def deadline(time_limit: float | None) -> float:
