@@ -16,9 +16,12 @@ stages. This script lifts the built NLP automatically, from its sparsity:
 Then it replays the NLP solves of one untimed periodic run (0.5 s; each solve's start point,
 bounds and multipliers captured from the planner) with the planner's IPOPT and with FATROP on
 the lifted NLP, and prints CPU times, iterations, objectives and the constraint violation of
-FATROP's point in the original NLP. Usage:
+FATROP's point in the original NLP. ``--aux-bound B`` bounds the STL auxiliaries to +-B for
+FATROP (with its defaults it drifts along their free directions and does not converge);
+``--mu-init`` sets its initial barrier parameter (it has no warm-start option). The results
+are in docs/realtime.md. Usage:
 
-    python benchmarks/fatrop_lifted.py [SCENARIO ...] [--solves K]
+    python benchmarks/fatrop_lifted.py [SCENARIO ...] [--solves K] [--aux-bound B] [--mu-init MU]
 """
 
 from __future__ import annotations
@@ -78,6 +81,7 @@ class Lifted:
     rows: list[int]  # per lifted row: the original row, or -1 for a copy row
     equality: list[bool]
     widest: tuple[int, int]  # the most states and the most controls of a stage
+    rows_of: ca.Function  # (z, p) -> the original rows
 
     def arguments(self, args: dict) -> dict:
         """A solve's arguments of the original NLP for the lifted one (copies take the value
@@ -91,6 +95,12 @@ class Lifted:
             out[name] = np.where(own, args[name][src], fill)
         for name in ("lbg", "ubg", "lam_g0"):
             out[name] = np.where(copy, 0.0, args[name][np.where(copy, 0, row)])
+        # a switched-off row of the executed history (lbg = -inf, ubg = inf) that is a gap row
+        # here: its states are pinned, so it keeps its value at the start
+        off = np.asarray(self.equality) & ~copy & np.isinf(out["lbg"]) & np.isinf(out["ubg"])
+        if np.any(off):
+            value = np.asarray(self.rows_of(args["x0"], args["p"])).ravel()[row[off]]
+            out["lbg"][off] = out["ubg"][off] = value
         return out
 
     def original(self, x: np.ndarray, n_z: int) -> np.ndarray:
@@ -187,7 +197,8 @@ def lift(built, free_rows: np.ndarray) -> Lifted:
             f += ca.sum1(local(ca.vertcat(*[terms[t] for t in mine_terms])))
     widest = (max(len(x) for x, _ in x_of), max(len(u) for _, u in x_of))
     nlp = {"x": ca.vertcat(*[sym[key] for key in order]), "p": p, "f": f, "g": ca.vertcat(*gs)}
-    return Lifted(nlp, order, stages, rows, eq, widest)
+    rows_of = ca.Function("rows", [z, p], [g])
+    return Lifted(nlp, order, stages, rows, eq, widest, rows_of)
 
 
 def solve_with_timeout(solver: ca.Function, args: dict, timeout: float) -> dict | None:
@@ -243,6 +254,8 @@ def main() -> None:
     ap.add_argument("--solves", type=int, default=6, help="captured solves replayed")
     ap.add_argument("--max-iter", type=int, default=300, help="FATROP's iteration limit")
     ap.add_argument("--print-level", type=int, default=0, help="FATROP's print level")
+    ap.add_argument("--mu-init", type=float, help="FATROP's initial barrier parameter")
+    ap.add_argument("--aux-bound", type=float, help="bound the STL auxiliaries to +-B for FATROP")
     ap.add_argument("--timeout", type=float, default=60.0, help="seconds before a solve is killed")
     a = ap.parse_args()
     for name in a.scenarios:
@@ -265,6 +278,7 @@ def main() -> None:
                 "equality": lifted.equality,
                 "fatrop.print_level": a.print_level,
                 "fatrop.max_iter": a.max_iter,
+                **({} if a.mu_init is None else {"fatrop.mu_init": a.mu_init}),
                 "print_time": False,
             },
         )
@@ -290,7 +304,12 @@ def main() -> None:
             raw = ipopt.solve(args)
             t_ip = time.process_time() - t
             f_ip = float(check(raw.z, args["p"])[0])
-            out = solve_with_timeout(fatrop, lifted.arguments(args), a.timeout)
+            mapped = lifted.arguments(args)
+            if a.aux_bound is not None:  # the auxiliaries and their copies
+                aux = np.array([i >= built.layout.aux.start for i, _ in lifted.order])
+                mapped["lbx"][aux] = np.maximum(mapped["lbx"][aux], -a.aux_bound)
+                mapped["ubx"][aux] = np.minimum(mapped["ubx"][aux], a.aux_bound)
+            out = solve_with_timeout(fatrop, mapped, a.timeout)
             warm = "warm" if np.any(args["lam_g0"]) else "cold"
             head = f" {i:5d}  {warm:5s}  | {raw.iterations:11d}  {t_ip:7.3f}  {f_ip:10.5f} | "
             if out is None:
