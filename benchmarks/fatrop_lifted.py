@@ -295,8 +295,8 @@ def main() -> None:
         )
         picks = np.unique(np.linspace(0, len(calls) - 1, a.solves).astype(int))
         print(
-            " solve  start  | ipopt: iters  cpu [s]   objective | fatrop: iters  cpu [s]  "
-            "objective  success  violation"
+            " solve  start  | ipopt: iters  cpu [s]   objective  rho(enc) | fatrop: iters  cpu [s]  "
+            "objective  rho(enc)  success  violation"
         )
         for i in picks:
             args = calls[i]
@@ -304,6 +304,7 @@ def main() -> None:
             raw = ipopt.solve(args)
             t_ip = time.process_time() - t
             f_ip = float(check(raw.z, args["p"])[0])
+            rho_ip = float(built.encoded(raw.z, args["p"]))
             mapped = lifted.arguments(args)
             if a.aux_bound is not None:  # the auxiliaries and their copies
                 aux = np.array([i >= built.layout.aux.start for i, _ in lifted.order])
@@ -311,7 +312,10 @@ def main() -> None:
                 mapped["ubx"][aux] = np.minimum(mapped["ubx"][aux], a.aux_bound)
             out = solve_with_timeout(fatrop, mapped, a.timeout)
             warm = "warm" if np.any(args["lam_g0"]) else "cold"
-            head = f" {i:5d}  {warm:5s}  | {raw.iterations:11d}  {t_ip:7.3f}  {f_ip:10.5f} | "
+            head = (
+                f" {i:5d}  {warm:5s}  | {raw.iterations:11d}  {t_ip:7.3f}  {f_ip:10.5f}  "
+                f"{rho_ip:+8.4f} | "
+            )
             if out is None:
                 print(head + f"no return within {a.timeout:.0f} s (killed)", flush=True)
                 continue
@@ -320,7 +324,7 @@ def main() -> None:
             viol = max(0.0, float(np.max(args["lbg"] - g_fa)), float(np.max(g_fa - args["ubg"])))
             print(
                 head + f"{out['iterations']:12d}  {out['cpu']:7.3f}  {float(f_fa[0]):9.5f}  "
-                f"{out['success']!s:7s}  {viol:9.2e}",
+                f"{float(built.encoded(z, args['p'])):+8.4f}  {out['success']!s:7s}  {viol:9.2e}",
                 flush=True,
             )
 
