@@ -122,80 +122,83 @@ def lift(built, free_rows: np.ndarray) -> Lifted:
     stage[: lay.states.stop] = np.repeat(np.arange(n + 1), nx)
     stage[lay.inputs] = np.repeat(np.arange(n), nu)
     row_reads = readers(g, z)
-    path = [r for r in range(n_dyn, g.numel()) if r not in set(free_rows)]
+    free = set(free_rows)
+    path = [r for r in range(n_dyn, g.numel()) if r not in free]
     for r in path:  # an auxiliary lives from the earliest stage whose states its rows read
         first = [stage[c] for c in row_reads[r] if c < n_xu]
+        if not first:
+            continue
+        earliest = min(min(first), n - 1)
         for c in row_reads[r]:
-            if first and c >= n_xu:
-                stage[c] = min(min(first), n - 1) if stage[c] < 0 else min(stage[c], min(first))
+            if c >= n_xu:
+                stage[c] = earliest if stage[c] < 0 else min(stage[c], earliest)
     stage[stage < 0] = 0  # auxiliaries read with other auxiliaries only (and the margin)
     terms = additive_terms(built.nlp["f"])
     term_reads = readers(ca.vertcat(*terms), z)
     last = stage.copy()  # the last stage that reads each entry
-    row_stage = {}
-    for key, reads in [(("g", r), row_reads[r]) for r in path] + [
-        (("f", t), term_reads[t]) for t in range(len(terms))
-    ]:
-        at = max((stage[c] for c in reads), default=0)
-        row_stage[key] = at
-        for c in reads:
-            last[c] = max(last[c], at)
+    rows_at: list[list[int]] = [[] for _ in range(n + 1)]  # path rows by stage
+    terms_at: list[list[int]] = [[] for _ in range(n + 1)]
+    for at_stage, items, reads_of in (
+        (rows_at, path, row_reads),
+        (terms_at, range(len(terms)), term_reads),
+    ):
+        for item in items:
+            reads = reads_of[item]
+            at = max((stage[c] for c in reads), default=0)
+            at_stage[at].append(item)
+            for c in reads:
+                last[c] = max(last[c], at)
     sym: dict[tuple[int, int], ca.SX] = {}
-    order, stages, x_of = [], [], [[] for _ in range(n + 1)]
+    order, stages, states_of, widest = [], [], [], (0, 0)
     for k in range(n + 1):
-        x_of[k] = [(i, -1) for i in range(k * nx, (k + 1) * nx)]
-        x_of[k] += [(i, k) for i in range(n_z) if stage[i] < k <= last[i]]
-        u_of = [] if k == n else [(i, -1) for i in range(n_xu, n_z) if stage[i] == k]
+        states = [(i, -1) for i in range(k * nx, (k + 1) * nx)]
+        states += [(i, k) for i in range(n_z) if stage[i] < k <= last[i]]
+        controls = []
         if k < n:
-            u_of = [
-                (i, -1) for i in range(lay.inputs.start + k * nu, lay.inputs.start + (k + 1) * nu)
-            ] + u_of
-        for key in x_of[k] + u_of:
+            start = lay.inputs.start + k * nu
+            controls = [(i, -1) for i in range(start, start + nu)]
+            controls += [(i, -1) for i in range(n_xu, n_z) if stage[i] == k]
+        for key in states + controls:
             sym[key] = ca.SX.sym(f"v{key[0]}_{key[1]}")
             order.append(key)
             stages.append(k)
-        x_of[k] = (x_of[k], u_of)
+        states_of.append(states)
+        widest = (max(widest[0], len(states)), max(widest[1], len(controls)))
 
     def at(k: int, i: int) -> ca.SX:
-        return sym.get((i, k), sym[(i, -1)]) if stage[i] != k else sym[(i, -1)]
+        """Entry ``i`` as stage ``k`` reads it: its copy there, if it has one."""
+        return sym.get((i, k), sym[(i, -1)])
 
     own = ca.vertcat(*[sym[(i, -1)] for i in range(n_z)])
+    dynamics = ca.substitute(g[:n_dyn], z, own)  # x_{k+1} - F(x_k, u_k): reads own entries
     rows, eq, gs, f = [], [], [], ca.SX(0)
     for k in range(n + 1):
-        group = sorted(
-            {
-                c
-                for key, s in row_stage.items()
-                if s == k
-                for c in (row_reads[key[1]] if key[0] == "g" else term_reads[key[1]])
-            }
-        )
-        here = ca.vertcat(*[at(k, c) for c in group]) if group else ca.SX(0, 1)
-        mine = [z[c] for c in group]
-
-        def local(expr, mine=mine, here=here):
-            return ca.substitute(expr, ca.vertcat(*mine), here) if mine else expr
-
         if k < n:  # the gap rows to stage k + 1: the dynamics, then the copies
-            states, _ = x_of[k + 1]
-            for i, copy_stage in states:
+            for i, copy_stage in states_of[k + 1]:
                 if copy_stage < 0:
                     r = k * nx + (i - (k + 1) * nx)
-                    gs.append(ca.substitute(g[r], z, own))
+                    gs.append(dynamics[r])
                     rows.append(r)
                 else:
-                    gs.append(sym[(i, k + 1)] - (sym[(i, -1)] if stage[i] == k else sym[(i, k)]))
+                    gs.append(sym[(i, k + 1)] - at(k, i))
                     rows.append(-1)
                 eq.append(True)
-        mine_rows = [key[1] for key, s in row_stage.items() if s == k and key[0] == "g"]
-        if mine_rows:
-            gs.append(local(ca.vertcat(*[g[r] for r in mine_rows])))
-            rows += mine_rows
-            eq += [False] * len(mine_rows)
-        mine_terms = [key[1] for key, s in row_stage.items() if s == k and key[0] == "f"]
-        if mine_terms:
-            f += ca.sum1(local(ca.vertcat(*[terms[t] for t in mine_terms])))
-    widest = (max(len(x) for x, _ in x_of), max(len(u) for _, u in x_of))
+        read = sorted(
+            {c for r in rows_at[k] for c in row_reads[r]}
+            | {c for t in terms_at[k] for c in term_reads[t]}
+        )
+        mine, here = ca.vertcat(*[z[c] for c in read]), ca.vertcat(*[at(k, c) for c in read])
+
+        def local(expr: ca.SX, mine=mine, here=here) -> ca.SX:
+            """``expr`` reading stage ``k``'s copies."""
+            return ca.substitute(expr, mine, here) if mine.numel() else expr
+
+        if rows_at[k]:
+            gs.append(local(ca.vertcat(*[g[r] for r in rows_at[k]])))
+            rows += rows_at[k]
+            eq += [False] * len(rows_at[k])
+        if terms_at[k]:
+            f += ca.sum1(local(ca.vertcat(*[terms[t] for t in terms_at[k]])))
     nlp = {"x": ca.vertcat(*[sym[key] for key in order]), "p": p, "f": f, "g": ca.vertcat(*gs)}
     rows_of = ca.Function("rows", [z, p], [g])
     return Lifted(nlp, order, stages, rows, eq, widest, rows_of)
@@ -290,9 +293,7 @@ def main() -> None:
             f"widest stage {lifted.widest[0]} states + {lifted.widest[1]} controls; "
             f"lift {t_lift:.2f} s, FATROP build {t_build:.2f} s CPU; {len(calls)} solves captured"
         )
-        check = ca.Function(
-            "check", [built.nlp["x"], built.nlp["p"]], [built.nlp["f"], built.nlp["g"]]
-        )
+        aux = np.array([j >= built.layout.aux.start for j, _ in lifted.order])  # and copies
         picks = np.unique(np.linspace(0, len(calls) - 1, a.solves).astype(int))
         print(
             " solve  start  | ipopt: iters  cpu [s]   objective  rho(enc) | fatrop: iters  cpu [s]  "
@@ -303,11 +304,10 @@ def main() -> None:
             t = time.process_time()
             raw = ipopt.solve(args)
             t_ip = time.process_time() - t
-            f_ip = float(check(raw.z, args["p"])[0])
+            f_ip = float(built.objective(raw.z, args["p"]))
             rho_ip = float(built.encoded(raw.z, args["p"]))
             mapped = lifted.arguments(args)
-            if a.aux_bound is not None:  # the auxiliaries and their copies
-                aux = np.array([i >= built.layout.aux.start for i, _ in lifted.order])
+            if a.aux_bound is not None:
                 mapped["lbx"][aux] = np.maximum(mapped["lbx"][aux], -a.aux_bound)
                 mapped["ubx"][aux] = np.minimum(mapped["ubx"][aux], a.aux_bound)
             out = solve_with_timeout(fatrop, mapped, a.timeout)
@@ -320,10 +320,11 @@ def main() -> None:
                 print(head + f"no return within {a.timeout:.0f} s (killed)", flush=True)
                 continue
             z = lifted.original(out["x"], built.nlp["x"].numel())
-            f_fa, g_fa = (np.asarray(v, dtype=float).ravel() for v in check(z, args["p"]))
+            f_fa = float(built.objective(z, args["p"]))
+            g_fa = np.asarray(lifted.rows_of(z, args["p"]), dtype=float).ravel()
             viol = max(0.0, float(np.max(args["lbg"] - g_fa)), float(np.max(g_fa - args["ubg"])))
             print(
-                head + f"{out['iterations']:12d}  {out['cpu']:7.3f}  {float(f_fa[0]):9.5f}  "
+                head + f"{out['iterations']:12d}  {out['cpu']:7.3f}  {f_fa:9.5f}  "
                 f"{float(built.encoded(z, args['p'])):+8.4f}  {out['success']!s:7s}  {viol:9.2e}",
                 flush=True,
             )

@@ -69,6 +69,16 @@ def test_the_lifted_nlp_is_the_same_nlp(example):
         np.testing.assert_allclose(g1[rows >= 0], g0[rows[rows >= 0]], rtol=1e-12, atol=1e-12)
         np.testing.assert_array_equal(g1[rows < 0], 0.0)  # copies start at what they copy
         np.testing.assert_array_equal(lifted.original(mapped["x0"], args["x0"].size), args["x0"])
+    # an executed history's dynamics rows, switched off, are pinned at their start value
+    nx = problem.dynamics.nx
+    args["lbg"], args["ubg"] = built.lbg.copy(), built.ubg.copy()
+    args["lbg"][:nx], args["ubg"][:nx] = -np.inf, np.inf
+    mapped = lifted.arguments(args)
+    g0 = np.asarray(original(args["x0"], args["p"])[1]).ravel()
+    at = np.isin(lifted.rows, np.arange(nx))
+    assert at.sum() == nx
+    np.testing.assert_array_equal(mapped["lbg"][at], g0[np.asarray(lifted.rows)[at]])
+    np.testing.assert_array_equal(mapped["ubg"][at], mapped["lbg"][at])
 
 
 @pytest.mark.parametrize("example", EXAMPLES, ids=IDS)
