@@ -11,6 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mpc_stl.errors import ProblemError, SignalError, SpecError
+from mpc_stl.stl import encoding as encoding_module
 from mpc_stl.stl.ast import (
     Abs,
     Always,
@@ -384,6 +385,63 @@ def test_a_min_node_read_by_one_min_node_and_by_a_max_keeps_its_variable(max_enc
             assert float(rob) == pytest.approx(exact, abs=1e-12)
         else:
             assert float(rob) <= exact + 1e-12
+
+
+_TWO_DISCS_OUT_OF_A_BOX = (
+    "always[0,30](((x0 < 1) or (x0 > 2) or (y0 < 1) or (y0 > 2))"
+    " and ((x1 < 1) or (x1 > 2) or (y1 < 1) or (y1 > 2)) and ((x0 > 0 and y1 > 0) or y0 > 3)"
+    " and ((x1 > 0 and y0 > 0) or y1 > 3))"
+)
+
+
+@pytest.mark.parametrize(
+    ("min_encoding", "max_encoding"),
+    [("epigraph", "smooth"), ("smooth", "smooth"), ("epigraph", "bilinear")],
+)
+def test_or_of_predicates_below_an_and_is_built_for_all_samples_at_once(
+    monkeypatch, min_encoding, max_encoding
+):
+    """``always(not in_box)`` over two cover discs: the window reads an and of or-of-predicates.
+    Each smooth or is built for all 31 samples with one matrix operation, and the encoding is
+    the one built sample by sample: the same variables in the same order (the epigraph ands
+    inside the last two ors stay per sample), the same rows and bounds, the same values."""
+    sym = {name: ca.SX.sym(name, 40) for name in ("x0", "y0", "x1", "y1")}
+    calls = []
+    boltzmann = encoding_module._SMOOTH_MAX["boltzmann"]
+
+    def counted(values, k):
+        calls.append(values.size1())
+        return boltzmann(values, k)
+
+    monkeypatch.setitem(encoding_module._SMOOTH_MAX, "boltzmann", counted)
+    options = {"min_encoding": min_encoding, "max_encoding": max_encoding}
+    enc = encode(_TWO_DISCS_OUT_OF_A_BOX, sym, 1.0, **options)
+    vectorised = list(calls)
+    monkeypatch.setattr(encoding_module._Builder, "_prefetch_operands", lambda *args: None)
+    calls.clear()
+    per_sample = encode(_TWO_DISCS_OUT_OF_A_BOX, sym, 1.0, **options)
+    if max_encoding == "smooth":
+        # the two disc ors at once (62 rows in 2 calls instead of 62), the last two (of an and)
+        # sample by sample as before; the same rows in all
+        assert vectorised[:2] == [31, 31] and 31 not in calls
+        assert len(calls) - len(vectorised) == 60 and sum(calls) == sum(vectorised)
+    else:
+        assert vectorised == calls == []
+    assert (enc.w.numel(), enc.g.numel()) == (per_sample.w.numel(), per_sample.g.numel())
+    for name in ("lbw", "ubw", "lbg", "ubg"):
+        assert np.array_equal(getattr(enc, name), getattr(per_sample, name))
+    inputs = [*sym.values(), enc.w]
+    f = ca.Function("f", inputs, [enc.robustness, enc.g, enc.w_guess])
+    g = ca.Function(
+        "g",
+        [*sym.values(), per_sample.w],
+        [per_sample.robustness, per_sample.g, per_sample.w_guess],
+    )
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        point = [rng.normal(1.5, 2.0, 40) for _ in sym] + [rng.normal(size=enc.w.numel())]
+        for a, b in zip(f(*point), g(*point), strict=True):
+            assert np.array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_only_the_samples_the_root_reads_are_built():

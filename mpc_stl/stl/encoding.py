@@ -413,30 +413,35 @@ class _Builder(SampleTree):
 
         The common ``always(not in_box)``: thousands of small disjunctions, built with a few
         vectorised SX operations instead of a few per sample. Rows with a constant margin are
-        left to ``value`` (which merges or folds constants).
+        left to ``value`` (which merges or folds constants). An and / or of sub-formulas (the
+        conjunction of obstacles and cover discs under one ``always``) prefetches those of its
+        operands whose rows make no variable, so that every variable keeps its per-sample
+        place in the decision vector.
         """
         if not isinstance(node, And | Or) or len(node.operands) < 2:
             return
         if not all(isinstance(c, Predicate) for c in node.operands):
+            self._prefetch_operands(node, indices)
             return
         if isinstance(node, Or) and self.known and any(map(self._is_fixed, node.operands)):
             return  # built per sample by _disjunction
         key = self._key[id(node)]
-        rows = [j for j in indices if (key, j) not in self._memo]
-        terms = {j: [self.value(c, j).expr for c in node.operands] for j in rows}
-        rows = [j for j in rows if not any(e.is_constant() for e in terms[j])]
+        columns = [self._margin(c) for c in node.operands]  # a predicate's value at j
+        rows = [
+            j
+            for j in indices
+            if (key, j) not in self._memo and not any(col[j].is_constant() for col in columns)
+        ]
         if len(rows) < 2:
             return
-        margins = ca.horzcat(
-            *[ca.vertcat(*[terms[j][c] for j in rows]) for c in range(len(terms[rows[0]]))]
-        )
+        margins = ca.horzcat(*[ca.vertcat(*[col[j] for j in rows]) for col in columns])
         guesses = None  # None: the value is an expression of the signals, its own guess
         if isinstance(node, And):
             if self.min_encoding == "epigraph":
                 lows = ca.vertsplit(_row_extreme(margins, ca.fmin, ca.mmin))
                 for j, low in zip(rows, lows, strict=True):
                     self._memo[(key, j)] = self._epigraph(
-                        [_Term(e, e) for e in terms[j]], low, math.inf
+                        [_Term(col[j], col[j]) for col in columns], low, math.inf
                     )
                 return
             exprs = soft_min(margins, self.k)
@@ -448,6 +453,19 @@ class _Builder(SampleTree):
         guesses = exprs if guesses is None else ca.vertsplit(guesses)
         for j, expr, guess in zip(rows, exprs, guesses, strict=True):
             self._memo[(key, j)] = _Term(expr, guess)
+
+    def _prefetch_operands(self, node: And | Or, indices: range) -> None:
+        """Prefetch the and / or of predicates below ``node``'s operands whose rows make no
+        variable (a smooth max or min; not an epigraph min or a simplex max)."""
+        for child in node.operands:
+            if not isinstance(child, And | Or):
+                continue
+            if not all(isinstance(c, Predicate) for c in child.operands):
+                self._prefetch_operands(child, indices)
+                continue
+            encoding = self.max_encoding if isinstance(child, Or) else self.min_encoding
+            if encoding == "smooth":
+                self._prefetch(child, indices)
 
     def _margin(self, node: Predicate) -> list[ca.SX]:
         key = self._key[id(node)]
