@@ -1,5 +1,6 @@
 """NLP solver back-ends: one CasADi ``nlpsol`` per (problem structure, solver), with the tuned
-options and a wall-clock deadline that every interruptible solver honours.
+options and a wall-clock deadline that every interruptible solver honours. IPOPT has a second
+instance for cold starts (other bound pushes, the same derivative functions).
 
 IPOPT and ``sqpmethod`` call CasADi's ``iteration_callback`` once per iteration; a callback that
 returns 1 stops them (status ``User_Requested_Stop``). The callback reads a deadline that each
@@ -57,8 +58,7 @@ _IPOPT_OPTIONS = {
     # epigraph variable would then let the bilinear max exceed the true max. Keep bounds exact.
     "ipopt.bound_relax_factor": 0.0,
 }
-# One IPOPT instance serves cold and warm starts (building one takes seconds on long
-# horizons): it always reads the given multipliers, which are zero for a cold start. With
+# IPOPT always reads the given start point and multipliers (zero for a cold start). With
 # IPOPT's default mu_init a warm re-solve takes a few iterations; a small mu_init would save
 # one or two but makes cold starts from poor guesses several times slower (measured).
 _IPOPT_WARM = {
@@ -67,6 +67,18 @@ _IPOPT_WARM = {
     "ipopt.warm_start_slack_bound_push": 1e-6,
     "ipopt.warm_start_mult_bound_push": 1e-6,
 }
+# A cold start keeps IPOPT's usual distance from the bounds: pushed only 1e-6 inside them, the
+# guess's variables at a bound (a standing car's speed) cut the first steps to 1e-8 - 1e-3 of
+# their length. A second instance with these pushes, sharing the first one's derivative
+# functions (built in a fraction of a second), takes the cold solves: 20 - 40 % fewer
+# iterations on the built-ins' first plans, to the same or a lower objective
+# (docs/realtime.md, the options table).
+_IPOPT_COLD = {
+    "ipopt.warm_start_bound_push": 1e-2,
+    "ipopt.warm_start_slack_bound_push": 1e-2,
+    "ipopt.warm_start_mult_bound_push": 1e-2,
+}
+_DERIVATIVES = {"hess_lag": "nlp_hess_l", "jac_g": "nlp_jac_g", "grad_f": "nlp_grad_f"}
 _SQP_OPTIONS = {
     "qpsol": "qrqp",
     "qpsol_options": {
@@ -228,6 +240,11 @@ class Backend:
             raise ProblemError(
                 f"solver {solver!r} cannot be built for this problem: {err}"
             ) from None
+        self._cold = self._fn
+        if solver == "ipopt":  # the cold-start instance (see _IPOPT_COLD)
+            cold = {key: value for key, value in _IPOPT_COLD.items() if key not in options}
+            shared = {key: self._fn.get_function(name) for key, name in _DERIVATIVES.items()}
+            self._cold = ca.nlpsol(f"stl_{solver}_cold", solver, nlp, opts | cold | shared)
 
     @property
     def first_iteration_s(self) -> float:
@@ -243,7 +260,7 @@ class Backend:
         if self.solver in REALTIME and False not in self._deadline.first_s:
             self._deadline.arm(np.inf, iterations=1)
             with contextlib.suppress(RuntimeError):  # an evaluation error: nothing measured
-                self._fn(**args)
+                self._cold(**args)
             interrupts.check()
 
     def solve(self, args: dict, deadline: float = np.inf) -> RawResult:
@@ -252,18 +269,19 @@ class Backend:
         check_solver(self.solver, timed=bool(np.isfinite(deadline)))
         if self.solver != "ipopt":
             args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
+        warm = bool(np.any(args.get("lam_x0", 0.0)) or np.any(args.get("lam_g0", 0.0)))
         if self._deadline is not None:
-            warm = bool(np.any(args.get("lam_x0", 0.0)) or np.any(args.get("lam_g0", 0.0)))
             if self._deadline.too_short(deadline, warm):
                 return _at_start(args, "time limit reached before the first iteration", 0, True)
             self._deadline.arm(deadline, warm)
+        fn = self._fn if warm else self._cold
         try:
-            res = self._fn(**args)
+            res = fn(**args)
         except RuntimeError as err:  # evaluation errors inside the solver
             interrupts.check()
             return _at_start(args, f"solver error: {err}".splitlines()[0], -1, False)
         interrupts.check()
-        stats = self._fn.stats()
+        stats = fn.stats()
         status = stats.get("return_status", "unknown")
         if not isinstance(status, str):  # fatrop reports a bare return code
             status = f"{self.solver} return code {status}"
