@@ -227,3 +227,35 @@ def test_problems_of_one_structure_share_a_solver_and_solve_alike() -> None:
     a, b = one.solve(), two.solve()
     np.testing.assert_array_equal(a.x, b.x)
     assert (a.robustness, a.iterations, a.status) == (b.robustness, b.iterations, b.status)
+
+
+def test_cold_solves_start_further_inside_the_bounds_than_warm_ones() -> None:
+    """IPOPT's cold solves run on their own instance, pushed 1e-2 inside the bounds; warm ones
+    (given multipliers) keep the 1e-6 pushes. From a guess with every input at its bound, one
+    instance with the warm pushes for both took 127 iterations where the cold instance takes 23."""
+    from mpc_stl.problem import backends
+
+    prob = reach_avoid(u_bounds=U_BOUNDS)
+    built = prob._transcription.built("smooth")
+    lay = built.layout
+    z0 = np.zeros(lay.n_z)
+    z0[lay.inputs] = U_BOUNDS[1][0]  # every input at its upper bound
+    lbz, ubz = built.lbz.copy(), built.ubz.copy()
+    lbz[: lay.nx] = ubz[: lay.nx] = 0.0
+    args = {"x0": z0, "p": np.zeros(built.nlp["p"].numel()), "lbx": lbz, "ubx": ubz}
+    args |= {"lbg": built.lbg, "ubg": built.ubg}
+    args |= {"lam_x0": np.zeros(lay.n_z), "lam_g0": np.zeros(built.lbg.shape[0])}
+
+    def iterations(pushes: dict, start: dict) -> int:
+        options = {"print_time": False} | backends._IPOPT_OPTIONS | backends._IPOPT_WARM
+        solver = ca.nlpsol("reference", "ipopt", built.nlp, options | pushes)
+        solver(**start)
+        return solver.stats()["iter_count"]
+
+    backend = backends.Backend("ipopt", built.nlp, {})
+    cold = backend.solve(args)
+    assert cold.success
+    assert cold.iterations == iterations(backends._IPOPT_COLD, args)
+    assert cold.iterations < iterations({}, args) / 2
+    warm = args | {"x0": cold.z, "lam_x0": cold.lam_x, "lam_g0": cold.lam_g}
+    assert backend.solve(warm).iterations == iterations({}, warm)
