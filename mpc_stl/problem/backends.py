@@ -70,9 +70,9 @@ _IPOPT_WARM = {
 # A cold start keeps IPOPT's usual distance from the bounds: pushed only 1e-6 inside them, the
 # guess's variables at a bound (a standing car's speed) cut the first steps to 1e-8 - 1e-3 of
 # their length. A second instance with these pushes, sharing the first one's derivative
-# functions (built in a fraction of a second), takes the cold solves: 20 - 40 % fewer
-# iterations on the built-ins' first plans, to the same or a lower objective
-# (docs/realtime.md, the options table).
+# functions (built in about 0.6 s on valet-a), takes the cold solves: 20 - 60 % fewer
+# iterations on the built-ins' first plans, to the same or a lower objective on all but one of
+# 32 measured (docs/realtime.md, the options table).
 _IPOPT_COLD = {
     "ipopt.warm_start_bound_push": 1e-2,
     "ipopt.warm_start_slack_bound_push": 1e-2,
