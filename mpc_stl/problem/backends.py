@@ -71,8 +71,8 @@ _IPOPT_WARM = {
 # guess's variables at a bound (a standing car's speed) cut the first steps to 1e-8 - 1e-3 of
 # their length. A second instance with these pushes, sharing the first one's derivative
 # functions (built in about 0.6 s on valet-a), takes the cold solves: 20 - 60 % fewer
-# iterations on the built-ins' first plans, to the same or a lower objective on all but one of
-# 32 measured (docs/realtime.md, the options table).
+# iterations on 23 first plans of the built-ins, to the same or a lower objective; one of the
+# 50-variant valet-a study's first plans is worse (docs/realtime.md, the options table).
 _IPOPT_COLD = {
     "ipopt.warm_start_bound_push": 1e-2,
     "ipopt.warm_start_slack_bound_push": 1e-2,
