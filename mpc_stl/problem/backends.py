@@ -215,6 +215,11 @@ def _at_start(args: dict, status: str, iterations: int, interrupted: bool) -> Ra
     )
 
 
+def starts_warm(args: dict) -> bool:
+    """Whether solver arguments start warm: with multipliers (a previous solution's)."""
+    return bool(np.any(args.get("lam_x0", 0.0)) or np.any(args.get("lam_g0", 0.0)))
+
+
 class Backend:
     """One built solver of one NLP; :meth:`solve` runs it from a start point until a deadline."""
 
@@ -263,18 +268,26 @@ class Backend:
                 self._cold(**args)
             interrupts.check()
 
-    def solve(self, args: dict, deadline: float = np.inf) -> RawResult:
+    @property
+    def second_start(self) -> bool:
+        """Whether a cold start can also be run the other way (IPOPT: on the warm-start
+        instance, pushed 1e-6 inside the bounds instead of 1e-2), which ends in other local
+        optima."""
+        return self._cold is not self._fn
+
+    def solve(self, args: dict, deadline: float = np.inf, second_start: bool = False) -> RawResult:
         """Solve from ``args`` (``x0``, ``p``, bounds, multipliers); never raises for a solver
-        failure: an evaluation error comes back as an unsuccessful result at the start point."""
+        failure: an evaluation error comes back as an unsuccessful result at the start point.
+        ``second_start``: a cold start on the warm-start instance (:attr:`second_start`)."""
         check_solver(self.solver, timed=bool(np.isfinite(deadline)))
         if self.solver != "ipopt":
             args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
-        warm = bool(np.any(args.get("lam_x0", 0.0)) or np.any(args.get("lam_g0", 0.0)))
+        warm = starts_warm(args)
         if self._deadline is not None:
             if self._deadline.too_short(deadline, warm):
                 return _at_start(args, "time limit reached before the first iteration", 0, True)
             self._deadline.arm(deadline, warm)
-        fn = self._fn if warm else self._cold
+        fn = self._fn if warm or second_start else self._cold
         try:
             res = fn(**args)
         except RuntimeError as err:  # evaluation errors inside the solver
