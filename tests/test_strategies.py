@@ -142,10 +142,15 @@ def test_time_limit_interrupts_the_nlp_solver(solver: str) -> None:
 
 
 def test_continuation_counts_the_iterations_of_every_stage() -> None:
+    """Its two stages, solved one by one (k = 1 from rest, then k = 10 from that solution),
+    add up to the continuation's count (each stage may take two IPOPT runs: a cold start that
+    misses the margin is solved again on the second start)."""
     prob = either_or()
     sol = prob.solve(strategy="continuation", search=SearchSettings(continuation=(1.0,)))
-    one_stage = prob.solve(strategy="local")
-    assert sol.iterations > one_stage.iterations > 0
+    first = either_or(k=1.0).solve(strategy="local")
+    second = prob.solve(strategy="local", initial_guess=(first.x, first.u))
+    assert first.iterations > 0 and second.iterations > 0
+    assert sol.iterations == first.iterations + second.iterations
 
 
 @pytest.mark.parametrize(
@@ -190,3 +195,42 @@ def test_bad_search_settings(kwargs: dict, match: str) -> None:
 
 def test_strategy_names_are_public() -> None:
     assert set(STRATEGIES) == {"auto", "local", "sampling", "continuation"}
+
+
+def test_a_cold_start_that_misses_the_margin_is_solved_again_on_the_second_start(
+    monkeypatch,
+) -> None:
+    """IPOPT's cold and warm instances end in different local optima: a cold local solve that
+    misses the margin runs once more from the same point on the warm-start instance, and the
+    better result is kept; one that reaches it, and a warm start, run once."""
+    from mpc_stl.problem import backends
+
+    calls = []
+    original = backends.Backend.solve
+
+    def recording(self, args, deadline=np.inf, second_start=False):
+        raw = original(self, args, deadline, second_start)
+        calls.append((backends.starts_warm(args), second_start, args["x0"].copy(), raw))
+        return raw
+
+    monkeypatch.setattr(backends.Backend, "solve", recording)
+    prob = either_or(k=20.0)
+    missed = prob.solve(strategy="local")
+    assert [(warm, second) for warm, second, _, _ in calls] == [(False, False), (False, True)]
+    np.testing.assert_array_equal(calls[0][2], calls[1][2])  # from the same point
+    assert missed.iterations == sum(raw.iterations for *_, raw in calls)
+    assert missed.robustness < prob.margin
+    calls.clear()
+    easy = Problem(
+        DoubleIntegrator(2, dt=1.0),
+        f"eventually[4,6]{_box(1, 9, 1, 9)}",
+        np.zeros(4),
+        20,
+        u_bounds=([-2, -2], [2, 2]),
+    )
+    reached = easy.solve(strategy="local")
+    assert [(warm, second) for warm, second, _, _ in calls] == [(False, False)]
+    assert reached.robustness >= easy.margin
+    calls.clear()
+    prob.solve(strategy="local", warm_start=missed)
+    assert [(warm, second) for warm, second, _, _ in calls] == [(True, False)]
