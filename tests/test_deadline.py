@@ -73,9 +73,9 @@ def test_a_timed_solve_stops_its_solver_the_judging_reserve_before_the_deadline(
         runs.append(run.deadline)
         return attempt(self, run, *args)
 
-    def spy_solve(self, args, deadline=np.inf):
+    def spy_solve(self, args, deadline=np.inf, second_start=False):
         stops.append(deadline)
-        return solve(self, args, deadline)
+        return solve(self, args, deadline, second_start)
 
     monkeypatch.setattr(SolveLoop, "attempt", spy_attempt)
     monkeypatch.setattr(backends.Backend, "solve", spy_solve)
@@ -86,7 +86,8 @@ def test_a_timed_solve_stops_its_solver_the_judging_reserve_before_the_deadline(
     assert stops[0] < runs[0] < np.inf
     runs.clear(), stops.clear()
     prob.solve(strategy="local")
-    assert stops == runs == [np.inf]  # untimed: no deadline, nothing kept
+    # untimed: no deadline, nothing kept (a cold solve that misses the margin runs twice)
+    assert runs == [np.inf] and stops and set(stops) == {np.inf}
     # prepare measures the judging and the first iteration: the solver gets the deadline
     # minus the judging reserve, and a candidate solve needs both
     prob.prepare()

@@ -576,8 +576,8 @@ def test_a_failed_solve_after_a_pinned_history_keeps_the_history() -> None:
 def test_continuation_out_of_time_after_its_first_stage_returns_that_stage(monkeypatch) -> None:
     prob = small()
     guess = _trajectory(prob, np.random.default_rng(11))
+    monkeypatch.setattr(Run, "out_of_time", lambda self: True)  # also no second start
     first = small(k=1.0).solve(strategy="local", initial_guess=guess)
-    monkeypatch.setattr(Run, "out_of_time", lambda self: True)
     search = SearchSettings(continuation=(1.0, 3.0))
     sol = prob.solve(strategy="continuation", search=search, initial_guess=guess)
     np.testing.assert_allclose(sol.x, first.x, atol=1e-9)
