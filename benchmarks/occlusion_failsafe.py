@@ -33,6 +33,20 @@ def shadow(eye: np.ndarray, occluder: shapely.Polygon, far: float) -> shapely.Ge
     return shapely.MultiPoint(np.vstack([corners, ends])).convex_hull.difference(occluder)
 
 
+def _stop(vehicle, pose: np.ndarray, v: float) -> tuple[np.ndarray, np.ndarray]:
+    """States after one more step at speed ``v`` from ``pose``, then the vehicle's brake until
+    it stands, and whether the ego moved into each."""
+    u = vehicle.command(v, 0.0)
+    state = np.concatenate([pose, u])[: vehicle.nx]
+    states, moved = [vehicle.dynamics.next_state(state, u)], [v > 0]
+    for command in vehicle.brake(u, 200):
+        if abs(command[0]) < 1e-9:
+            break
+        states.append(vehicle.dynamics.next_state(states[-1], command))
+        moved.append(True)
+    return np.array(states), np.array(moved)
+
+
 def fail_safe_speeds(scenario, x: float, speeds: np.ndarray) -> tuple[float, float]:
     """The largest fail-safe speed at ego position ``x`` (start lane and heading), by the
     front-face and the disc-cover reading."""
@@ -40,9 +54,9 @@ def fail_safe_speeds(scenario, x: float, speeds: np.ndarray) -> tuple[float, flo
     start = np.array(ego.start, dtype=float)
     pose = np.array([x, start[1], start[2]])
     static = [o for o in scenario.obstacles if o.is_static]
-    moving = [o for o in scenario.obstacles if not o.is_static]
-    agent_speed = max(o.prediction.max_speed or 0.0 for o in moving)
-    agent_radius = max(o.half_diagonal for o in moving)
+    agents = [o for o in scenario.obstacles if not o.is_static]
+    agent_speed = max(o.prediction.max_speed or 0.0 for o in agents)
+    agent_radius = max(o.half_diagonal for o in agents)
     occluders = [rectangles(o.poses(0.0), o.length, o.width)[0] for o in static]
     eye = pose[:2]
     sight = shapely.Point(eye).buffer(scenario.sensor_range).intersection(scenario.bounds)
@@ -50,34 +64,29 @@ def fail_safe_speeds(scenario, x: float, speeds: np.ndarray) -> tuple[float, flo
     hidden = shapely.union_all([shadow(eye, occ, far) for occ in occluders]).intersection(sight)
     hidden = hidden.difference(shapely.union_all(occluders))
     best = {"front": 0.0, "discs": 0.0}
-    for reading in best:
-        for v in speeds:
-            u = vehicle.command(float(v), 0.0)
-            state = np.concatenate([pose, u])[: vehicle.nx]
-            states, moving = [vehicle.dynamics.next_state(state, u)], [v > 0]  # one plan step
-            for command in vehicle.brake(u, 200):
-                if abs(command[0]) < 1e-9:
-                    break
-                states.append(vehicle.dynamics.next_state(states[-1], command))
-                moving.append(True)
-            states, moving = np.array(states), np.array(moving)
-            tau = scenario.dt * np.arange(1, len(states) + 1)
-            reach = agent_radius + agent_speed * tau
-            if reading == "front":
-                heading = states[:, 2]
-                centre = states[:, :2] + 0.5 * ego.length * np.column_stack(
-                    [np.cos(heading), np.sin(heading)]
-                )
-                side = 0.5 * ego.width * np.column_stack([-np.sin(heading), np.cos(heading)])
-                faces = shapely.linestrings(np.stack([centre - side, centre + side], axis=1))
-                clear = shapely.distance(faces, hidden) > reach
+    open_readings = set(best)  # readings whose speeds so far were all fail-safe
+    for v in speeds:
+        states, moved = _stop(vehicle, pose, float(v))
+        reach = agent_radius + agent_speed * scenario.dt * np.arange(1, len(states) + 1)
+        heading = states[:, 2]
+        centre = states[:, :2] + 0.5 * ego.length * np.column_stack(
+            [np.cos(heading), np.sin(heading)]
+        )
+        side = 0.5 * ego.width * np.column_stack([-np.sin(heading), np.cos(heading)])
+        faces = shapely.linestrings(np.stack([centre - side, centre + side], axis=1))
+        discs = vehicle.disc_centres(states)  # (m, discs, 2)
+        clear = {
+            "front": shapely.distance(faces, hidden) > reach,
+            "discs": shapely.distance(shapely.points(discs), hidden).min(axis=1)
+            > reach + ego.disc_radius,
+        }
+        for reading in list(open_readings):
+            if clear[reading][moved].all():
+                best[reading] = float(v)
             else:
-                discs = vehicle.disc_centres(states)  # (m, discs, 2)
-                gaps = shapely.distance(shapely.points(discs), hidden).min(axis=1)
-                clear = gaps > reach + ego.disc_radius
-            if not clear[moving].all():
-                break
-            best[reading] = float(v)
+                open_readings.discard(reading)
+        if not open_readings:
+            break
     return best["front"], best["discs"]
 
 
