@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mpc_stl.errors import ProblemError
-from mpc_stl.problem.backends import starts_warm
+from mpc_stl.problem.backends import Backend, starts_warm
 from mpc_stl.problem.definition import Definition
 from mpc_stl.problem.rollouts import Rollouts
 from mpc_stl.problem.solution import Solution, better, judge, reached
@@ -278,15 +278,16 @@ class SolveLoop:
         solver's second start, when it has one (``Backend.second_start``): the two end in
         different local optima, and the better one is kept."""
         args = self.arguments(run, initial_guess, warm_start)
-        best = self._solve_once(run, args, second=False)
         backend = self.transcription.backend(run.built, run.encoding, run.solver)
+        best = self._solve_once(run, backend, args, second=False)
         missed = not reached(best, self.problem.margin)
         if missed and backend.second_start and not starts_warm(args) and not run.out_of_time():
-            best = better(best, self._solve_once(run, args, second=True), self.problem.margin)
+            other = self._solve_once(run, backend, args, second=True)
+            best = better(best, other, self.problem.margin)
         return best
 
-    def _solve_once(self, run: Run, args: dict, second: bool) -> Solution:
-        """One back-end solve from ``args``, judged (``second``: on its second start)."""
+    def _solve_once(self, run: Run, backend: Backend, args: dict, second: bool) -> Solution:
+        """One solve of ``backend`` from ``args``, judged (``second``: on its second start)."""
         pb, built = self.problem, run.built
         z0, lam_x0, lam_g0 = args["x0"], args["lam_x0"], args["lam_g0"]
         stop = run.deadline
@@ -295,7 +296,6 @@ class SolveLoop:
                 self.time_judging(args)
             stop -= self.judging.seconds
         start = time.perf_counter()
-        backend = self.transcription.backend(built, run.encoding, run.solver)
         raw = backend.solve(args, stop, second_start=second)
         returned = time.perf_counter()
         elapsed = returned - start
