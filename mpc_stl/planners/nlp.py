@@ -26,6 +26,7 @@ import numpy as np
 from hsmm import HSMM
 from mpc_stl.bayesopt import make_optimizer
 from mpc_stl.errors import ProblemError
+from mpc_stl.occlusion import fail_safe_field, path_limit
 from mpc_stl.planners.base import Plan, PlanRequest
 from mpc_stl.planners.registry import PlannerEntry
 from mpc_stl.problem import ENCODINGS, Problem, Solution
@@ -35,6 +36,9 @@ from mpc_stl.stl.semantics import robustness as exact_robustness
 from mpc_stl.timing import decayed_max
 
 SEARCHES = ("timing", "sampling")
+SPEED_LIMIT = "fail_safe_speed"  # the known signal of the occlusion-aware speed limit
+FAIL_SAFE_ROUNDS = 8  # solves that re-read the speed limit at the result's poses
+FAIL_SAFE_TOL = 0.02  # m/s a plan may keep above the limit at its own poses
 # Solver options for the planner's whole-task vehicle NLP (thousands of KKT rows, banded by
 # the samples): MUMPS with the AMD ordering instead of its automatic choice. Same iterations
 # and solutions; valet-a / valet-b CPU per warm re-plan -28 % / -38 %, per cold solve -15 % /
@@ -62,6 +66,8 @@ class NLPSettings:
     skips: bool = False
     seed: int = 0
     search: str = "timing"  # or "sampling": Problem.solve's generic global search instead
+    fail_safe_speed: bool = True  # occluded sensor: keep a stop no hidden agent can reach
+    fail_safe_weight: float = 1e4  # of the squared excess over that speed, per (m/s)^2
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
@@ -90,6 +96,11 @@ class NLPPlanner:
         self.formula = scenario.formula()
         self.nominal = soft_reference(model, self.n, scenario.ego.start, s.min_std)
         zero_signals = {name: np.zeros(self.n) for name in scenario.signal_names()}
+        self.fail_safe = fail_safe_field(scenario) if s.fail_safe_speed else None
+        limits, known = None, {k: v for k, v in zero_signals.items() if k in self.formula.signals}
+        if self.fail_safe is not None:
+            limits = {vehicle.dynamics.input_names[0]: SPEED_LIMIT}
+            known[SPEED_LIMIT] = np.full(self.n, self.fail_safe.v_max)
         self.problem = Problem(
             vehicle.dynamics,
             self.formula,
@@ -98,15 +109,17 @@ class NLPPlanner:
             u_bounds=vehicle.u_bounds,
             du_bounds=vehicle.du_bounds,
             R=np.full(vehicle.nu, s.input_weight),
+            limit_weight=s.fail_safe_weight,
             S=np.full(vehicle.nu, s.rate_weight),
             reference=self.nominal,
             reference_weight=s.reference_weight,
-            signals={k: v for k, v in zero_signals.items() if k in self.formula.signals},
+            signals=known,
             robustness_weight=s.robustness_weight,
             margin=s.margin,
             k=s.k,
             features=vehicle.features_casadi,
             outputs=vehicle.disc_outputs(),
+            input_limits=limits,
             solver_options=_SOLVER_OPTIONS.get(s.solver),
         )
         self.problem.prepare(s.solver, s.encoding)
@@ -121,7 +134,17 @@ class NLPPlanner:
 
     # ------------------------------------------------------------------ helpers
     def _signals(self, request: PlanRequest) -> dict[str, np.ndarray]:
-        return {name: np.asarray(request.signals[name]) for name in self.problem.signal_names}
+        names = [n for n in self.problem.signal_names if n != SPEED_LIMIT]
+        signals = {name: np.asarray(request.signals[name]) for name in names}
+        if self.fail_safe is not None:  # each solve reads it at its start point's poses
+            signals[SPEED_LIMIT] = self._speed_limit(None)
+        return signals
+
+    def _speed_limit(self, x: np.ndarray | None) -> np.ndarray:
+        """The fail-safe speed at the poses of states ``x`` (``v_max`` without them)."""
+        if x is None:
+            return np.full(self.n, self.fail_safe.v_max)
+        return self.fail_safe(x[:, 0], x[:, 1], x[:, 2])
 
     def _reference(self, model: HSMM, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
         """The model's reference for the remaining task, conditioned on the current pose."""
@@ -150,6 +173,37 @@ class NLPPlanner:
         guess=None,
         warm=None,
         strategy="local",
+    ) -> Solution:
+        """One NLP solve; with a fail-safe speed field, the speed limit is read at the start
+        point's poses and the solve repeated (warm) from its own result while the result's
+        poses read a lower limit than it keeps (a slower plan is elsewhere at each sample)."""
+        if self.fail_safe is None:
+            return self._solve_once(request, signals, reference, deadline, guess, warm, strategy)
+        poses = warm.x if warm is not None else None if guess is None else guess[0]
+        signals = dict(signals)
+        if poses is not None:
+            signals[SPEED_LIMIT] = path_limit(self.fail_safe, poses, request.step, self.dt)
+        for _ in range(FAIL_SAFE_ROUNDS):
+            sol = self._solve_once(request, signals, reference, deadline, guess, warm, strategy)
+            excess = self._fail_safe_excess(sol.x, sol.u, request.step)
+            if excess <= FAIL_SAFE_TOL or time.perf_counter() >= deadline:
+                break
+            signals[SPEED_LIMIT] = np.minimum(
+                signals[SPEED_LIMIT], path_limit(self.fail_safe, sol.x, request.step, self.dt)
+            )
+            guess, warm, strategy = None, sol, "local"
+        return sol
+
+    def _fail_safe_excess(self, x: np.ndarray, u: np.ndarray, step: int) -> float | None:
+        """How far the plan's speed exceeds the fail-safe speed at its own poses, from the
+        current step on (m/s; None without a field)."""
+        if self.fail_safe is None:
+            return None
+        excess = u[step:, 0] - self._speed_limit(x)[step:-1]
+        return float(max(excess.max(initial=0.0), 0.0))
+
+    def _solve_once(
+        self, request: PlanRequest, signals, reference, deadline: float, guess, warm, strategy
     ) -> Solution:
         fixed = {}
         if request.step:
@@ -291,6 +345,7 @@ class NLPPlanner:
                 "nlp_solves": solves,
                 "timing_candidates_screened": screened,
                 "duration_shifts": self._shifts(timing),
+                "fail_safe_excess": self._fail_safe_excess(best.x, best.u, request.step),
             },
         )
 

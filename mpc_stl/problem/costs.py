@@ -2,6 +2,7 @@
 
     - w_rob * s  +  w_ref / (N+1) * sum_k (phi(x_k) - mu_k)' P_k (phi(x_k) - mu_k)
                  +  sum_k x_k' Q x_k + u_k' R u_k  +  sum_k du_k' S du_k
+                 +  w_lim * sum_k sum_i max(0, u_ik - limit_ik)^2
 
 with ``s <= margin`` and ``s <= rho_encoded`` (constraints of the transcription): robustness is
 pushed up until it reaches the margin (an exact penalty of ``rho >= margin``), after which the
@@ -32,6 +33,7 @@ class Symbols:
     means: ca.SX  # reference means (D, N + 1)
     prec: ca.SX  # reference precisions, one column-major (D * D) block per sample
     s: ca.SX  # the robustness-margin variable
+    signals: dict[str, ca.SX]  # the known signals (N + 1,) by name
 
     def input_changes(self) -> ca.SX:
         """``u_0 - u_prev, u_1 - u_0, ...`` as columns ``(nu, N)``."""
@@ -65,10 +67,21 @@ def effort(problem: Definition, sym: Symbols) -> ca.SX:
     )
 
 
+def limits(problem: Definition, sym: Symbols) -> ca.SX:
+    """The squared hinge of the inputs' excess over their ``input_limits`` (C1, and the
+    limits are parameters: the penalty is smooth in the decision variables)."""
+    total = ca.SX(0)
+    for i, name in problem.input_limits.items():
+        excess = sym.U[i, :].T - sym.signals[name][: problem.N]
+        total += ca.sumsqr(ca.fmax(excess, 0))
+    return problem.limit_weight * total
+
+
 TERMS: dict[str, Callable[[Definition, Symbols], ca.SX]] = {
     "robustness": robustness_reward,
     "tracking": tracking,
     "effort": effort,
+    "limits": limits,
 }
 
 

@@ -53,6 +53,10 @@ class Definition:
     solver_options: extra CasADi / solver options, merged over the tuned defaults.
     outputs: extra signals computed from each sample's state and input, ``name -> f(x, u)``
         (CasADi-traceable), e.g. the centres of the discs that cover a car's footprint.
+    input_limits: ``input name -> signal name``: the input at step ``k < N`` wanted at most
+        the known signal's sample ``k`` (a limit that changes per solve, outside the spec,
+        e.g. the occlusion-aware speed of :mod:`mpc_stl.occlusion`), held by a squared-hinge
+        penalty of weight ``limit_weight`` (:mod:`mpc_stl.problem.costs`).
     """
 
     def __init__(
@@ -77,6 +81,8 @@ class Definition:
         k: float = 10.0,
         solver_options: Mapping[str, object] | None = None,
         outputs: Mapping[str, Callable[[ca.SX, ca.SX], ca.SX]] | None = None,
+        input_limits: Mapping[str, str] | None = None,
+        limit_weight: float = 1e3,
     ) -> None:
         if not isinstance(dynamics, Dynamics):
             raise ProblemError(
@@ -121,7 +127,9 @@ class Definition:
         signals = {
             name: array(value, f"signal {name!r}") for name, value in (signals or {}).items()
         }
-        needed = self.formula.signals
+        self.input_limits = self._check_input_limits(input_limits)
+        self.limit_weight = number(limit_weight, "limit_weight", nonnegative=True)
+        needed = self.formula.signals | set(self.input_limits.values())
         own = set(dynamics.state_names) | set(dynamics.input_names) | set(self.output_names)
         self.signal_names = tuple(sorted(needed - own))
         self.signals = self.check_signals(signals)
@@ -137,6 +145,35 @@ class Definition:
         self.n_features = 0 if self.reference is None else self.reference[0].shape[1]
         if self.reference is not None and self.features is None:
             self.features = self._default_features(self.n_features)
+
+    def _check_input_limits(self, limits: Mapping[str, str] | None) -> dict[int, str]:
+        """``input index -> signal name`` of ``input_limits``."""
+        if limits is None:
+            return {}
+        if not isinstance(limits, Mapping):
+            raise ProblemError(
+                f"input_limits must map input names to signal names, got {describe(limits)}"
+            )
+        names = self.dynamics.input_names
+        out = {}
+        for inp, sig in limits.items():
+            if inp not in names:
+                raise ProblemError(f"input_limits: {inp!r} is not an input; inputs: {names}")
+            if not isinstance(sig, str) or sig in names or sig in self.dynamics.state_names:
+                raise ProblemError(
+                    f"input_limits[{inp!r}] must name a known signal, got {describe(sig)}"
+                )
+            out[names.index(inp)] = sig
+        return out
+
+    def limit_excess(self, u: np.ndarray, signals: Mapping[str, np.ndarray]) -> float:
+        """The largest amount by which inputs ``(N, nu)`` exceed their ``input_limits``
+        (0 when within them or without limits)."""
+        u = np.asarray(u, dtype=float)
+        excess = [
+            u[:, i] - np.asarray(signals[s])[: u.shape[0]] for i, s in self.input_limits.items()
+        ]
+        return max([0.0] + [float(e.max()) for e in excess if e.size])
 
     # ------------------------------------------------------------------ trajectory signals
     def _check_outputs(self, outputs: Mapping) -> ca.Function | None:
@@ -196,10 +233,14 @@ class Definition:
     def check_signals(self, signals: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The known signals the spec reads, each N + 1 finite samples."""
         missing = [n for n in self.signal_names if n not in signals]
+
+        def reader(names: list[str]) -> str:
+            return "spec" if set(names) & self.formula.signals else "input_limits"
+
         if missing:
             known = sorted(set(self.dynamics.state_names) | set(self.dynamics.input_names))
             raise ProblemError(
-                f"the spec reads unknown signal(s) {missing}; known: states/inputs {known} "
+                f"the {reader(missing)} reads unknown signal(s) {missing}; known: states/inputs {known} "
                 f"and given signals {sorted(signals)}"
             )
         out = {}

@@ -147,7 +147,7 @@ def transcribe(problem: Definition, encoding: str, k: float) -> Built:
         known=problem.signal_names,
     )
     s = ca.SX.sym("s")
-    sym = Symbols(X, U, u_prev, means, prec, s)
+    sym = Symbols(X, U, u_prev, means, prec, s, sig_syms)
     z = ca.vertcat(ca.vec(X), ca.vec(U), enc.w, s)
 
     # constraints: dynamics, input rates, STL encoding, s <= rho
