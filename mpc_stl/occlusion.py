@@ -10,27 +10,21 @@ fail-safe is an invariant: an agent first seen at sample ``k + 1`` was hidden at
 brake from ``k + 1`` (which the runtime monitor triggers) stays clear of it. An agent that walks
 into the standing ego is the agent's doing (as ``excuse_standing`` judges it).
 
-:func:`fail_safe_field` tabulates the largest fail-safe speed over positions and headings near
-the occluders (each position's own hidden region), and :class:`FailSafeField` hands it to the
-NLP as a CasADi interpolant over ``(x, y, theta)``, as a speed limit (``Problem(limits=...)``).
+:class:`FailSafeSpeed` works out the largest fail-safe speed at given poses, each with its own
+hidden region (milliseconds per pose near an occluder, nothing elsewhere); :func:`path_limit`
+turns it into a speed limit per sample of a plan, which the ``nlp`` planner hands to its NLP
+as a parameter (``Problem(input_limits=...)``).
 """
 
 from __future__ import annotations
 
-import hashlib
-import os
 from dataclasses import dataclass
-from functools import cached_property
-from pathlib import Path
 
-import casadi as ca
 import numpy as np
 import shapely
 
-from mpc_stl.atomic import replacing
 from scenarios.model import Scenario, rectangles
 
-FIELD_VERSION = 1  # bump when the field's computation changes: cached fields then recompute
 FACE_STEP = 0.05  # m: the front face's distance to the hidden region is tabulated this finely
 SPEED_STEP = 0.05  # m/s: the speeds tried
 
@@ -81,163 +75,96 @@ def hidden_region(
     return hidden.difference(shapely.union_all(blockers))
 
 
-def stop_profile(vehicle, v: float) -> tuple[np.ndarray, np.ndarray]:
-    """Distances travelled (m) at each sample of one more step at ``v``, then the vehicle's
-    brake straight on, until it stands; and the seconds from now of each sample."""
+def stop_states(vehicle, pose: np.ndarray, v: float) -> np.ndarray:
+    """The states ``(m, nx)`` after one more step at speed ``v`` from ``pose``, then after each
+    step of the vehicle's brake straight on until it stands (sample ``i`` is ``(i + 1) dt``
+    from now; the ego moves into every one of them when ``v > 0``)."""
     u = vehicle.command(v, 0.0)
-    state = np.concatenate([np.zeros(3), u])[: vehicle.nx]
+    state = np.concatenate([np.asarray(pose, dtype=float)[:3], u])[: vehicle.nx]
     states = [vehicle.dynamics.next_state(state, u)]
     if v > 0:
         for command in vehicle.brake(u, 1000):
             if abs(command[0]) < 1e-9:
                 break
             states.append(vehicle.dynamics.next_state(states[-1], command))
-    s = np.array(states)[:, 0]
+    return np.array(states)
+
+
+def stop_profile(vehicle, v: float) -> tuple[np.ndarray, np.ndarray]:
+    """Distances travelled (m) at the samples of :func:`stop_states` and their seconds from
+    now."""
+    s = stop_states(vehicle, np.zeros(3), v)[:, 0]
     return s, vehicle.dt * np.arange(1, len(s) + 1)
 
 
-@dataclass(frozen=True, eq=False)
-class FailSafeField:
-    """The largest fail-safe speed on a grid ``(x, y, theta)``; ``theta`` spans ``[-pi, pi]``
-    with both ends equal. Linear between grid points (so exact at them and an approximation at
-    the grid's resolution between them); outside the grid (no occluder near): ``v_max``."""
+class FailSafeSpeed:
+    """The largest fail-safe speed at poses of a scenario whose sensor is occluded, worked
+    out pose by pose: the pose's own hidden region (shapely), then the front face's clearance
+    along each tried speed's stop (``SPEED_STEP`` apart; the largest speed that it and every
+    slower one keep). A pose farther from every occluder than the ego's stop plus the hidden
+    agent's reach can be (no hidden point can then come near) reads ``v_max`` without that
+    work. Milliseconds per pose near an occluder."""
 
-    xs: np.ndarray
-    ys: np.ndarray
-    thetas: np.ndarray
-    values: np.ndarray  # (len(xs), len(ys), len(thetas))
-    v_max: float
+    def __init__(self, scenario: Scenario, agent: HiddenAgent, blockers: list) -> None:
+        ego, vehicle = scenario.ego, scenario.ego.vehicle
+        self.scenario, self.agent, self.blockers = scenario, agent, blockers
+        self.v_max = float(vehicle.u_bounds[1][0])
+        self.speeds = np.arange(0.0, self.v_max + 1e-9, SPEED_STEP)
+        profiles = [stop_profile(vehicle, float(v)) for v in self.speeds]
+        reach_max = max(s[-1] for s, _ in profiles)
+        self.faces = np.arange(0.0, reach_max + FACE_STEP, FACE_STEP)
+        longest = max(len(s) for s, _ in profiles)
+        self.index = np.zeros((len(self.speeds), longest), int)
+        self.reach = np.full((len(self.speeds), longest), -np.inf)
+        for row, (s, t) in enumerate(profiles):
+            face = np.rint(s / FACE_STEP).astype(int)
+            self.index[row, : len(s)] = np.minimum(face, len(self.faces) - 1)
+            self.reach[row, : len(s)] = agent.radius + agent.speed * t
+        # a hidden point lies behind an occluder, so a pose farther than this from every
+        # occluder is farther than the stop and the agent's reach from every hidden point
+        self.influence = np.hypot(ego.length / 2, ego.width / 2) + reach_max + self.reach.max()
+        self._occluders = shapely.union_all(blockers)
+        shapely.prepare(self._occluders)
 
     def __call__(self, x, y, theta) -> np.ndarray:
-        """The speed limit at poses (numpy arrays of one shape)."""
-        poses = np.vstack([np.ravel(x), np.ravel(y), np.ravel(theta)])
-        if not poses.shape[1]:
-            return np.zeros(np.shape(x))
-        values = self._function.map(poses.shape[1])(poses)
-        return np.asarray(values, dtype=float).reshape(np.shape(x))
-
-    @cached_property
-    def _function(self) -> ca.Function:
-        table = ca.interpolant(
-            "fail_safe_speed",
-            "linear",
-            [self.xs, self.ys, self.thetas],
-            self.values.ravel(order="F"),
-        )
-        pose = ca.SX.sym("pose", 3)
-        x = ca.fmin(ca.fmax(pose[0], self.xs[0]), self.xs[-1])
-        y = ca.fmin(ca.fmax(pose[1], self.ys[0]), self.ys[-1])
-        theta = ca.atan2(ca.sin(pose[2]), ca.cos(pose[2]))
-        return ca.Function("speed_limit", [pose], [table(ca.vertcat(x, y, theta))])
-
-    def limit(self, x: ca.SX, u: ca.SX) -> ca.SX:
-        """``limit(x, u) >= 0`` when the speed ``u[0]`` is fail-safe at pose ``x[:3]``, for
-        ``Problem(limits=...)``."""
-        return self._function(x[:3]) - u[0]
-
-
-def cache_folder() -> Path:
-    """Where computed fields are kept: ``$MPC_STL_CACHE``, else ``$XDG_CACHE_HOME/mpc-stl``,
-    else ``~/.cache/mpc-stl``."""
-    if os.environ.get("MPC_STL_CACHE"):
-        return Path(os.environ["MPC_STL_CACHE"])
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mpc-stl"
+        """The fail-safe speed at poses (arrays of one shape, or scalars)."""
+        x, y, theta = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (x, y, theta)))
+        out = np.full(x.shape, self.v_max)
+        eyes = np.stack([x, y], axis=-1)
+        near = shapely.distance(shapely.points(eyes), self._occluders) <= self.influence
+        ego, sc = self.scenario.ego, self.scenario
+        reach = self.influence + 1.0  # hidden points farther away cannot matter
+        for at in zip(*np.nonzero(near), strict=True):
+            eye, heading = eyes[at], np.array([[np.cos(theta[at]), np.sin(theta[at])]])
+            if self._occluders.contains(shapely.Point(eye)):
+                continue  # no pose of the ego
+            hidden = hidden_region(eye, self.blockers, sc.sensor_range, sc.bounds)
+            hidden = hidden.intersection(shapely.box(*(eye - reach), *(eye + reach)))
+            if hidden.is_empty:
+                continue
+            side = 0.5 * ego.width * heading[:, ::-1] * [-1.0, 1.0]
+            out[at] = _largest_speeds(
+                eye,
+                hidden,
+                heading,
+                side,
+                ego.length,
+                self.faces,
+                self.speeds,
+                self.index,
+                self.reach,
+            )[0]
+        return out
 
 
-_FIELDS: dict[str, FailSafeField] = {}  # this process's fields by key
-
-
-def fail_safe_field(
-    scenario: Scenario, spacing: float = 0.25, headings: int = 32
-) -> FailSafeField | None:
-    """The fail-safe speed field of a scenario whose sensor is occluded, ``None`` when nothing
-    can hide (no occlusion, no static obstacle or no moving agent). Seconds to compute; kept
-    per process and in :func:`cache_folder`, keyed by everything it depends on (a folder
-    that cannot be written only costs the recomputation)."""
+def fail_safe_speed(scenario: Scenario) -> FailSafeSpeed | None:
+    """The fail-safe speed of a scenario whose sensor is occluded, ``None`` when nothing can
+    hide (no occlusion, no static obstacle or no moving agent with a ``max_speed``)."""
     agent = hidden_agent(scenario)
     blockers = occluders(scenario)
     if not scenario.occlusion or agent is None or not blockers:
         return None
-    key = _key(scenario, agent, blockers, spacing, headings)
-    if key in _FIELDS:
-        return _FIELDS[key]
-    path = cache_folder() / f"fail-safe-{key}.npz"
-    try:
-        with np.load(path) as data:
-            field = FailSafeField(*(data[n] for n in FIELD_ARRAYS), float(data["v_max"]))
-    except (OSError, KeyError, ValueError):
-        field = _compute(scenario, agent, blockers, spacing, headings)
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with replacing(path) as tmp, tmp.open("wb") as handle:
-                np.savez(handle, v_max=field.v_max, **{n: getattr(field, n) for n in FIELD_ARRAYS})
-        except OSError:
-            pass
-    _FIELDS[key] = field
-    return field
-
-
-FIELD_ARRAYS = ("xs", "ys", "thetas", "values")
-
-
-def _key(scenario, agent, blockers, spacing, headings) -> str:
-    """A digest of everything the field depends on (and of this module's version of it)."""
-    ego, vehicle = scenario.ego, scenario.ego.vehicle
-    lim = vehicle.limits
-    parts = [
-        FIELD_VERSION,
-        type(vehicle).__name__,
-        repr(vehicle.describe()),
-        [np.round(np.asarray(b.exterior.coords), 9).tolist() for b in blockers],
-        np.round(np.asarray(scenario.bounds.exterior.coords), 9).tolist(),
-        [scenario.sensor_range, scenario.dt, ego.length, ego.width, spacing, headings],
-        [agent.speed, agent.radius],
-        [lim.low.tolist(), lim.high.tolist(), lim.rate_low.tolist(), lim.rate_high.tolist()],
-    ]
-    return hashlib.sha256(repr(parts).encode()).hexdigest()[:20]
-
-
-def _compute(scenario, agent, blockers, spacing, headings) -> FailSafeField:
-    """The field itself (see :func:`fail_safe_field`)."""
-    ego, vehicle = scenario.ego, scenario.ego.vehicle
-    v_max = float(vehicle.u_bounds[1][0])
-    speeds = np.arange(0.0, v_max + 1e-9, SPEED_STEP)
-    profiles = [stop_profile(vehicle, float(v)) for v in speeds]
-    reach_max = max(s[-1] for s, _ in profiles)
-    faces = np.arange(0.0, reach_max + FACE_STEP, FACE_STEP)
-    longest = max(len(s) for s, _ in profiles)
-    index = np.zeros((len(speeds), longest), int)
-    reach = np.full((len(speeds), longest), -np.inf)
-    for row, (s, t) in enumerate(profiles):
-        index[row, : len(s)] = np.minimum(np.rint(s / FACE_STEP).astype(int), len(faces) - 1)
-        reach[row, : len(s)] = agent.radius + agent.speed * t
-    # a pose farther than this from every hidden point is fail-safe at v_max
-    influence = np.hypot(ego.length / 2, ego.width / 2) + reach_max + reach.max() + spacing
-    xmin, ymin, xmax, ymax = shapely.union_all(blockers).buffer(influence + 8.0).bounds
-    bxmin, bymin, bxmax, bymax = scenario.bounds.bounds
-    xs = np.arange(max(xmin, bxmin), min(xmax, bxmax) + 1e-9, spacing)
-    ys = np.arange(max(ymin, bymin), min(ymax, bymax) + 1e-9, spacing)
-    thetas = np.linspace(-np.pi, np.pi, headings + 1)
-    values = np.full((len(xs), len(ys), headings + 1), v_max)
-    inside = shapely.union_all(blockers)
-    heading = np.column_stack([np.cos(thetas[:-1]), np.sin(thetas[:-1])])  # (H, 2)
-    side = 0.5 * ego.width * np.column_stack([-heading[:, 1], heading[:, 0]])
-    for i, x in enumerate(xs):
-        for j, y in enumerate(ys):
-            eye = np.array([x, y])
-            if inside.contains(shapely.Point(eye)):
-                values[i, j] = np.inf  # no pose of the ego
-                continue
-            hidden = hidden_region(eye, blockers, scenario.sensor_range, scenario.bounds)
-            hidden = hidden.intersection(shapely.box(*(eye - influence), *(eye + influence)))
-            if hidden.is_empty or shapely.distance(shapely.Point(eye), hidden) > influence:
-                continue
-            values[i, j, :-1] = _largest_speeds(
-                eye, hidden, heading, side, ego.length, faces, speeds, index, reach
-            )
-    values[:, :, -1] = values[:, :, 0]
-    values[np.isinf(values)] = v_max
-    return FailSafeField(xs, ys, thetas, values, v_max)
+    return FailSafeSpeed(scenario, agent, blockers)
 
 
 def _largest_speeds(eye, hidden, heading, side, length, faces, speeds, index, reach):
@@ -257,7 +184,7 @@ def _largest_speeds(eye, hidden, heading, side, length, faces, speeds, index, re
 
 
 def path_limit(
-    field: FailSafeField, x: np.ndarray, step: int, dt: float, ds: float = 0.1
+    field: FailSafeSpeed, x: np.ndarray, step: int, dt: float, ds: float = 0.25
 ) -> np.ndarray:
     """A speed limit per sample for a plan near states ``x`` (a plan's or start point's; the
     samples before ``step`` are history): each sample's limit is the lowest fail-safe speed

@@ -26,7 +26,7 @@ import numpy as np
 from hsmm import HSMM
 from mpc_stl.bayesopt import make_optimizer
 from mpc_stl.errors import ProblemError
-from mpc_stl.occlusion import fail_safe_field, path_limit
+from mpc_stl.occlusion import fail_safe_speed, path_limit
 from mpc_stl.planners.base import Plan, PlanRequest
 from mpc_stl.planners.registry import PlannerEntry
 from mpc_stl.problem import ENCODINGS, Problem, Solution
@@ -96,7 +96,7 @@ class NLPPlanner:
         self.formula = scenario.formula()
         self.nominal = soft_reference(model, self.n, scenario.ego.start, s.min_std)
         zero_signals = {name: np.zeros(self.n) for name in scenario.signal_names()}
-        self.fail_safe = fail_safe_field(scenario) if s.fail_safe_speed else None
+        self.fail_safe = fail_safe_speed(scenario) if s.fail_safe_speed else None
         limits, known = None, {k: v for k, v in zero_signals.items() if k in self.formula.signals}
         if self.fail_safe is not None:
             limits = {vehicle.dynamics.input_names[0]: SPEED_LIMIT}
