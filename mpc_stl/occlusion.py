@@ -129,12 +129,14 @@ class FailSafeSpeed:
     def __call__(self, x, y, theta) -> np.ndarray:
         """The fail-safe speed at poses (arrays of one shape, or scalars)."""
         x, y, theta = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (x, y, theta)))
+        shape = x.shape
+        x, y, theta = (np.ravel(a) for a in (x, y, theta))
         out = np.full(x.shape, self.v_max)
         eyes = np.stack([x, y], axis=-1)
         near = shapely.distance(shapely.points(eyes), self._occluders) <= self.influence
         ego, sc = self.scenario.ego, self.scenario
         reach = self.influence + 1.0  # hidden points farther away cannot matter
-        for at in zip(*np.nonzero(near), strict=True):
+        for at in np.flatnonzero(near):
             eye, heading = eyes[at], np.array([[np.cos(theta[at]), np.sin(theta[at])]])
             if self._occluders.contains(shapely.Point(eye)):
                 continue  # no pose of the ego
@@ -154,7 +156,7 @@ class FailSafeSpeed:
                 self.index,
                 self.reach,
             )[0]
-        return out
+        return out.reshape(shape)
 
 
 def fail_safe_speed(scenario: Scenario) -> FailSafeSpeed | None:

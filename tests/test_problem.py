@@ -259,3 +259,56 @@ def test_cold_solves_start_further_inside_the_bounds_than_warm_ones() -> None:
     assert cold.iterations < iterations({}, args) / 2
     warm = args | {"x0": cold.z, "lam_x0": cold.lam_x, "lam_g0": cold.lam_g}
     assert backend.solve(warm).iterations == iterations({}, warm)
+
+
+def _limited_reach(limit: np.ndarray, weight: float = 1e4) -> Problem:
+    """A unicycle that must reach x = 3 within 4 s, its speed limited by a known signal."""
+    return Problem(
+        Unicycle(0.1),
+        "eventually[3,4](abs(x - 3) < 0.3 and abs(y) < 0.3)",
+        [0, 0, 0],
+        40,
+        u_bounds=([0, -1], [2, 1]),
+        du_bounds=([-0.3, -0.2], [0.3, 0.2]),
+        input_limits={"v": "v_limit"},
+        limit_weight=weight,
+        signals={"v_limit": limit},
+    )
+
+
+def test_input_limits_hold_the_input_to_a_known_signal_per_step():
+    """The limit is a parameter: 1.2 m/s for the first 1.5 s, then 0.6 m/s for 0.5 s. The
+    plan keeps both (to the penalty's slack) and still reaches; without the penalty's weight
+    it drives through the slow stretch faster; a new limit needs no new NLP."""
+    limit = np.full(41, 2.0)
+    limit[:15], limit[15:20] = 1.2, 0.6
+    prob = _limited_reach(limit)
+    sol = prob.solve()
+    assert sol.robustness > 0
+    assert np.max(sol.u[:, 0] - limit[:40]) <= 0.01
+    assert prob.limit_excess(sol.u, {"v_limit": limit}) <= 0.01
+    assert sol.costs["limits"] >= 0
+    free = _limited_reach(limit, weight=0.0).solve()
+    assert np.max(free.u[:, 0] - limit[:40]) > 0.1
+    tighter = limit.copy()
+    tighter[20:25] = 0.3
+    again = prob.solve(signals={"v_limit": tighter}, warm_start=sol)
+    assert np.max(again.u[:, 0] - tighter[:40]) <= 0.01
+
+
+@pytest.mark.parametrize(
+    ("limits", "message"),
+    [
+        ({"speed": "v_limit"}, "'speed' is not an input"),
+        ({"v": "x"}, r"input_limits\['v'\] must name a known signal"),
+        (["v"], "input_limits must map input names to signal names"),
+    ],
+)
+def test_bad_input_limits_name_the_problem(limits, message):
+    with pytest.raises(ProblemError, match=message):
+        Problem(Unicycle(0.1), "always[0,1](x < 5)", [0, 0, 0], 20, input_limits=limits)
+
+
+def test_a_missing_limit_signal_says_that_input_limits_read_it():
+    with pytest.raises(ProblemError, match="input_limits reads unknown signal"):
+        Problem(Unicycle(0.1), "always[0,1](x < 5)", [0, 0, 0], 20, input_limits={"v": "v_lim"})
