@@ -73,10 +73,10 @@ def main() -> None:
     parser.add_argument("--step", type=float, default=0.5, help="ego positions every STEP m")
     args = parser.parse_args()
     scenario = scenarios.load(args.scenario)
-    field = fail_safe_speed(scenario)
-    if field is None:
+    planner = fail_safe_speed(scenario)
+    if planner is None:
         raise SystemExit(f"{scenario.name}: nothing can hide (no occlusion or no occluder)")
-    v_max = field.v_max
+    v_max = planner.v_max
     speeds = np.arange(0.0, v_max + 1e-9, 0.05)
     start = np.array(scenario.ego.start, dtype=float)
     xmax = max(b.bounds[2] for b in occluders(scenario)) + scenario.ego.length
@@ -85,12 +85,12 @@ def main() -> None:
         "heading as at the start; hidden agent: the moving obstacles' largest max_speed and "
         "half-diagonal"
     )
-    print(f"{'x [m]':>7} {'front face':>11} {'disc cover':>11} {'field':>7}")
+    print(f"{'x [m]':>7} {'front face':>11} {'disc cover':>11} {'planner':>8}")
     for x in np.arange(start[0], xmax + 1e-9, args.step):
         pose = np.array([x, start[1], start[2]])
         front, discs = fail_safe_speeds(scenario, pose, speeds)
-        tabulated = float(field(pose[0], pose[1], pose[2]))
-        print(f"{x:>7.1f} {front:>11.2f} {discs:>11.2f} {tabulated:>7.2f}")
+        kept = float(planner(pose[0], pose[1], pose[2]))
+        print(f"{x:>7.1f} {front:>11.2f} {discs:>11.2f} {kept:>8.2f}")
 
 
 if __name__ == "__main__":
