@@ -286,7 +286,6 @@ def test_input_limits_hold_the_input_to_a_known_signal_per_step():
     sol = prob.solve()
     assert sol.robustness > 0
     assert np.max(sol.u[:, 0] - limit[:40]) <= 0.01
-    assert prob.limit_excess(sol.u, {"v_limit": limit}) <= 0.01
     assert sol.costs["limits"] >= 0
     free = _limited_reach(limit, weight=0.0).solve()
     assert np.max(free.u[:, 0] - limit[:40]) > 0.1

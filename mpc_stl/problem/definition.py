@@ -166,15 +166,6 @@ class Definition:
             out[names.index(inp)] = sig
         return out
 
-    def limit_excess(self, u: np.ndarray, signals: Mapping[str, np.ndarray]) -> float:
-        """The largest amount by which inputs ``(N, nu)`` exceed their ``input_limits``
-        (0 when within them or without limits)."""
-        u = np.asarray(u, dtype=float)
-        excess = [
-            u[:, i] - np.asarray(signals[s])[: u.shape[0]] for i, s in self.input_limits.items()
-        ]
-        return max([0.0] + [float(e.max()) for e in excess if e.size])
-
     # ------------------------------------------------------------------ trajectory signals
     def _check_outputs(self, outputs: Mapping) -> ca.Function | None:
         dyn = self.dynamics
