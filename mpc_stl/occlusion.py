@@ -134,29 +134,30 @@ class FailSafeSpeed:
         out = np.full(x.shape, self.v_max)
         eyes = np.stack([x, y], axis=-1)
         near = shapely.distance(shapely.points(eyes), self._occluders) <= self.influence
-        ego, sc = self.scenario.ego, self.scenario
-        reach = self.influence + 1.0  # hidden points farther away cannot matter
         for at in np.flatnonzero(near):
-            eye, heading = eyes[at], np.array([[np.cos(theta[at]), np.sin(theta[at])]])
-            if self._occluders.contains(shapely.Point(eye)):
-                continue  # no pose of the ego
-            hidden = hidden_region(eye, self.blockers, sc.sensor_range, sc.bounds)
-            hidden = hidden.intersection(shapely.box(*(eye - reach), *(eye + reach)))
-            if hidden.is_empty:
-                continue
-            side = 0.5 * ego.width * heading[:, ::-1] * [-1.0, 1.0]
-            out[at] = _largest_speeds(
-                eye,
-                hidden,
-                heading,
-                side,
-                ego.length,
-                self.faces,
-                self.speeds,
-                self.index,
-                self.reach,
-            )[0]
+            out[at] = self._at(eyes[at], float(theta[at]))
         return out.reshape(shape)
+
+    def _at(self, eye: np.ndarray, theta: float) -> float:
+        """The largest speed that, with every slower one, is fail-safe at one pose."""
+        ego, sc = self.scenario.ego, self.scenario
+        if self._occluders.contains(shapely.Point(eye)):
+            return self.v_max  # no pose of the ego
+        hidden = hidden_region(eye, self.blockers, sc.sensor_range, sc.bounds)
+        near = self.influence + 1.0  # hidden points farther away cannot matter
+        hidden = hidden.intersection(shapely.box(*(eye - near), *(eye + near)))
+        if hidden.is_empty:
+            return self.v_max
+        heading = np.array([np.cos(theta), np.sin(theta)])
+        side = 0.5 * ego.width * np.array([-heading[1], heading[0]])
+        ahead = eye + (0.5 * ego.length + self.faces[:, None]) * heading  # face centres
+        shapely.prepare(hidden)
+        faces = shapely.linestrings(np.stack([ahead - side, ahead + side], axis=1))
+        # 1-Lipschitz: a face between two tabulated ones is at least this far from hidden points
+        clearance = shapely.distance(faces, hidden) - FACE_STEP / 2
+        # each speed's stop: its faces (by index; padded entries reach -inf) clear of the agent
+        safe = np.all(clearance[self.index] > self.reach, axis=-1) | (self.speeds == 0)
+        return float(self.speeds[np.cumprod(safe).astype(bool)].max())
 
 
 def fail_safe_speed(scenario: Scenario) -> FailSafeSpeed | None:
@@ -167,22 +168,6 @@ def fail_safe_speed(scenario: Scenario) -> FailSafeSpeed | None:
     if not scenario.occlusion or agent is None or not blockers:
         return None
     return FailSafeSpeed(scenario, agent, blockers)
-
-
-def _largest_speeds(eye, hidden, heading, side, length, faces, speeds, index, reach):
-    """Per heading: the largest speed such that it and every slower one are fail-safe.
-    ``index[v]`` / ``reach[v]``: the tabulated face each sample of speed ``v``'s stop reaches
-    and the hidden agent's reach then (padded with a face at rest and reach 0)."""
-    centre = eye + 0.5 * length * heading  # (H, 2) front-face centres at rest
-    ahead = centre[:, None, :] + faces[None, :, None] * heading[:, None, :]  # (H, F, 2)
-    ends = np.stack([ahead - side[:, None, :], ahead + side[:, None, :]], axis=2)
-    shapely.prepare(hidden)
-    # 1-Lipschitz: a face between two tabulated ones is at least this close to hidden points
-    clearance = shapely.distance(shapely.linestrings(ends), hidden) - FACE_STEP / 2
-    safe = np.all(clearance[:, index] > reach, axis=-1)  # (H, speeds)
-    safe &= np.asarray(speeds) > 0  # standing is the other agent's doing, never a limit
-    prefix = np.cumprod(safe | (np.asarray(speeds) == 0), axis=1).astype(bool)
-    return np.where(prefix, speeds, 0.0).max(axis=1)
 
 
 def path_limit(
