@@ -27,6 +27,10 @@ from scenarios.model import Scenario, rectangles
 
 FACE_STEP = 0.05  # m: the front face's distance to the hidden region is tabulated this finely
 SPEED_STEP = 0.05  # m/s: the speeds tried
+# poses this close (m, rad) share a worked-out speed: a re-plan reads the poses of the plan
+# before it, a few IPOPT tolerances away
+MEMO = 1e-6
+MEMO_SIZE = 200_000
 
 
 @dataclass(frozen=True)
@@ -65,13 +69,23 @@ def shadow(eye: np.ndarray, occluder: shapely.Polygon, far: float) -> shapely.Ge
 
 
 def hidden_region(
-    eye: np.ndarray, blockers: list[shapely.Polygon], sensor_range: float, bounds: shapely.Geometry
+    eye: np.ndarray,
+    blockers: list[shapely.Polygon],
+    sensor_range: float,
+    bounds: shapely.Geometry,
+    within: float | None = None,
 ) -> shapely.Geometry:
     """The part of ``bounds`` within ``sensor_range`` of ``eye`` that ``blockers`` hide from it
-    (the blockers themselves excluded)."""
-    sight = shapely.Point(eye).buffer(sensor_range).intersection(bounds)
+    (the blockers themselves excluded); with ``within``, only its part in the square of that
+    half-side around ``eye`` (much less work near a pose)."""
     far = 2.0 * sensor_range
-    hidden = shapely.union_all([shadow(eye, b, far) for b in blockers]).intersection(sight)
+    area = bounds
+    if within is not None:
+        area = bounds.intersection(shapely.box(*(eye - within), *(eye + within)))
+        far = min(far, 2.0 * within)  # the square lies within within * sqrt(2) of the eye
+    if within is None or sensor_range < within * np.sqrt(2.0):
+        area = area.intersection(shapely.Point(eye).buffer(sensor_range))
+    hidden = shapely.union_all([shadow(eye, b, far) for b in blockers]).intersection(area)
     return hidden.difference(shapely.union_all(blockers))
 
 
@@ -125,6 +139,7 @@ class FailSafeSpeed:
         self.influence = np.hypot(ego.length / 2, ego.width / 2) + reach_max + self.reach.max()
         self._occluders = shapely.union_all(blockers)
         shapely.prepare(self._occluders)
+        self._known: dict[tuple[int, int, int], float] = {}  # pose (in MEMO units) -> speed
 
     def __call__(self, x, y, theta) -> np.ndarray:
         """The fail-safe speed at poses (arrays of one shape, or scalars)."""
@@ -134,8 +149,14 @@ class FailSafeSpeed:
         out = np.full(x.shape, self.v_max)
         eyes = np.stack([x, y], axis=-1)
         near = shapely.distance(shapely.points(eyes), self._occluders) <= self.influence
+        keys = np.rint(np.column_stack([x, y, theta]) / MEMO).astype(np.int64)
+        if len(self._known) > MEMO_SIZE:
+            self._known.clear()
         for at in np.flatnonzero(near):
-            out[at] = self._at(eyes[at], float(theta[at]))
+            key = tuple(keys[at])
+            if key not in self._known:
+                self._known[key] = self._at(eyes[at], float(theta[at]))
+            out[at] = self._known[key]
         return out.reshape(shape)
 
     def _at(self, eye: np.ndarray, theta: float) -> float:
@@ -143,9 +164,8 @@ class FailSafeSpeed:
         ego, sc = self.scenario.ego, self.scenario
         if self._occluders.contains(shapely.Point(eye)):
             return self.v_max  # no pose of the ego
-        hidden = hidden_region(eye, self.blockers, sc.sensor_range, sc.bounds)
         near = self.influence + 1.0  # hidden points farther away cannot matter
-        hidden = hidden.intersection(shapely.box(*(eye - near), *(eye + near)))
+        hidden = hidden_region(eye, self.blockers, sc.sensor_range, sc.bounds, within=near)
         if hidden.is_empty:
             return self.v_max
         heading = np.array([np.cos(theta), np.sin(theta)])
@@ -179,17 +199,24 @@ def path_limit(
     a copy of ``x`` slowed to the limit would be (driven at ``x``'s own speed where the limit
     allows). A limit read at ``x``'s poses alone would slow the wrong samples once the plan
     is slower than ``x``: it reaches the occluder later."""
-    path = np.asarray(x[step:, :3], dtype=float)
-    length = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path[:, :2], axis=0).T))])
-    along = np.arange(0.0, length[-1] + ds, ds)
+    path = np.asarray(x[:, :3], dtype=float)
+    whole = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path[:, :2], axis=0).T))])
+    # the path from the task's start, every ds metres, so that re-plans read the same points
+    along = ds * np.arange(np.ceil(whole[step] / ds), np.floor(whole[-1] / ds) + 1)
+    along = np.concatenate([[whole[step]], along[along > whole[step]]])
     heading = np.unwrap(path[:, 2])
-    limit = field(*(np.interp(along, length, c) for c in (path[:, 0], path[:, 1], heading)))
+    limit = field(*(np.interp(along, whole, c) for c in (path[:, 0], path[:, 1], heading)))
+    path, length = path[step:], whole[step:] - whole[step]
+    along = along - whole[step]
     wanted = np.diff(length) / dt  # x's own speed along its path, per step
+    last_point = len(along) - 1
     slowed = np.zeros(len(path))
     for k, v in enumerate(wanted):
-        here = limit[min(int(slowed[k] / ds), len(along) - 1)]
+        here = limit[np.searchsorted(along, slowed[k], side="right") - 1]
         slowed[k + 1] = min(slowed[k] + min(v, here) * dt, length[-1])
-    first = np.floor(slowed / ds).astype(int)
-    last = np.minimum(np.ceil(length / ds).astype(int), len(along) - 1)
+    # the path points around each sample's stretch: the one at or before where the slowed
+    # copy is, up to the one at or after where x is
+    first = np.searchsorted(along, slowed, side="right") - 1
+    last = np.minimum(np.searchsorted(along, length, side="left"), last_point)
     ahead = [limit[a : max(b, a) + 1].min() for a, b in zip(first, last, strict=True)]
     return np.concatenate([field(x[:step, 0], x[:step, 1], x[:step, 2]), ahead])

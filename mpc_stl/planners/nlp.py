@@ -174,20 +174,26 @@ class NLPPlanner:
         warm=None,
         strategy="local",
     ) -> Solution:
-        """One NLP solve; with a fail-safe speed field, the speed limit is read at the start
-        point's poses and the solve repeated (warm) from its own result while the result's
-        poses read a lower limit than it keeps (a slower plan is elsewhere at each sample)."""
+        """One NLP solve; with a fail-safe speed, the speed limit is read along the start
+        point's path and the solve repeated (warm) from its own result while the result keeps
+        more than ``FAIL_SAFE_TOL`` above the limit at its own poses (a slower plan is
+        elsewhere at each sample), and each round lowers that excess."""
         if self.fail_safe is None:
             return self._solve_once(request, signals, reference, deadline, guess, warm, strategy)
         poses = warm.x if warm is not None else None if guess is None else guess[0]
         signals = dict(signals)
         if poses is not None:
             signals[SPEED_LIMIT] = path_limit(self.fail_safe, poses, request.step, self.dt)
+        before = np.inf
         for _ in range(FAIL_SAFE_ROUNDS):
             sol = self._solve_once(request, signals, reference, deadline, guess, warm, strategy)
             excess = self._fail_safe_excess(sol.x, sol.u, request.step)
-            if excess <= FAIL_SAFE_TOL or time.perf_counter() >= deadline:
+            # done when kept, out of time, or when a round no longer lowers the excess (a car
+            # already faster than the limit ahead can brake only so hard)
+            stalled = excess > before - FAIL_SAFE_TOL / 2
+            if excess <= FAIL_SAFE_TOL or stalled or time.perf_counter() >= deadline:
                 break
+            before = excess
             signals[SPEED_LIMIT] = np.minimum(
                 signals[SPEED_LIMIT], path_limit(self.fail_safe, sol.x, request.step, self.dt)
             )
