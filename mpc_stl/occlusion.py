@@ -82,7 +82,6 @@ def hidden_region(
     area = bounds
     if within is not None:
         area = bounds.intersection(shapely.box(*(eye - within), *(eye + within)))
-        far = min(far, 2.0 * within)  # the square lies within within * sqrt(2) of the eye
     if within is None or sensor_range < within * np.sqrt(2.0):
         area = area.intersection(shapely.Point(eye).buffer(sensor_range))
     hidden = shapely.union_all([shadow(eye, b, far) for b in blockers]).intersection(area)
@@ -112,10 +111,10 @@ def stop_profile(vehicle, v: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 class FailSafeSpeed:
-    """The largest fail-safe speed at poses of a scenario whose sensor is occluded, worked
-    out pose by pose: the pose's own hidden region (shapely), then the front face's clearance
-    along each tried speed's stop (``SPEED_STEP`` apart; the largest speed that it and every
-    slower one keep). A pose farther from every occluder than the ego's stop plus the hidden
+    """A fail-safe speed at poses of a scenario whose sensor is occluded, worked out pose by
+    pose: the pose's own hidden region (shapely), then the front face's clearance along each
+    tried speed's stop (``SPEED_STEP`` apart); the speed one step below the largest that it
+    and every slower tried one keep (so that speeds up to the largest are covered too). A pose farther from every occluder than the ego's stop plus the hidden
     agent's reach can be (no hidden point can then come near) reads ``v_max`` without that
     work. Milliseconds per pose near an occluder."""
 
@@ -177,7 +176,15 @@ class FailSafeSpeed:
         clearance = shapely.distance(faces, hidden) - FACE_STEP / 2
         # each speed's stop: its faces (by index; padded entries reach -inf) clear of the agent
         safe = np.all(clearance[self.index] > self.reach, axis=-1) | (self.speeds == 0)
-        return float(self.speeds[np.cumprod(safe).astype(bool)].max())
+        kept = int(np.cumprod(safe).sum())  # speeds[:kept] are all fail-safe
+        if kept == len(self.speeds):
+            return self.v_max
+        # one step below the largest: the speeds between two fail-safe steps share the upper
+        # one's number of brake samples and stop short of it, so a plan a little above the
+        # returned speed (FAIL_SAFE_TOL, the penalty's slack) is still fail-safe. At the
+        # largest itself that fails: just above a multiple of the brake's step (0.3 m/s per
+        # sample here) the stop takes one more, creeping sample, and the agent 0.1 s more.
+        return float(self.speeds[max(kept - 2, 0)])
 
 
 def fail_safe_speed(scenario: Scenario) -> FailSafeSpeed | None:

@@ -73,22 +73,25 @@ def _clearances(scenario, pose, v, hidden):
     [(5.0, 4.25, 0.0), (17.0, 4.25, 0.0), (18.5, 4.4, 0.0), (19.6, 4.25, 0.0),
      (20.4, 4.1, -0.05), (21.3, 4.25, 0.0), (19.0, 4.6, 0.08)],
 )  # fmt: skip
-def test_the_fail_safe_speed_is_the_largest_one_an_independent_sight_check_accepts(
+def test_the_fail_safe_speed_is_one_step_below_the_largest_an_independent_check_accepts(
     occluded, hidden_points, pose
 ):
-    """At the fail-safe speed every face of the stop stays farther from every hidden point
-    than the hidden agent can walk; one speed step faster, some face comes within its reach
-    (allowing for the grids: GRID between candidate points, 0.05 m between tabulated faces)."""
+    """At the fail-safe speed, a little above it (the planner's tolerance, between two tried
+    speeds) and one speed step above it, every face of the stop stays farther from every
+    hidden point than the hidden agent can walk; two steps above, some face comes within its
+    reach (allowing for the grids: GRID between candidate points, 0.05 m between tabulated
+    faces)."""
     speed = fail_safe_speed(occluded)
     pose = np.array(pose)
     v = float(speed(*pose))
     hidden = hidden_points(pose[:2])
     assert hidden.size
-    if v > 0:
-        distance, reach = _clearances(occluded, pose, v, hidden)
-        assert np.all(distance > reach)
-    if v < speed.v_max:
-        distance, reach = _clearances(occluded, pose, v + SPEED_STEP, hidden)
+    for above in (0.0, FAIL_SAFE_TOL, 0.5 * SPEED_STEP, SPEED_STEP):
+        if 0 < v + above <= speed.v_max and (v < speed.v_max or above == 0):
+            distance, reach = _clearances(occluded, pose, v + above, hidden)
+            assert np.all(distance > reach), above
+    if v + 2 * SPEED_STEP <= speed.v_max:
+        distance, reach = _clearances(occluded, pose, v + 2 * SPEED_STEP, hidden)
         assert np.any(distance <= reach + GRID + 0.05)
 
 

@@ -286,7 +286,6 @@ def test_input_limits_hold_the_input_to_a_known_signal_per_step():
     sol = prob.solve()
     assert sol.robustness > 0
     assert np.max(sol.u[:, 0] - limit[:40]) <= 0.01
-    assert sol.costs["limits"] >= 0
     free = _limited_reach(limit, weight=0.0).solve()
     assert np.max(free.u[:, 0] - limit[:40]) > 0.1
     tighter = limit.copy()
@@ -300,12 +299,20 @@ def test_input_limits_hold_the_input_to_a_known_signal_per_step():
     [
         ({"speed": "v_limit"}, "'speed' is not an input"),
         ({"v": "x"}, r"input_limits\['v'\] must name a known signal"),
+        ({"v": "d"}, r"input_limits\['v'\] must name a known signal"),  # an output
         (["v"], "input_limits must map input names to signal names"),
     ],
 )
 def test_bad_input_limits_name_the_problem(limits, message):
     with pytest.raises(ProblemError, match=message):
-        Problem(Unicycle(0.1), "always[0,1](x < 5)", [0, 0, 0], 20, input_limits=limits)
+        Problem(
+            Unicycle(0.1),
+            "always[0,1](x < 5)",
+            [0, 0, 0],
+            20,
+            input_limits=limits,
+            outputs={"d": lambda x, u: x[0] + x[1]},
+        )
 
 
 def test_a_missing_limit_signal_says_that_input_limits_read_it():

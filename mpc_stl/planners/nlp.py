@@ -184,21 +184,23 @@ class NLPPlanner:
         signals = dict(signals)
         if poses is not None:
             signals[SPEED_LIMIT] = path_limit(self.fail_safe, poses, request.step, self.dt)
-        before = np.inf
+        best = None  # (kept, -excess, rank) of the best round so far, and its solution
         for _ in range(FAIL_SAFE_ROUNDS):
             sol = self._solve_once(request, signals, reference, deadline, guess, warm, strategy)
             excess = self._fail_safe_excess(sol.x, sol.u, request.step)
+            score = (excess <= FAIL_SAFE_TOL, -excess, self.problem.rank(sol))
             # done when kept, out of time, or when a round no longer lowers the excess (a car
             # already faster than the limit ahead can brake only so hard)
-            stalled = excess > before - FAIL_SAFE_TOL / 2
+            stalled = best is not None and excess > -best[0][1] - FAIL_SAFE_TOL / 2
+            if best is None or score > best[0]:
+                best = (score, sol)
             if excess <= FAIL_SAFE_TOL or stalled or time.perf_counter() >= deadline:
                 break
-            before = excess
             signals[SPEED_LIMIT] = np.minimum(
                 signals[SPEED_LIMIT], path_limit(self.fail_safe, sol.x, request.step, self.dt)
             )
             guess, warm, strategy = None, sol, "local"
-        return sol
+        return best[1]  # a plan that keeps the limit, else the one closest to it
 
     def _fail_safe_excess(self, x: np.ndarray, u: np.ndarray, step: int) -> float | None:
         """How far the plan's speed exceeds the fail-safe speed at its own poses, from the

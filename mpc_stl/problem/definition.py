@@ -159,7 +159,8 @@ class Definition:
         for inp, sig in limits.items():
             if inp not in names:
                 raise ProblemError(f"input_limits: {inp!r} is not an input; inputs: {names}")
-            if not isinstance(sig, str) or sig in names or sig in self.dynamics.state_names:
+            own = set(names) | set(self.dynamics.state_names) | set(self.output_names)
+            if not isinstance(sig, str) or sig in own:
                 raise ProblemError(
                     f"input_limits[{inp!r}] must name a known signal, got {describe(sig)}"
                 )
