@@ -11,8 +11,9 @@ everything such an agent can reach, at every sample until it stands (an agent wa
 standing ego is the agent's doing, as in ``excuse_standing``). Two readings of "clear": the
 ego's front face (the ego answers for what it drives into; the planner's reading) and its whole
 disc cover (what the STL avoid predicates judge). Prints the largest fail-safe speed per
-position by both readings, worked out here pose by pose, beside the planner's tabulated field
-(``fail_safe_speed``) at the same pose.
+position by both readings (of speeds 0.05 m/s apart, every slower one fail-safe too), rolled out
+here sample by sample, beside what the planner keeps there (``fail_safe_speed``: the front face
+on distances tabulated 0.05 m apart, one speed step below its largest).
 
     python benchmarks/occlusion_failsafe.py [--scenario occluded] [--step 0.5]
 """
