@@ -66,7 +66,7 @@ class NLPSettings:
     skips: bool = False
     seed: int = 0
     search: str = "timing"  # or "sampling": Problem.solve's generic global search instead
-    fail_safe_speed: bool = True  # occluded sensor: keep a stop no hidden agent can reach
+    fail_safe_speed: bool = False  # occluded sensor: keep a stop no hidden agent can reach (opt-in)
     fail_safe_weight: float = 1e4  # of the squared excess over that speed, per (m/s)^2
 
     def __post_init__(self) -> None:
