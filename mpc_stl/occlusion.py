@@ -6,11 +6,12 @@ hidden agent has the scenario's largest declared moving-obstacle ``max_speed`` a
 A speed ``v`` at a pose is *fail-safe* when one more step at ``v``, then the vehicle's own brake
 (its rate limits, straight on), keeps the ego's front face clear of every point such an agent
 can reach from the hidden region until the ego stands. Keeping every planned ``(pose, v)``
-fail-safe is an invariant: an agent first seen at sample ``k + 1`` was hidden at ``k``, so the
-brake from ``k + 1`` (which the runtime monitor triggers) stays clear of it. An agent that walks
-into the standing ego is the agent's doing (as ``excuse_standing`` judges it).
+fail-safe is an invariant: an agent first seen at sample ``k + 1`` was hidden at ``k``, so a
+brake from ``k + 1`` would stay clear of it (what the loop does then is the runtime monitor's
+replan or brake on the agent's own prediction). An agent that walks into the standing ego is
+the agent's doing (as ``excuse_standing`` judges it).
 
-:class:`FailSafeSpeed` works out the largest fail-safe speed at given poses, each with its own
+:class:`FailSafeSpeed` works out a fail-safe speed at given poses, each with its own
 hidden region (milliseconds per pose near an occluder, nothing elsewhere); :func:`path_limit`
 turns it into a speed limit per sample of a plan, which the ``nlp`` planner hands to its NLP
 as a parameter (``Problem(input_limits=...)``).
@@ -114,13 +115,14 @@ class FailSafeSpeed:
     """A fail-safe speed at poses of a scenario whose sensor is occluded, worked out pose by
     pose: the pose's own hidden region (shapely), then the front face's clearance along each
     tried speed's stop (``SPEED_STEP`` apart); the speed one step below the largest that it
-    and every slower tried one keep (so that speeds up to the largest are covered too). A pose farther from every occluder than the ego's stop plus the hidden
-    agent's reach can be (no hidden point can then come near) reads ``v_max`` without that
-    work. Milliseconds per pose near an occluder."""
+    and every slower tried one keep (so that speeds up to the largest are covered too). A
+    pose farther from every occluder than the ego's stop plus the hidden agent's reach can be
+    (no hidden point can then come near) reads ``v_max`` without that work. Milliseconds per
+    pose near an occluder."""
 
     def __init__(self, scenario: Scenario, agent: HiddenAgent, blockers: list) -> None:
         ego, vehicle = scenario.ego, scenario.ego.vehicle
-        self.scenario, self.agent, self.blockers = scenario, agent, blockers
+        self.scenario, self.blockers = scenario, blockers
         self.v_max = float(vehicle.u_bounds[1][0])
         self.speeds = np.arange(0.0, self.v_max + 1e-9, SPEED_STEP)
         profiles = [stop_profile(vehicle, float(v)) for v in self.speeds]
@@ -159,12 +161,12 @@ class FailSafeSpeed:
         return out.reshape(shape)
 
     def _at(self, eye: np.ndarray, theta: float) -> float:
-        """The largest speed that, with every slower one, is fail-safe at one pose."""
+        """The fail-safe speed at one pose (see the class docstring)."""
         ego, sc = self.scenario.ego, self.scenario
         if self._occluders.contains(shapely.Point(eye)):
             return self.v_max  # no pose of the ego
-        near = self.influence + 1.0  # hidden points farther away cannot matter
-        hidden = hidden_region(eye, self.blockers, sc.sensor_range, sc.bounds, within=near)
+        window = self.influence + 1.0  # hidden points farther away cannot matter
+        hidden = hidden_region(eye, self.blockers, sc.sensor_range, sc.bounds, within=window)
         if hidden.is_empty:
             return self.v_max
         heading = np.array([np.cos(theta), np.sin(theta)])

@@ -109,7 +109,6 @@ class NLPPlanner:
             u_bounds=vehicle.u_bounds,
             du_bounds=vehicle.du_bounds,
             R=np.full(vehicle.nu, s.input_weight),
-            limit_weight=s.fail_safe_weight,
             S=np.full(vehicle.nu, s.rate_weight),
             reference=self.nominal,
             reference_weight=s.reference_weight,
@@ -120,6 +119,7 @@ class NLPPlanner:
             features=vehicle.features_casadi,
             outputs=vehicle.disc_outputs(),
             input_limits=limits,
+            limit_weight=s.fail_safe_weight,
             solver_options=_SOLVER_OPTIONS.get(s.solver),
         )
         self.problem.prepare(s.solver, s.encoding)
@@ -136,15 +136,9 @@ class NLPPlanner:
     def _signals(self, request: PlanRequest) -> dict[str, np.ndarray]:
         names = [n for n in self.problem.signal_names if n != SPEED_LIMIT]
         signals = {name: np.asarray(request.signals[name]) for name in names}
-        if self.fail_safe is not None:  # each solve reads it at its start point's poses
-            signals[SPEED_LIMIT] = self._speed_limit(None)
+        if self.fail_safe is not None:  # each solve reads it along its start point's path
+            signals[SPEED_LIMIT] = np.full(self.n, self.fail_safe.v_max)
         return signals
-
-    def _speed_limit(self, x: np.ndarray | None) -> np.ndarray:
-        """The fail-safe speed at the poses of states ``x`` (``v_max`` without them)."""
-        if x is None:
-            return np.full(self.n, self.fail_safe.v_max)
-        return self.fail_safe(x[:, 0], x[:, 1], x[:, 2])
 
     def _reference(self, model: HSMM, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
         """The model's reference for the remaining task, conditioned on the current pose."""
@@ -204,10 +198,10 @@ class NLPPlanner:
 
     def _fail_safe_excess(self, x: np.ndarray, u: np.ndarray, step: int) -> float | None:
         """How far the plan's speed exceeds the fail-safe speed at its own poses, from the
-        current step on (m/s; None without a field)."""
+        current step on (m/s; None without a fail-safe speed)."""
         if self.fail_safe is None:
             return None
-        excess = u[step:, 0] - self._speed_limit(x)[step:-1]
+        excess = u[step:, 0] - self.fail_safe(x[step:-1, 0], x[step:-1, 1], x[step:-1, 2])
         return float(max(excess.max(initial=0.0), 0.0))
 
     def _solve_once(

@@ -155,11 +155,11 @@ class Definition:
                 f"input_limits must map input names to signal names, got {describe(limits)}"
             )
         names = self.dynamics.input_names
+        own = set(names) | set(self.dynamics.state_names) | set(self.output_names)
         out = {}
         for inp, sig in limits.items():
             if inp not in names:
                 raise ProblemError(f"input_limits: {inp!r} is not an input; inputs: {names}")
-            own = set(names) | set(self.dynamics.state_names) | set(self.output_names)
             if not isinstance(sig, str) or sig in own:
                 raise ProblemError(
                     f"input_limits[{inp!r}] must name a known signal, got {describe(sig)}"
@@ -225,14 +225,11 @@ class Definition:
     def check_signals(self, signals: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The known signals the spec reads, each N + 1 finite samples."""
         missing = [n for n in self.signal_names if n not in signals]
-
-        def reader(names: list[str]) -> str:
-            return "spec" if set(names) & self.formula.signals else "input_limits"
-
         if missing:
             known = sorted(set(self.dynamics.state_names) | set(self.dynamics.input_names))
+            reader = "spec" if set(missing) & self.formula.signals else "input_limits"
             raise ProblemError(
-                f"the {reader(missing)} reads unknown signal(s) {missing}; known: states/inputs {known} "
+                f"the {reader} reads unknown signal(s) {missing}; known: states/inputs {known} "
                 f"and given signals {sorted(signals)}"
             )
         out = {}
