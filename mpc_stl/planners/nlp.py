@@ -78,6 +78,8 @@ class NLPSettings:
             raise ProblemError(f"unknown search {self.search!r}; choose one of {SEARCHES}")
         if self.screen_budget < 1 or self.solve_budget < 1 or self.max_shift < 0:
             raise ProblemError("screen_budget and solve_budget must be >= 1, max_shift >= 0")
+        if not self.fail_safe_weight >= 0:  # NaN fails too
+            raise ProblemError(f"fail_safe_weight must be >= 0, got {self.fail_safe_weight!r}")
 
 
 class NLPPlanner:
