@@ -26,18 +26,19 @@ import numpy as np
 from hsmm import HSMM
 from mpc_stl.bayesopt import make_optimizer
 from mpc_stl.errors import ProblemError
-from mpc_stl.occlusion import fail_safe_speed, path_limit
+from mpc_stl.occlusion import fail_safe_speed
 from mpc_stl.planners.base import Plan, PlanRequest
 from mpc_stl.planners.registry import PlannerEntry
-from mpc_stl.problem import ENCODINGS, Problem, Solution
+from mpc_stl.problem import ENCODINGS, ArcLengthLimit, Problem, Solution
 from mpc_stl.problem.backends import SOLVERS
 from mpc_stl.references import reproduce, smooth_path, soft_reference
 from mpc_stl.stl.semantics import robustness as exact_robustness
 from mpc_stl.timing import decayed_max
 
 SEARCHES = ("timing", "sampling")
-SPEED_LIMIT = "fail_safe_speed"  # the known signal of the occlusion-aware speed limit
-FAIL_SAFE_ROUNDS = 8  # solves that re-read the speed limit at the result's poses
+SPEED_LIMIT = "fail_safe_speed"  # the parameters' name of the occlusion-aware speed limit
+LIMIT_SPACING = 0.25  # m between the knots of that limit along the path
+FAIL_SAFE_ROUNDS = 8  # solves that re-read the speed limit along the result's path
 FAIL_SAFE_TOL = 0.02  # m/s a plan may keep above the limit at its own poses
 # Solver options for the planner's whole-task vehicle NLP (thousands of KKT rows, banded by
 # the samples): MUMPS with the AMD ordering instead of its automatic choice. Same iterations
@@ -100,9 +101,12 @@ class NLPPlanner:
         zero_signals = {name: np.zeros(self.n) for name in scenario.signal_names()}
         self.fail_safe = fail_safe_speed(scenario) if s.fail_safe_speed else None
         limits, known = None, {k: v for k, v in zero_signals.items() if k in self.formula.signals}
-        if self.fail_safe is not None:
-            limits = {vehicle.dynamics.input_names[0]: SPEED_LIMIT}
-            known[SPEED_LIMIT] = np.full(self.n, self.fail_safe.v_max)
+        self.speed_limit: ArcLengthLimit | None = None
+        if self.fail_safe is not None:  # along the path: as far as the car can drive
+            reach = self.fail_safe.v_max * (self.n - 1) * self.dt + 1.0
+            self.speed_limit = ArcLengthLimit(SPEED_LIMIT, LIMIT_SPACING, reach)
+            limits = {vehicle.dynamics.input_names[0]: self.speed_limit}
+            known |= self._no_limit()
         self.problem = Problem(
             vehicle.dynamics,
             self.formula,
@@ -136,11 +140,30 @@ class NLPPlanner:
 
     # ------------------------------------------------------------------ helpers
     def _signals(self, request: PlanRequest) -> dict[str, np.ndarray]:
-        names = [n for n in self.problem.signal_names if n != SPEED_LIMIT]
+        names = [n for n in self.problem.signal_names if n in self.formula.signals]
         signals = {name: np.asarray(request.signals[name]) for name in names}
-        if self.fail_safe is not None:  # each solve reads it along its start point's path
-            signals[SPEED_LIMIT] = np.full(self.n, self.fail_safe.v_max)
+        if self.speed_limit is not None:  # each solve reads it along its start point's path
+            signals |= self._no_limit()
         return signals
+
+    def _no_limit(self) -> dict[str, np.ndarray]:
+        """The fail-safe limit's parameters before any path is read: ``v_max`` everywhere."""
+        start = np.tile(self.scenario.ego.start[:3], (self.n, 1))
+        top = np.full(self.speed_limit.n_coefficients, self.fail_safe.v_max)
+        return self.speed_limit.signals(start[:, :2], start[:, 2], top)
+
+    def _limit_along(
+        self, x: np.ndarray, request: PlanRequest, lowest: np.ndarray | None = None
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The fail-safe limit's spline coefficients read along the path of states ``x`` (at
+        most ``lowest``, what earlier rounds read), and the parameters of that path with each
+        sample's window where ``x`` slowed to the limit would be (a plan that keeps the limit
+        is there, and the windows reach only a few metres either side)."""
+        coefficients = self.speed_limit.coefficients(x[:, :2], x[:, 2], self.fail_safe)
+        if lowest is not None:
+            coefficients = np.minimum(coefficients, lowest)
+        anchor = self._slowed(x, coefficients, request)
+        return coefficients, self.speed_limit.signals(anchor[:, :2], anchor[:, 2], coefficients)
 
     def _reference(self, model: HSMM, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
         """The model's reference for the remaining task, conditioned on the current pose."""
@@ -171,15 +194,21 @@ class NLPPlanner:
         strategy="local",
     ) -> Solution:
         """One NLP solve; with a fail-safe speed, the speed limit is read along the start
-        point's path and the solve repeated (warm) from its own result while the result keeps
-        more than ``FAIL_SAFE_TOL`` above the limit at its own poses (a slower plan is
-        elsewhere at each sample), and each round lowers that excess."""
+        point's path (a spline of arc length: a slower plan meets the same limit at the same
+        place; a cold start begins from the guess slowed to it), and the solve is repeated
+        while the result keeps more than ``FAIL_SAFE_TOL`` above the limit at its own poses
+        (its path or headings differ from the start point's): each round reads the limit
+        along the last result too (the lowest of every read kept) and starts from that result
+        slowed to it, until a round no longer lowers the excess."""
         if self.fail_safe is None:
             return self._solve_once(request, signals, reference, deadline, guess, warm, strategy)
         poses = warm.x if warm is not None else None if guess is None else guess[0]
-        signals = dict(signals)
+        signals, lowest = dict(signals), None
         if poses is not None:
-            signals[SPEED_LIMIT] = path_limit(self.fail_safe, poses, request.step, self.dt)
+            lowest, along = self._limit_along(poses, request)
+            if warm is None and guess is not None:  # a cold start: from the slowed guess
+                guess = self._slowed_guess(guess[0], lowest, request)
+            signals |= along
         best = None  # (kept, -excess, rank) of the best round so far, and its solution
         for _ in range(FAIL_SAFE_ROUNDS):
             sol = self._solve_once(request, signals, reference, deadline, guess, warm, strategy)
@@ -192,11 +221,35 @@ class NLPPlanner:
                 best = (score, sol)
             if excess <= FAIL_SAFE_TOL or stalled or time.perf_counter() >= deadline:
                 break
-            signals[SPEED_LIMIT] = np.minimum(
-                signals[SPEED_LIMIT], path_limit(self.fail_safe, sol.x, request.step, self.dt)
-            )
-            guess, warm, strategy = None, sol, "local"
+            lowest, along = self._limit_along(sol.x, request, lowest)  # of every round
+            signals |= along
+            # the next round starts cold from the result slowed to the new limit (near it,
+            # with small slacks; a warm start from the result itself took 2x the iterations
+            # on occluded variant 16's first plan: 210 against 91)
+            guess, warm, strategy = self._slowed_guess(sol.x, lowest, request), None, "local"
         return best[1]  # a plan that keeps the limit, else the one closest to it
+
+    def _slowed_guess(self, x: np.ndarray, coefficients: np.ndarray, request: PlanRequest):
+        """An initial guess: ``x`` slowed to the limit, and inputs along it."""
+        poses = self._slowed(x, coefficients, request)
+        inputs = self.vehicle.inputs_along(poses)
+        inputs[: request.step] = request.u_history
+        return poses, inputs
+
+    def _slowed(self, x: np.ndarray, coefficients: np.ndarray, request: PlanRequest):
+        """The states ``x`` driven along their own path no faster than the spline limit of
+        ``coefficients`` (the executed history kept)."""
+        step = request.step
+        whole = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(x[:, :2], axis=0).T))])
+        along = whole.copy()
+        for k in range(step, len(x) - 1):
+            top = self.speed_limit.values(coefficients, along[k]) * self.dt
+            along[k + 1] = min(along[k] + min(whole[k + 1] - whole[k], top), whole[-1])
+        columns = x.copy()
+        columns[:, 2] = np.unwrap(x[:, 2])
+        poses = np.column_stack([np.interp(along, whole, c) for c in columns.T])
+        poses[: step + 1] = x[: step + 1]
+        return poses
 
     def _fail_safe_excess(self, x: np.ndarray, u: np.ndarray, step: int) -> float | None:
         """How far the plan's speed exceeds the fail-safe speed at its own poses, from the

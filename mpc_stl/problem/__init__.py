@@ -2,7 +2,8 @@
 
 from mpc_stl.problem.core import Problem
 from mpc_stl.problem.definition import as_bounds, as_vector
+from mpc_stl.problem.limits import ArcLengthLimit
 from mpc_stl.problem.solution import Solution
 from mpc_stl.problem.transcription import ENCODINGS
 
-__all__ = ["ENCODINGS", "Problem", "Solution", "as_bounds", "as_vector"]
+__all__ = ["ENCODINGS", "ArcLengthLimit", "Problem", "Solution", "as_bounds", "as_vector"]

@@ -2,9 +2,11 @@
 
     - w_rob * s  +  w_ref / (N+1) * sum_k (phi(x_k) - mu_k)' P_k (phi(x_k) - mu_k)
                  +  sum_k x_k' Q x_k + u_k' R u_k  +  sum_k du_k' S du_k
-                 +  w_lim * sum_k sum_i max(0, u_ik - limit_ik)^2
+                 +  w_lim * sum_k sum_i e_ik
 
-with ``s <= margin`` and ``s <= rho_encoded`` (constraints of the transcription): robustness is
+with ``s <= margin``, ``s <= rho_encoded``, ``u_ik - limit_ik <= e_ik`` and ``e_ik >= 0``
+(constraints of the transcription; ``limit_ik`` a parameter, or a spline of the arc length of
+``x_k`` along a path): robustness is
 pushed up until it reaches the margin (an exact penalty of ``rho >= margin``), after which the
 HSMM soft reference (means ``mu_k``, precisions ``P_k``) and the effort terms decide.
 
@@ -34,6 +36,7 @@ class Symbols:
     prec: ca.SX  # reference precisions, one column-major (D * D) block per sample
     s: ca.SX  # the robustness-margin variable
     signals: dict[str, ca.SX]  # the known signals (N + 1,) by name
+    slacks: ca.SX  # the input limits' slacks: each limited input's excess over its limit
 
     def input_changes(self) -> ca.SX:
         """``u_0 - u_prev, u_1 - u_0, ...`` as columns ``(nu, N)``."""
@@ -68,13 +71,9 @@ def effort(problem: Definition, sym: Symbols) -> ca.SX:
 
 
 def limits(problem: Definition, sym: Symbols) -> ca.SX:
-    """The squared hinge of the inputs' excess over their ``input_limits`` (C1, and the
-    limits are parameters: the penalty is smooth in the decision variables)."""
-    total = ca.SX(0)
-    for i, name in problem.input_limits.items():
-        excess = sym.U[i, :].T - sym.signals[name][: problem.N]
-        total += ca.sumsqr(ca.fmax(excess, 0))
-    return problem.limit_weight * total
+    """The inputs' excess over their ``input_limits``, priced linearly through its slacks (an
+    exact penalty: above the limit's multiplier the excess is zero wherever it can be)."""
+    return problem.limit_weight * ca.sum1(sym.slacks)
 
 
 TERMS: dict[str, Callable[[Definition, Symbols], ca.SX]] = {

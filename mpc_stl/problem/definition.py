@@ -15,6 +15,7 @@ import numpy as np
 
 from mpc_stl.dynamics import Dynamics
 from mpc_stl.errors import ProblemError
+from mpc_stl.problem.limits import ArcLengthLimit
 from mpc_stl.stl import Formula, parse
 from mpc_stl.validate import (
     MAX_STEPS,
@@ -54,9 +55,11 @@ class Definition:
     outputs: extra signals computed from each sample's state and input, ``name -> f(x, u)``
         (CasADi-traceable), e.g. the centres of the discs that cover a car's footprint.
     input_limits: ``input name -> signal name``: the input at step ``k < N`` wanted at most
-        the known signal's sample ``k`` (a limit that changes per solve, outside the spec,
-        e.g. the occlusion-aware speed of :mod:`mpc_stl.occlusion`), held by a squared-hinge
-        penalty of weight ``limit_weight`` (:mod:`mpc_stl.problem.costs`).
+        the known signal's sample ``k`` (a limit that changes per solve, outside the spec),
+        or ``input name -> ArcLengthLimit``: at most a smooth function of where the state is
+        along a path (:mod:`mpc_stl.problem.limits`; e.g. the occlusion-aware speed of
+        :mod:`mpc_stl.occlusion`); held by a squared-hinge penalty of weight
+        ``limit_weight`` (:mod:`mpc_stl.problem.costs`).
     """
 
     def __init__(
@@ -81,7 +84,7 @@ class Definition:
         k: float = 10.0,
         solver_options: Mapping[str, object] | None = None,
         outputs: Mapping[str, Callable[[ca.SX, ca.SX], ca.SX]] | None = None,
-        input_limits: Mapping[str, str] | None = None,
+        input_limits: Mapping[str, str | ArcLengthLimit] | None = None,
         limit_weight: float = 1e3,
     ) -> None:
         if not isinstance(dynamics, Dynamics):
@@ -129,9 +132,15 @@ class Definition:
         }
         self.input_limits = self._check_input_limits(input_limits)
         self.limit_weight = number(limit_weight, "limit_weight", nonnegative=True)
-        needed = self.formula.signals | set(self.input_limits.values())
+        # known signals and their lengths: N + 1 samples, or what an ArcLengthLimit reads
+        self.signal_sizes = dict.fromkeys(self.formula.signals, self.N + 1)
+        for limit in self.input_limits.values():
+            if isinstance(limit, ArcLengthLimit):
+                self.signal_sizes |= limit.parameter_sizes(self.N + 1)
+            else:
+                self.signal_sizes[limit] = self.N + 1
         own = set(dynamics.state_names) | set(dynamics.input_names) | set(self.output_names)
-        self.signal_names = tuple(sorted(needed - own))
+        self.signal_names = tuple(sorted(set(self.signal_sizes) - own))
         self.signals = self.check_signals(signals)
         if self.formula.horizon > self.N * self.dt + 1e-9:
             raise ProblemError(
@@ -146,25 +155,42 @@ class Definition:
         if self.reference is not None and self.features is None:
             self.features = self._default_features(self.n_features)
 
-    def _check_input_limits(self, limits: Mapping[str, str] | None) -> dict[int, str]:
-        """``input index -> signal name`` of ``input_limits``."""
+    def _check_input_limits(
+        self, limits: Mapping[str, str | ArcLengthLimit] | None
+    ) -> dict[int, str | ArcLengthLimit]:
+        """``input index -> signal name or ArcLengthLimit`` of ``input_limits``."""
         if limits is None:
             return {}
         if not isinstance(limits, Mapping):
             raise ProblemError(
-                f"input_limits must map input names to signal names, got {describe(limits)}"
+                "input_limits must map input names to signal names or ArcLengthLimits, "
+                f"got {describe(limits)}"
             )
-        names = self.dynamics.input_names
-        own = set(names) | set(self.dynamics.state_names) | set(self.output_names)
+        names, states = self.dynamics.input_names, self.dynamics.state_names
+        own = set(names) | set(states) | set(self.output_names)
         out = {}
-        for inp, sig in limits.items():
+        for inp, limit in limits.items():
             if inp not in names:
                 raise ProblemError(f"input_limits: {inp!r} is not an input; inputs: {names}")
-            if not isinstance(sig, str) or sig in own:
+            if isinstance(limit, ArcLengthLimit):
+                bad = [p for p in limit.position if p not in states]
+                if bad or len(limit.position) != 2:
+                    raise ProblemError(
+                        f"input_limits[{inp!r}]: position {limit.position!r} must name two "
+                        f"states; states: {states}"
+                    )
+                clash = set(limit.parameter_sizes(self.N + 1)) & own
+                if clash:
+                    raise ProblemError(
+                        f"input_limits[{inp!r}]: parameters {sorted(clash)} clash with "
+                        "state / input / output names"
+                    )
+            elif not isinstance(limit, str) or limit in own:
                 raise ProblemError(
-                    f"input_limits[{inp!r}] must name a known signal, got {describe(sig)}"
+                    f"input_limits[{inp!r}] must name a known signal or be an ArcLengthLimit, "
+                    f"got {describe(limit)}"
                 )
-            out[names.index(inp)] = sig
+            out[names.index(inp)] = limit
         return out
 
     # ------------------------------------------------------------------ trajectory signals
@@ -235,10 +261,11 @@ class Definition:
         out = {}
         for name in self.signal_names:
             arr = np.asarray(signals[name], dtype=float)
-            if arr.ndim != 1 or arr.shape[0] != self.N + 1:
+            size = self.signal_sizes[name]
+            if arr.ndim != 1 or arr.shape[0] != size:
+                what = f"N + 1 = {size} samples" if size == self.N + 1 else f"{size} entries"
                 raise ProblemError(
-                    f"signal {name!r} must be 1-D with N + 1 = {self.N + 1} samples, "
-                    f"got shape {arr.shape}"
+                    f"signal {name!r} must be 1-D with {what}, got shape {arr.shape}"
                 )
             if not np.all(np.isfinite(arr)):
                 raise ProblemError(f"signal {name!r} contains NaN or inf")

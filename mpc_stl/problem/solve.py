@@ -387,6 +387,7 @@ class SolveLoop:
             aux = lay.aux
             epigraph = np.isneginf(built.lbz[aux])
             z[aux] = np.where(epigraph, np.minimum(z[aux], natural[aux]), z[aux])
+            z[lay.slacks] = np.maximum(z[lay.slacks], natural[lay.slacks])  # feasible again
             z[: aux.start] = natural[: aux.start]
             z[-1] = min(z[-1], natural[-1])
             return z, lam_x.copy(), lam_g.copy()

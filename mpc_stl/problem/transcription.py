@@ -1,8 +1,9 @@
 """The NLP of a problem: decision vector, parameters, constraints and objective, built once.
 
 Decision variables are the states ``X`` (N+1 samples), the inputs ``U`` (N samples), the STL
-encoding's auxiliary variables and one robustness-margin variable ``s``; :class:`Layout` says
-where each block lives. Everything that changes between planning cycles is a parameter (known
+encoding's auxiliary variables, one slack per sample of each input limit (its excess over the
+limit, priced linearly: an exact penalty) and one robustness-margin variable ``s``;
+:class:`Layout` says where each block lives. Everything that changes between planning cycles is a parameter (known
 signals such as obstacle predictions, the reference, the previous input) or a bound (the
 initial state and any executed prefix are fixed through ``lbx == ubx``), so the graph is never
 rebuilt. :class:`Transcription` caches one :class:`Built` NLP per (encoding, k) and one solver
@@ -21,6 +22,7 @@ from mpc_stl.errors import ProblemError
 from mpc_stl.problem.backends import Backend, shared_backend
 from mpc_stl.problem.costs import Symbols, terms
 from mpc_stl.problem.definition import Definition
+from mpc_stl.problem.limits import ArcLengthLimit
 from mpc_stl.stl.encoding import encode
 from mpc_stl.stl.rewrite import split_abs
 
@@ -35,6 +37,7 @@ class Layout:
     nu: int
     N: int
     n_aux: int
+    n_slacks: int
     p_signals: dict[str, slice]
     p_uprev: slice
     p_means: slice
@@ -42,7 +45,7 @@ class Layout:
 
     @property
     def n_z(self) -> int:
-        return self.nx * (self.N + 1) + self.nu * self.N + self.n_aux + 1
+        return self.nx * (self.N + 1) + self.nu * self.N + self.n_aux + self.n_slacks + 1
 
     @property
     def states(self) -> slice:
@@ -56,6 +59,11 @@ class Layout:
     @property
     def aux(self) -> slice:
         return slice(self.inputs.stop, self.inputs.stop + self.n_aux)
+
+    @property
+    def slacks(self) -> slice:
+        """The input limits' slacks (their excess over each limit, >= 0)."""
+        return slice(self.aux.stop, self.aux.stop + self.n_slacks)
 
     def trajectory(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """States ``(N+1, nx)`` and inputs ``(N, nu)`` of a decision vector."""
@@ -119,11 +127,12 @@ def transcribe(problem: Definition, encoding: str, k: float) -> Built:
     p_parts, p_slices, offset = [], {}, 0
     sig_syms = {}
     for name in problem.signal_names:
-        sym = ca.SX.sym(name, n + 1)
+        size = problem.signal_sizes[name]
+        sym = ca.SX.sym(name, size)
         sig_syms[name] = sym
         p_parts.append(sym)
-        p_slices[name] = slice(offset, offset + n + 1)
-        offset += n + 1
+        p_slices[name] = slice(offset, offset + size)
+        offset += size
     u_prev = ca.SX.sym("u_prev", nu)
     p_parts.append(u_prev)
     p_uprev = slice(offset, offset + nu)
@@ -147,8 +156,10 @@ def transcribe(problem: Definition, encoding: str, k: float) -> Built:
         known=problem.signal_names,
     )
     s = ca.SX.sym("s")
-    sym = Symbols(X, U, u_prev, means, prec, s, sig_syms)
-    z = ca.vertcat(ca.vec(X), ca.vec(U), enc.w, s)
+    limit_rows = input_limit_rows(problem, X, U, sig_syms)  # input - limit, per sample
+    slacks = ca.SX.sym("e", limit_rows.shape[0])
+    sym = Symbols(X, U, u_prev, means, prec, s, sig_syms, slacks)
+    z = ca.vertcat(ca.vec(X), ca.vec(U), enc.w, slacks, s)
 
     # constraints: dynamics, input rates, STL encoding, s <= rho
     g = [ca.vec(X[:, 1:] - dyn.step.map(n)(X[:, :-1], U))]
@@ -166,6 +177,9 @@ def transcribe(problem: Definition, encoding: str, k: float) -> Built:
     g.append(enc.robustness - s)
     lbg.append(np.zeros(1))
     ubg.append(np.full(1, np.inf))
+    g.append(limit_rows - slacks)  # each input at most its limit plus its slack
+    lbg.append(np.full(slacks.shape[0], -np.inf))
+    ubg.append(np.zeros(slacks.shape[0]))
 
     values = terms(problem, sym)
     objective = sum(values.values(), ca.SX(0))
@@ -175,6 +189,7 @@ def transcribe(problem: Definition, encoding: str, k: float) -> Built:
             np.tile(problem.x_bounds[0], n + 1),
             np.tile(problem.u_bounds[0], n),
             np.asarray(enc.lbw, dtype=float).ravel(),
+            np.zeros(slacks.shape[0]),
             [-np.inf],
         ]
     )
@@ -183,25 +198,44 @@ def transcribe(problem: Definition, encoding: str, k: float) -> Built:
             np.tile(problem.x_bounds[1], n + 1),
             np.tile(problem.u_bounds[1], n),
             np.asarray(enc.ubw, dtype=float).ravel(),
+            np.full(slacks.shape[0], np.inf),
             [problem.margin],
         ]
     )
     xu = ca.vertcat(ca.vec(X), ca.vec(U))
     return Built(
         nlp={"x": z, "p": p, "f": objective, "g": ca.vertcat(*g)},
-        layout=Layout(nx, nu, n, enc.w.shape[0], p_slices, p_uprev, p_means, p_prec),
+        layout=Layout(
+            nx, nu, n, enc.w.shape[0], slacks.shape[0], p_slices, p_uprev, p_means, p_prec
+        ),
         lbz=lbz,
         ubz=ubz,
         lbg=np.concatenate(lbg),
         ubg=np.concatenate(ubg),
         du_rows=du_rows,
-        aux_guess=ca.Function("aux_guess", [xu, p], [enc.w_guess]),
+        aux_guess=ca.Function(
+            "aux_guess", [xu, p], [ca.vertcat(enc.w_guess, ca.fmax(limit_rows, 0))]
+        ),
         encoded=ca.Function("encoded", [z, p], [enc.robustness]),
         costs=ca.Function("costs", [z, p], [ca.vertcat(*values.values())]),
         objective=ca.Function("objective", [z, p], [objective]),
         description=enc.describe(),
         k=k,
     )
+
+
+def input_limit_rows(problem: Definition, X: ca.SX, U: ca.SX, signals: dict) -> ca.SX:
+    """Each limited input's excess over its limit at steps ``0..N-1``, one block per limit:
+    the limit a known signal's sample, or a spline of the position's arc length."""
+    states, rows = problem.dynamics.state_names, []
+    for i, limit in problem.input_limits.items():
+        if isinstance(limit, ArcLengthLimit):
+            position = [states.index(name) for name in limit.position]
+            bound = limit.expression(X[position, : problem.N], signals)
+        else:
+            bound = signals[limit][: problem.N]
+        rows.append(U[i, :].T - bound)
+    return ca.vertcat(ca.SX(0, 1), *rows)
 
 
 def parameters(
@@ -221,8 +255,8 @@ def parameters(
 
 
 def point(problem: Definition, built: Built, p: np.ndarray, xs, us) -> np.ndarray:
-    """The decision vector of a trajectory: auxiliaries at their natural (feasible) values,
-    the margin variable at ``min(encoded robustness, margin)``."""
+    """The decision vector of a trajectory: auxiliaries and slacks at their natural (feasible)
+    values, the margin variable at ``min(encoded robustness, margin)``."""
     xu = np.concatenate([np.ravel(xs), np.ravel(us)])
     w = np.asarray(built.aux_guess(xu, p), dtype=float).ravel()
     z = np.concatenate([xu, w, [0.0]])
