@@ -12,9 +12,9 @@ replan or brake on the agent's own prediction). An agent that walks into the sta
 the agent's doing (as ``excuse_standing`` judges it).
 
 :class:`FailSafeSpeed` works out a fail-safe speed at given poses, each with its own
-hidden region (milliseconds per pose near an occluder, nothing elsewhere); :func:`path_limit`
-turns it into a speed limit per sample of a plan, which the ``nlp`` planner hands to its NLP
-as a parameter (``Problem(input_limits=...)``).
+hidden region (milliseconds per pose near an occluder, nothing elsewhere). The ``nlp`` planner
+reads it along a plan's path into a spline of arc length
+(:class:`mpc_stl.problem.ArcLengthLimit`), which its NLP keeps as an input limit.
 """
 
 from __future__ import annotations
@@ -197,35 +197,3 @@ def fail_safe_speed(scenario: Scenario) -> FailSafeSpeed | None:
     if not scenario.occlusion or agent is None or not blockers:
         return None
     return FailSafeSpeed(scenario, agent, blockers)
-
-
-def path_limit(
-    field: FailSafeSpeed, x: np.ndarray, step: int, dt: float, ds: float = 0.25
-) -> np.ndarray:
-    """A speed limit per sample for a plan near states ``x`` (a plan's or start point's; the
-    samples before ``step`` are history): each sample's limit is the lowest fail-safe speed
-    on the stretch of ``x``'s path the ego may be on then, from where ``x`` itself is to where
-    a copy of ``x`` slowed to the limit would be (driven at ``x``'s own speed where the limit
-    allows). A limit read at ``x``'s poses alone would slow the wrong samples once the plan
-    is slower than ``x``: it reaches the occluder later."""
-    path = np.asarray(x[:, :3], dtype=float)
-    whole = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path[:, :2], axis=0).T))])
-    # the path from the task's start, every ds metres, so that re-plans read the same points
-    along = ds * np.arange(np.ceil(whole[step] / ds), np.floor(whole[-1] / ds) + 1)
-    along = np.concatenate([[whole[step]], along[along > whole[step]]])
-    heading = np.unwrap(path[:, 2])
-    limit = field(*(np.interp(along, whole, c) for c in (path[:, 0], path[:, 1], heading)))
-    path, length = path[step:], whole[step:] - whole[step]
-    along = along - whole[step]
-    wanted = np.diff(length) / dt  # x's own speed along its path, per step
-    last_point = len(along) - 1
-    slowed = np.zeros(len(path))
-    for k, v in enumerate(wanted):
-        here = limit[np.searchsorted(along, slowed[k], side="right") - 1]
-        slowed[k + 1] = min(slowed[k] + min(v, here) * dt, length[-1])
-    # the path points around each sample's stretch: the one at or before where the slowed
-    # copy is, up to the one at or after where x is
-    first = np.searchsorted(along, slowed, side="right") - 1
-    last = np.minimum(np.searchsorted(along, length, side="left"), last_point)
-    ahead = [limit[a : max(b, a) + 1].min() for a, b in zip(first, last, strict=True)]
-    return np.concatenate([field(x[:step, 0], x[:step, 1], x[:step, 2]), ahead])

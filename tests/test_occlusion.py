@@ -13,10 +13,11 @@ import pytest
 import shapely
 
 import scenarios
-from mpc_stl.occlusion import SPEED_STEP, fail_safe_speed, hidden_agent, occluders, path_limit
+from mpc_stl.occlusion import SPEED_STEP, fail_safe_speed, hidden_agent, occluders
 from mpc_stl.pipeline import run_scenario
 from mpc_stl.planners.base import PlanRequest
 from mpc_stl.planners.nlp import FAIL_SAFE_TOL, NLPPlanner, NLPSettings
+from mpc_stl.problem import ArcLengthLimit
 from mpc_stl.receding import RunSettings
 from mpc_stl.references import fit_demonstrations
 from mpc_stl.world import World
@@ -113,24 +114,27 @@ def test_nothing_limits_the_speed_where_nothing_can_hide(occluded):
     assert fail_safe_speed(still) is None  # no agent to hide
 
 
-def test_a_path_limit_holds_for_the_plan_slowed_to_it(occluded):
-    """A plan driving 3 m/s past the van, and the same path driven at the limit: every sample
-    of the slowed plan reads a fail-safe speed at least the path limit of the fast one (what
-    the planner's first solve is given), and the limit is nowhere above the fast plan's own."""
+def test_the_limit_read_along_a_fast_path_holds_where_the_slowed_path_is(occluded):
+    """The planner's limit is a spline of arc length (ArcLengthLimit), read along the plan it
+    starts from: a plan at 3 m/s past the van. The same path driven at the limit is elsewhere
+    at every sample, yet at its own poses the exact fail-safe speed is at least the spline
+    (it belongs to places, not to samples), and nowhere is the spline above the fast path's
+    own fail-safe speed."""
     speed = fail_safe_speed(occluded)
     dt, n = occluded.dt, 120
     fast = np.column_stack([4.0 + 3.0 * dt * np.arange(n), np.full(n, 4.25), np.zeros(n)])
-    limit = path_limit(speed, fast, 0, dt)
-    assert np.all(limit <= speed(*fast.T) + 1e-12)
-    slowed = [fast[0, 0]]
+    limit = ArcLengthLimit("v_fs", 0.25, 40.0)
+    coefficients = limit.coefficients(fast[:, :2], fast[:, 2], speed)
+    along = fast[:, 0] - fast[0, 0]
+    assert np.all(limit.values(coefficients, along) <= speed(*fast.T) + 1e-9)
+    slowed = [0.0]
     for _ in range(n - 1):
-        v = min(3.0, float(speed(slowed[-1], 4.25, 0.0)))
+        v = min(3.0, float(limit.values(coefficients, slowed[-1])))
         slowed.append(slowed[-1] + v * dt)
     slowed = np.array(slowed)
-    assert slowed[-1] < fast[-1, 0] - 2.0  # it is slowed
-    assert np.all(limit <= speed(slowed, np.full(n, 4.25), np.zeros(n)) + 1e-12)
-    # history samples read the limit at their own poses
-    assert np.array_equal(path_limit(speed, fast, 30, dt)[:30], speed(*fast[:30].T))
+    assert slowed[-1] < along[-1] - 2.0  # it is slowed
+    own = speed(fast[0, 0] + slowed, np.full(n, 4.25), np.zeros(n))
+    assert np.all(limit.values(coefficients, slowed) <= own + 1e-9)
 
 
 @pytest.fixture(scope="module")
