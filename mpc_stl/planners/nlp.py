@@ -219,8 +219,9 @@ class NLPPlanner:
             stalled = best is not None and excess > -best[0][1] - FAIL_SAFE_TOL / 2
             if best is None or score > best[0]:
                 best = (score, sol)
-            if excess <= FAIL_SAFE_TOL or stalled or time.perf_counter() >= deadline:
-                break
+            shortest = self.problem.shortest_solve_s(self.settings.solver, self.settings.encoding)
+            if excess <= FAIL_SAFE_TOL or stalled or time.perf_counter() + shortest >= deadline:
+                break  # (no round that cannot finish an iteration and its judging in time)
             lowest, along = self._limit_along(sol.x, request, lowest)  # of every round
             signals |= along
             # the next round starts cold from the result slowed to the new limit (near it,
