@@ -104,7 +104,7 @@ def test_a_plan_keeps_the_limit_where_it_is_whatever_path_timing_it_was_read_alo
     With a window over the whole spline one solve slows in the zone each time (a per-sample
     limit read along those paths would slow the wrong samples) and still reaches x > 8.5;
     at weight 0 it drives through."""
-    problem, limit = _zone_problem(path_speed, window=67)
+    problem, _ = _zone_problem(path_speed, window=67)
     sol = problem.solve(strategy="local")
     assert sol.robustness > 0
     assert _excess(sol) <= 1e-3
