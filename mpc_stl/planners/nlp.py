@@ -31,6 +31,7 @@ from mpc_stl.planners.base import Plan, PlanRequest
 from mpc_stl.planners.registry import PlannerEntry
 from mpc_stl.problem import ENCODINGS, ArcLengthLimit, Problem, Solution
 from mpc_stl.problem.backends import SOLVERS
+from mpc_stl.problem.limits import arc_length
 from mpc_stl.references import reproduce, smooth_path, soft_reference
 from mpc_stl.stl.semantics import robustness as exact_robustness
 from mpc_stl.timing import decayed_max
@@ -68,7 +69,7 @@ class NLPSettings:
     seed: int = 0
     search: str = "timing"  # or "sampling": Problem.solve's generic global search instead
     fail_safe_speed: bool = False  # occluded sensor: keep a stop no hidden agent can reach (opt-in)
-    fail_safe_weight: float = 1e4  # of the squared excess over that speed, per (m/s)^2
+    fail_safe_weight: float = 1e4  # of the excess over that speed, per m/s and step
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
@@ -154,16 +155,17 @@ class NLPPlanner:
 
     def _limit_along(
         self, x: np.ndarray, request: PlanRequest, lowest: np.ndarray | None = None
-    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """The fail-safe limit's spline coefficients read along the path of states ``x`` (at
-        most ``lowest``, what earlier rounds read), and the parameters of that path with each
-        sample's window where ``x`` slowed to the limit would be (a plan that keeps the limit
-        is there, and the windows reach only a few metres either side)."""
+        most ``lowest``, what earlier rounds read), ``x`` slowed to that limit, and the
+        parameters with each sample's window where the slowed states are (a plan that keeps
+        the limit is there, and the windows reach only a few metres either side)."""
         coefficients = self.speed_limit.coefficients(x[:, :2], x[:, 2], self.fail_safe)
         if lowest is not None:
             coefficients = np.minimum(coefficients, lowest)
-        anchor = self._slowed(x, coefficients, request)
-        return coefficients, self.speed_limit.signals(anchor[:, :2], anchor[:, 2], coefficients)
+        slowed = self._slowed(x, coefficients, request)
+        along = self.speed_limit.signals(slowed[:, :2], slowed[:, 2], coefficients)
+        return coefficients, slowed, along
 
     def _reference(self, model: HSMM, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
         """The model's reference for the remaining task, conditioned on the current pose."""
@@ -178,10 +180,7 @@ class NLPPlanner:
     def _guess(self, reference, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
         s = request.step
         future = smooth_path(reference[0][s:], request.x_now)
-        poses = np.vstack([request.x_history[:-1], future])
-        inputs = self.vehicle.inputs_along(poses)
-        inputs[:s] = request.u_history
-        return poses, inputs
+        return self._guess_along(np.vstack([request.x_history[:-1], future]), request)
 
     def _solve(
         self,
@@ -205,9 +204,9 @@ class NLPPlanner:
         poses = warm.x if warm is not None else None if guess is None else guess[0]
         signals, lowest = dict(signals), None
         if poses is not None:
-            lowest, along = self._limit_along(poses, request)
+            lowest, slowed, along = self._limit_along(poses, request)
             if warm is None and guess is not None:  # a cold start: from the slowed guess
-                guess = self._slowed_guess(guess[0], lowest, request)
+                guess = self._guess_along(slowed, request)
             signals |= along
         best = None  # (kept, -excess, rank) of the best round so far, and its solution
         for _ in range(FAIL_SAFE_ROUNDS):
@@ -222,17 +221,16 @@ class NLPPlanner:
             shortest = self.problem.shortest_solve_s(self.settings.solver, self.settings.encoding)
             if excess <= FAIL_SAFE_TOL or stalled or time.perf_counter() + shortest >= deadline:
                 break  # (no round that cannot finish an iteration and its judging in time)
-            lowest, along = self._limit_along(sol.x, request, lowest)  # of every round
+            lowest, slowed, along = self._limit_along(sol.x, request, lowest)  # of every round
             signals |= along
             # the next round starts cold from the result slowed to the new limit (near it,
             # with small slacks; a warm start from the result itself took 2x the iterations
             # on occluded variant 16's first plan: 210 against 91)
-            guess, warm, strategy = self._slowed_guess(sol.x, lowest, request), None, "local"
+            guess, warm, strategy = self._guess_along(slowed, request), None, "local"
         return best[1]  # a plan that keeps the limit, else the one closest to it
 
-    def _slowed_guess(self, x: np.ndarray, coefficients: np.ndarray, request: PlanRequest):
-        """An initial guess: ``x`` slowed to the limit, and inputs along it."""
-        poses = self._slowed(x, coefficients, request)
+    def _guess_along(self, poses: np.ndarray, request: PlanRequest):
+        """An initial guess: ``poses`` and inputs along them (the executed ones kept)."""
         inputs = self.vehicle.inputs_along(poses)
         inputs[: request.step] = request.u_history
         return poses, inputs
@@ -241,7 +239,7 @@ class NLPPlanner:
         """The states ``x`` driven along their own path no faster than the spline limit of
         ``coefficients`` (the executed history kept)."""
         step = request.step
-        whole = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(x[:, :2], axis=0).T))])
+        whole = arc_length(x[:, :2])
         along = whole.copy()
         for k in range(step, len(x) - 1):
             top = self.speed_limit.values(coefficients, along[k]) * self.dt

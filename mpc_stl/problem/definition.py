@@ -58,8 +58,8 @@ class Definition:
         the known signal's sample ``k`` (a limit that changes per solve, outside the spec),
         or ``input name -> ArcLengthLimit``: at most a smooth function of where the state is
         along a path (:mod:`mpc_stl.problem.limits`; e.g. the occlusion-aware speed of
-        :mod:`mpc_stl.occlusion`); held by a squared-hinge penalty of weight
-        ``limit_weight`` (:mod:`mpc_stl.problem.costs`).
+        :mod:`mpc_stl.occlusion`); held by an exact penalty, a slack per step priced
+        ``limit_weight`` per unit of excess (:mod:`mpc_stl.problem.costs`).
     """
 
     def __init__(

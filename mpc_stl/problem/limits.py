@@ -95,16 +95,9 @@ class ArcLengthLimit:
         )
         t = ca.fmin(ca.fmax((sigma - part["start"]) / self.spacing, 0.0), (w - 3) * (1 - 1e-12))
         i = ca.floor(t)  # the knot interval in the window (no derivative: a lookup)
-        u = t - i
         coefficients = ca.reshape(signals[self.name][: w * m], w, m)
-        basis = (
-            (1 - u) ** 3 / 6,
-            (3 * u**3 - 6 * u**2 + 4) / 6,
-            (-3 * u**3 + 3 * u**2 + 3 * u + 1) / 6,
-            u**3 / 6,
-        )
         out = ca.SX.zeros(m, 1)
-        for shift, b in enumerate(basis):  # coefficient i + shift of each sample's window
+        for shift, b in enumerate(_basis(t - i)):  # coefficient i + shift of each sample's window
             picked = ca.SX.zeros(m, 1)
             for j in range(shift, w - 3 + shift):
                 picked += coefficients[j, :].T * (i == j - shift)
@@ -159,22 +152,28 @@ class ArcLengthLimit:
         top = (self.n_knots - 1) * self.spacing
         t = np.clip(np.asarray(sigma, dtype=float), 0.0, top * (1 - 1e-12)) / self.spacing
         i = np.floor(t).astype(int)
-        u = t - i
         c = np.asarray(coefficients, dtype=float)
-        return (
-            c[i] * (1 - u) ** 3 / 6
-            + c[i + 1] * (3 * u**3 - 6 * u**2 + 4) / 6
-            + c[i + 2] * (-3 * u**3 + 3 * u**2 + 3 * u + 1) / 6
-            + c[i + 3] * u**3 / 6
-        )
+        return sum(c[i + shift] * b for shift, b in enumerate(_basis(t - i)))
+
+
+def _basis(u):
+    """The four uniform cubic B-spline basis functions at ``u`` in ``[0, 1)`` of a knot
+    interval, for the coefficients of knots ``i - 1 .. i + 2`` (numpy or CasADi)."""
+    return (
+        (1 - u) ** 3 / 6,
+        (3 * u**3 - 6 * u**2 + 4) / 6,
+        (-3 * u**3 + 3 * u**2 + 3 * u + 1) / 6,
+        u**3 / 6,
+    )
+
+
+def arc_length(points: np.ndarray) -> np.ndarray:
+    """The arc length at each of ``points`` ``(n, 2)`` along the polyline through them."""
+    points = np.asarray(points, dtype=float)
+    return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))])
 
 
 def _path(points, headings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Points and unwrapped headings as float arrays, and the arc length at each point."""
     points = np.asarray(points, dtype=float)
-    headings = np.unwrap(np.asarray(headings, dtype=float))
-    return (
-        points,
-        headings,
-        np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(points, axis=0).T))]),
-    )
+    return points, np.unwrap(np.asarray(headings, dtype=float)), arc_length(points)
