@@ -13,17 +13,19 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
 from mpc_stl.errors import ProblemError
 from mpc_stl.problem.backends import check_solver
+from mpc_stl.problem.builds import Transcription
 from mpc_stl.problem.definition import Definition, as_vector
 from mpc_stl.problem.rollouts import Rollouts
 from mpc_stl.problem.solution import Solution, rank
 from mpc_stl.problem.solve import JudgingTime, SolveLoop
 from mpc_stl.problem.strategies import SearchSettings, check_strategy
-from mpc_stl.problem.transcription import Transcription, check_encoding
+from mpc_stl.problem.transcription import check_encoding
 from mpc_stl.validate import integer
 
 
@@ -51,6 +53,12 @@ class Problem(Definition):
         fixed = (np.asarray([self.x0]), np.zeros((0, nu)))
         loop = self._loop(solver, encoding, self.x0, self.signals, self.reference, None, fixed)
         loop.calibrate()  # so that the first timed solve knows its reserve
+
+    def library(self, solver: str = "ipopt", encoding: str = "smooth") -> Path | None:
+        """The compiled library that ``solver`` evaluates the NLP with (None: CasADi's virtual
+        machine; :mod:`mpc_stl.problem.compiled`)."""
+        built = self._transcription.built(encoding)
+        return self._transcription.backend(built, encoding, solver).library
 
     def shortest_solve_s(self, solver: str = "ipopt", encoding: str = "smooth") -> float:
         """Seconds a timed solve needs for one NLP iteration and judging its result (measured

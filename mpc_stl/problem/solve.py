@@ -16,13 +16,13 @@ import numpy as np
 
 from mpc_stl.errors import ProblemError
 from mpc_stl.problem.backends import Backend, starts_warm
+from mpc_stl.problem.builds import Transcription
 from mpc_stl.problem.definition import Definition
 from mpc_stl.problem.rollouts import Rollouts
 from mpc_stl.problem.solution import Solution, better, judge, reached
 from mpc_stl.problem.strategies import SearchSettings, cross_entropy, knot_inputs
 from mpc_stl.problem.transcription import (
     Built,
-    Transcription,
     dynamics_residual,
     parameters,
     point,

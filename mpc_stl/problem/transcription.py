@@ -6,8 +6,7 @@ limit, priced linearly: an exact penalty) and one robustness-margin variable ``s
 :class:`Layout` says where each block lives. Everything that changes between planning cycles is a parameter (known
 signals such as obstacle predictions, the reference, the previous input) or a bound (the
 initial state and any executed prefix are fixed through ``lbx == ubx``), so the graph is never
-rebuilt. :class:`Transcription` caches one :class:`Built` NLP per (encoding, k) and one solver
-back-end per (solver, encoding, k).
+rebuilt. :mod:`mpc_stl.problem.builds` keeps what is built.
 """
 
 from __future__ import annotations
@@ -19,11 +18,10 @@ import casadi as ca
 import numpy as np
 
 from mpc_stl.errors import ProblemError
-from mpc_stl.problem.backends import Backend, shared_backend
 from mpc_stl.problem.costs import Symbols, terms
 from mpc_stl.problem.definition import Definition
 from mpc_stl.problem.limits import ArcLengthLimit
-from mpc_stl.stl.encoding import encode
+from mpc_stl.stl.encoding import Encoding, encode
 from mpc_stl.stl.rewrite import split_abs
 
 ENCODINGS = ("smooth", "bilinear")
@@ -117,8 +115,31 @@ def check_encoding(encoding: str) -> None:
         raise ProblemError(f"unknown encoding {encoding!r}; choose one of {ENCODINGS}")
 
 
-def transcribe(problem: Definition, encoding: str, k: float) -> Built:
-    """The NLP of ``problem`` for ``encoding`` at smooth temperature ``k``."""
+@dataclass(frozen=True)
+class Expressions:
+    """The symbols and expressions of one NLP, before they become functions."""
+
+    z: ca.SX
+    p: ca.SX
+    f: ca.SX
+    g: ca.SX
+    lbz: np.ndarray
+    ubz: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    layout: Layout
+    du_rows: slice | None
+    xu: ca.SX
+    aux_guess: ca.SX
+    encoded: ca.SX
+    costs: dict[str, ca.SX]
+    encoding: Encoding
+
+
+def expressions(problem: Definition, encoding: str, k: float, outline: bool = False) -> Expressions:
+    """The NLP of ``problem`` for ``encoding`` at smooth temperature ``k`` as SX expressions;
+    ``outline``: the smooth ands / ors of predicates that the encoding builds for many samples
+    at once stay symbols, for :mod:`mpc_stl.problem.stages` to compute sample by sample."""
     check_encoding(encoding)
     dyn, n = problem.dynamics, problem.N
     nx, nu = dyn.nx, dyn.nu
@@ -154,6 +175,7 @@ def transcribe(problem: Definition, encoding: str, k: float) -> Built:
         max_encoding=encoding,
         k=k,
         known=problem.signal_names,
+        outline=outline,
     )
     s = ca.SX.sym("s")
     limit_rows = input_limit_rows(problem, X, U, sig_syms)  # input - limit, per sample
@@ -182,8 +204,6 @@ def transcribe(problem: Definition, encoding: str, k: float) -> Built:
     ubg.append(np.zeros(slacks.shape[0]))
 
     values = terms(problem, sym)
-    objective = sum(values.values(), ca.SX(0))
-    p = ca.vertcat(*p_parts)
     lbz = np.concatenate(
         [
             np.tile(problem.x_bounds[0], n + 1),
@@ -202,24 +222,44 @@ def transcribe(problem: Definition, encoding: str, k: float) -> Built:
             [problem.margin],
         ]
     )
-    xu = ca.vertcat(ca.vec(X), ca.vec(U))
-    return Built(
-        nlp={"x": z, "p": p, "f": objective, "g": ca.vertcat(*g)},
-        layout=Layout(
-            nx, nu, n, enc.w.shape[0], slacks.shape[0], p_slices, p_uprev, p_means, p_prec
-        ),
+    return Expressions(
+        z=z,
+        p=ca.vertcat(*p_parts),
+        f=sum(values.values(), ca.SX(0)),
+        g=ca.vertcat(*g),
         lbz=lbz,
         ubz=ubz,
         lbg=np.concatenate(lbg),
         ubg=np.concatenate(ubg),
-        du_rows=du_rows,
-        aux_guess=ca.Function(
-            "aux_guess", [xu, p], [ca.vertcat(enc.w_guess, ca.fmax(limit_rows, 0))]
+        layout=Layout(
+            nx, nu, n, enc.w.shape[0], slacks.shape[0], p_slices, p_uprev, p_means, p_prec
         ),
-        encoded=ca.Function("encoded", [z, p], [enc.robustness]),
-        costs=ca.Function("costs", [z, p], [ca.vertcat(*values.values())]),
-        objective=ca.Function("objective", [z, p], [objective]),
-        description=enc.describe(),
+        du_rows=du_rows,
+        xu=ca.vertcat(ca.vec(X), ca.vec(U)),
+        aux_guess=ca.vertcat(enc.w_guess, ca.fmax(limit_rows, 0)),
+        encoded=enc.robustness,
+        costs=values,
+        encoding=enc,
+    )
+
+
+def transcribe(problem: Definition, encoding: str, k: float) -> Built:
+    """The NLP of ``problem`` for ``encoding`` at smooth temperature ``k``."""
+    ex = expressions(problem, encoding, k)
+    z, p = ex.z, ex.p
+    return Built(
+        nlp={"x": z, "p": p, "f": ex.f, "g": ex.g},
+        layout=ex.layout,
+        lbz=ex.lbz,
+        ubz=ex.ubz,
+        lbg=ex.lbg,
+        ubg=ex.ubg,
+        du_rows=ex.du_rows,
+        aux_guess=ca.Function("aux_guess", [ex.xu, p], [ex.aux_guess]),
+        encoded=ca.Function("encoded", [z, p], [ex.encoded]),
+        costs=ca.Function("costs", [z, p], [ca.vertcat(*ex.costs.values())]),
+        objective=ca.Function("objective", [z, p], [ex.f]),
+        description=ex.encoding.describe(),
         k=k,
     )
 
@@ -271,26 +311,3 @@ def dynamics_residual(problem: Definition, built: Built, z: np.ndarray) -> float
         return 0.0
     nxt = np.asarray(problem.dynamics.step.map(problem.N)(xs[:-1].T, us.T)).T
     return float(np.max(np.abs(nxt - xs[1:])))
-
-
-class Transcription:
-    """The built NLPs of one problem and their solver back-ends, each made once."""
-
-    def __init__(self, problem: Definition) -> None:
-        self.problem = problem
-        self._built: dict[tuple[str, float], Built] = {}
-        self._backends: dict[tuple[str, str, float], Backend] = {}
-
-    def built(self, encoding: str, k: float | None = None) -> Built:
-        """The NLP for ``encoding`` at temperature ``k`` (default: the problem's)."""
-        k = self.problem.k if k is None else float(k)
-        if (encoding, k) not in self._built:
-            self._built[(encoding, k)] = transcribe(self.problem, encoding, k)
-        return self._built[(encoding, k)]
-
-    def backend(self, built: Built, encoding: str, solver: str) -> Backend:
-        """The solver ``solver`` built for ``built``."""
-        key = (solver, encoding, built.k)
-        if key not in self._backends:
-            self._backends[key] = shared_backend(solver, built.nlp, self.problem.solver_options)
-        return self._backends[key]

@@ -55,6 +55,18 @@ SMOOTH_MAXES = ("boltzmann", "lse")
 
 
 @dataclass(frozen=True)
+class Outlined:
+    """A smooth and / or of predicates whose values at ``rows`` are the symbols ``values`` in
+    the encoding (``encode(..., outline=True)``): a caller computes them sample by sample with
+    :func:`sample_values` (one small function mapped over the samples, instead of one flat
+    expression per sample) and substitutes them."""
+
+    node: And | Or
+    rows: tuple[int, ...]
+    values: ca.SX
+
+
+@dataclass(frozen=True)
 class Encoding:
     """The robustness of a formula as CasADi SX, with auxiliary variables and constraints.
 
@@ -75,6 +87,7 @@ class Encoding:
     max_encoding: str
     k: float
     smooth_max: str = "boltzmann"
+    outlined: tuple[Outlined, ...] = ()
 
     def describe(self) -> str:
         """One line: which encodings were used and the problem sizes they add."""
@@ -104,6 +117,7 @@ def encode(
     k: float = 10.0,
     smooth_max: str = "boltzmann",
     known: Collection[str] = (),
+    outline: bool = False,
 ) -> Encoding:
     """Encode the robustness of ``formula`` at time ``t`` (seconds) as CasADi SX.
 
@@ -145,6 +159,7 @@ def encode(
         float(k),
         smooth_max,
         frozenset(known),
+        outline,
     )
     value = builder.value(root, start)
     return builder.result(value.expr)
@@ -307,8 +322,11 @@ class _Builder(SampleTree):
         k: float,
         smooth_max: str,
         known: frozenset[str] = frozenset(),
+        outline: bool = False,
     ) -> None:
         super().__init__(root, dt)
+        self.outline = outline
+        self._outlined: list[Outlined] = []
         self.columns = columns
         self.known = known
         self._fixed: dict[int, bool] = {}
@@ -436,23 +454,29 @@ class _Builder(SampleTree):
             return
         margins = ca.horzcat(*[ca.vertcat(*[col[j] for j in rows]) for col in columns])
         guesses = None  # None: the value is an expression of the signals, its own guess
-        if isinstance(node, And):
-            if self.min_encoding == "epigraph":
-                lows = ca.vertsplit(_row_extreme(margins, ca.fmin, ca.mmin))
-                for j, low in zip(rows, lows, strict=True):
-                    self._memo[(key, j)] = self._epigraph(
-                        [_Term(col[j], col[j]) for col in columns], low, math.inf
-                    )
-                return
-            exprs = soft_min(margins, self.k)
-        elif self.max_encoding == "smooth":
-            exprs = _SMOOTH_MAX[self.smooth_max](margins, self.k)
-        else:
+        if isinstance(node, And) and self.min_encoding == "epigraph":
+            lows = ca.vertsplit(_row_extreme(margins, ca.fmin, ca.mmin))
+            for j, low in zip(rows, lows, strict=True):
+                self._memo[(key, j)] = self._epigraph(
+                    [_Term(col[j], col[j]) for col in columns], low, math.inf
+                )
+            return
+        if isinstance(node, Or) and self.max_encoding != "smooth":
             exprs, guesses = self._simplex(margins, margins)
+        else:
+            exprs = self._smooth_rows(node, rows, margins)
         exprs = ca.vertsplit(exprs)
         guesses = exprs if guesses is None else ca.vertsplit(guesses)
         for j, expr, guess in zip(rows, exprs, guesses, strict=True):
             self._memo[(key, j)] = _Term(expr, guess)
+
+    def _smooth_rows(self, node: And | Or, rows: list[int], margins: ca.SX) -> ca.SX:
+        """The smooth min / max of each row of ``margins`` (or, outlining, symbols for them)."""
+        if self.outline:
+            values = ca.SX.sym(f"outlined_{len(self._outlined)}", len(rows))
+            self._outlined.append(Outlined(node, tuple(rows), values))
+            return values
+        return _smooth_of(node, margins, self.k, self.smooth_max)
 
     def _prefetch_operands(self, node: And | Or, indices: range) -> None:
         """Prefetch the and / or of predicates below ``node``'s operands whose rows make no
@@ -602,7 +626,27 @@ class _Builder(SampleTree):
             max_encoding=self.max_encoding,
             k=self.k,
             smooth_max=self.smooth_max,
+            outlined=tuple(self._outlined),
         )
+
+
+def sample_values(
+    outlined: Sequence[Outlined], columns: Mapping[str, ca.SX], k: float, smooth_max: str
+) -> ca.SX:
+    """The values of outlined nodes at one sample, from one sample of each signal (SX
+    scalars): what the symbols of :class:`Outlined` stand for, the same formulas as the flat
+    encoding's."""
+    values = []
+    for item in outlined:
+        margins = ca.horzcat(*[c.margin(columns, ca.fabs) for c in item.node.operands])
+        values.append(_smooth_of(item.node, margins, k, smooth_max))
+    return ca.vertcat(ca.SX(0, 1), *values)
+
+
+def _smooth_of(node: And | Or, margins: ca.SX, k: float, smooth_max: str) -> ca.SX:
+    if isinstance(node, And):
+        return soft_min(margins, k)
+    return _SMOOTH_MAX[smooth_max](margins, k)
 
 
 class _Chain:

@@ -1,0 +1,73 @@
+"""The NLP with its per-sample smooth ors / ands of predicates computed by one small CasADi
+Function mapped over the samples.
+
+The flat transcription writes every sample's smooth or of predicates (a scenario's "every
+cover disc outside this obstacle's box": 3,618 of them on valet-a, each a Boltzmann max of four
+margins) as its own SX expression, so the NLP's derivatives are graphs of millions of
+instructions whose C no compiler digests in minutes (docs/realtime.md). Here the encoding
+leaves those values as symbols (:class:`mpc_stl.stl.encoding.Outlined`); one *stage function*
+computes all of them at one sample from that sample's state, input and known signals (the
+vehicle's disc outputs included), called once per sample (never inlined), and the rest of the
+NLP reads them. It is the flat NLP, formula by formula (equal at every point), and its
+derivatives call the stage function's: the Hessian shrinks from 1.46 M to 0.11 M
+instructions on valet-a, small enough for :mod:`mpc_stl.problem.compiled` to compile.
+(Outlining the predicates' margins, the dynamics step and the reference features as well
+made the graph larger, not smaller: measured, not kept.)
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from mpc_stl.problem.definition import Definition
+from mpc_stl.problem.transcription import Expressions, expressions
+from mpc_stl.stl.encoding import sample_values
+
+
+def staged_nlp(problem: Definition, encoding: str, k: float) -> dict:
+    """``{"x", "p", "f", "g"}`` (SX): the NLP of
+    :func:`~mpc_stl.problem.transcription.transcribe`, its per-sample values computed by one
+    mapped stage function."""
+    ex = expressions(problem, encoding, k, outline=True)
+    outlined = ex.encoding.outlined
+    if not outlined:
+        return {"x": ex.z, "p": ex.p, "f": ex.f, "g": ex.g}
+    symbols = ca.vertcat(ca.SX(0, 1), *[item.values for item in outlined])
+    rest = ca.Function("rest", [ex.z, ex.p, symbols], [ex.f, ex.g])
+    f, g = rest(ex.z, ex.p, _stage_table(problem, ex))
+    return {"x": ex.z, "p": ex.p, "f": f, "g": g}
+
+
+def _stage_table(problem: Definition, ex: Expressions) -> ca.SX:
+    """The values behind ``symbols`` of :func:`staged_nlp`, in its order, from one mapped
+    call of the stage function."""
+    lay, dyn, n = ex.layout, problem.dynamics, problem.N
+    outlined = ex.encoding.outlined
+    per_sample = [name for name in problem.signal_names if problem.signal_sizes[name] == n + 1]
+    stage = stage_function(problem, ex, per_sample)
+    X = ca.reshape(ex.z[lay.states], dyn.nx, n + 1)
+    U = ca.reshape(ex.z[lay.inputs], dyn.nu, n)
+    known = ca.horzcat(ca.SX(n + 1, 0), *[ex.p[lay.p_signals[name]] for name in per_sample]).T
+    table = ca.vec(stage.map(n + 1)(X, ca.horzcat(U, U[:, -1]), known))
+    where = [np.asarray(item.rows) * len(outlined) + q for q, item in enumerate(outlined)]
+    return table[np.concatenate(where).astype(int).tolist()]
+
+
+def stage_function(problem: Definition, ex: Expressions, per_sample: list[str]) -> ca.Function:
+    """``stage(x, u, known) -> outlined values`` at one sample
+    (``known``: that sample of each signal in ``per_sample``); a separate function in the
+    graph (never inlined), so that derivatives call its derivatives."""
+    dyn = problem.dynamics
+    x = ca.SX.sym("x", dyn.nx)
+    u = ca.SX.sym("u", dyn.nu)
+    known = ca.SX.sym("known", len(per_sample))
+    columns = {name: known[i] for i, name in enumerate(per_sample)}
+    columns |= {name: x[i] for i, name in enumerate(dyn.state_names)}
+    columns |= {name: u[i] for i, name in enumerate(dyn.input_names)}
+    if problem.outputs is not None:
+        out = problem.outputs(x, u)
+        columns |= {name: out[j] for j, name in enumerate(problem.output_names)}
+    enc = ex.encoding
+    values = sample_values(enc.outlined, columns, enc.k, enc.smooth_max)
+    return ca.Function("stage", [x, u, known], [values], {"never_inline": True})
