@@ -18,9 +18,9 @@ from hsmm import HSMMError
 from mpc_stl import interrupts
 from mpc_stl.errors import MpcStlError, SpecError
 
-from . import compare, robustness, run, scenarios
+from . import compare, compiling, robustness, run, scenarios
 
-SUBCOMMANDS = (run, robustness, scenarios, compare)
+SUBCOMMANDS = (run, robustness, scenarios, compare, compiling)
 
 
 class Interrupted(KeyboardInterrupt):

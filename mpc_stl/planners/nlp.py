@@ -31,6 +31,7 @@ from mpc_stl.planners.base import Plan, PlanRequest
 from mpc_stl.planners.registry import PlannerEntry
 from mpc_stl.problem import ENCODINGS, ArcLengthLimit, Problem, Solution
 from mpc_stl.problem.backends import SOLVERS
+from mpc_stl.problem.compiled import check_mode
 from mpc_stl.problem.limits import arc_length
 from mpc_stl.references import reproduce, smooth_path, soft_reference
 from mpc_stl.stl.semantics import robustness as exact_robustness
@@ -70,6 +71,7 @@ class NLPSettings:
     search: str = "timing"  # or "sampling": Problem.solve's generic global search instead
     fail_safe_speed: bool = False  # occluded sensor: keep a stop no hidden agent can reach (opt-in)
     fail_safe_weight: float = 1e4  # of the excess over that speed, per m/s and step
+    compiled: str = "auto"  # the NLP's compiled library: auto (if cached) / yes / no
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
@@ -80,6 +82,7 @@ class NLPSettings:
             raise ProblemError(f"unknown search {self.search!r}; choose one of {SEARCHES}")
         if self.screen_budget < 1 or self.solve_budget < 1 or self.max_shift < 0:
             raise ProblemError("screen_budget and solve_budget must be >= 1, max_shift >= 0")
+        check_mode(self.compiled)
         if not self.fail_safe_weight >= 0:  # NaN fails too
             raise ProblemError(f"fail_safe_weight must be >= 0, got {self.fail_safe_weight!r}")
 
@@ -128,6 +131,7 @@ class NLPPlanner:
             input_limits=limits,
             limit_weight=s.fail_safe_weight,
             solver_options=_SOLVER_OPTIONS.get(s.solver),
+            compiled=s.compiled,
         )
         self.problem.prepare(s.solver, s.encoding)
         self._previous: Solution | None = None

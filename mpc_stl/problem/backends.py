@@ -23,14 +23,16 @@ import hashlib
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from mpc_stl import interrupts
 from mpc_stl.errors import ProblemError
+from mpc_stl.problem.compiled import check_mode, compile_library, library_path
 from mpc_stl.timing import decayed_max
 
 SOLVERS = ("ipopt", "fatrop", "sqpmethod")
@@ -223,7 +225,7 @@ def starts_warm(args: dict) -> bool:
 class Backend:
     """One built solver of one NLP; :meth:`solve` runs it from a start point until a deadline."""
 
-    def __init__(self, solver: str, nlp: dict, options: dict) -> None:
+    def __init__(self, solver: str, nlp: dict, options: dict, library: Path | None = None) -> None:
         check_solver(solver)
         self.solver = solver
         opts: dict = {"print_time": False, "show_eval_warnings": False}
@@ -239,8 +241,10 @@ class Backend:
         else:
             opts |= _SQP_OPTIONS
         opts |= options
+        self.library = library  # the compiled functions' library, or None: the virtual machine
+        source = nlp if library is None else str(library)
         try:
-            self._fn = ca.nlpsol(f"stl_{solver}", solver, nlp, opts)
+            self._fn = ca.nlpsol(f"stl_{solver}", solver, source, opts)
         except RuntimeError as err:
             raise ProblemError(
                 f"solver {solver!r} cannot be built for this problem: {err}"
@@ -248,8 +252,10 @@ class Backend:
         self._cold = self._fn
         if solver == "ipopt":  # the cold-start instance (see _IPOPT_COLD)
             cold = {key: value for key, value in _IPOPT_COLD.items() if key not in options}
-            shared = {key: self._fn.get_function(name) for key, name in _DERIVATIVES.items()}
-            self._cold = ca.nlpsol(f"stl_{solver}_cold", solver, nlp, opts | cold | shared)
+            shared = {}
+            if library is None:
+                shared = {key: self._fn.get_function(name) for key, name in _DERIVATIVES.items()}
+            self._cold = ca.nlpsol(f"stl_{solver}_cold", solver, source, opts | cold | shared)
 
     @property
     def first_iteration_s(self) -> float:
@@ -313,16 +319,36 @@ SHARED_BACKENDS = 2  # back-ends kept per thread (each holds its derivative func
 _local = threading.local()
 
 
-def shared_backend(solver: str, nlp: dict, options: Mapping) -> Backend:
+def shared_backend(
+    solver: str,
+    nlp: dict,
+    options: Mapping,
+    compiled: str = "no",
+    staged: Callable[[], dict] | None = None,
+) -> Backend:
     """The back-end of ``nlp`` for ``solver`` with ``options``, built once per thread and NLP
-    graph (the least recently used of :data:`SHARED_BACKENDS` is dropped)."""
+    graph (the least recently used of :data:`SHARED_BACKENDS` is dropped).
+
+    ``compiled`` (IPOPT): ``"auto"`` loads the graph's compiled library from the user cache if
+    there is one, ``"yes"`` also compiles it first if there is none (minutes; ``staged``
+    gives the NLP to generate it from, equal to ``nlp``), ``"no"`` keeps the virtual
+    machine."""
+    check_mode(compiled)
     graph = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
-    key = (solver, hashlib.sha256(graph.encode()).hexdigest(), repr(sorted(options.items())))
+    graph_key = hashlib.sha256(graph.encode()).hexdigest()
+    library = None
+    if compiled != "no" and solver == "ipopt":
+        path = library_path(graph_key)
+        if not path.exists() and compiled == "yes" and staged is not None:
+            opts = {"print_time": False} | _IPOPT_OPTIONS
+            compile_library(ca.nlpsol("stl_staged", solver, staged(), opts), path)
+        library = path if path.exists() else None
+    key = (solver, graph_key, repr(sorted(options.items())), library)
     cache: OrderedDict = _local.__dict__.setdefault("backends", OrderedDict())
     if key in cache:
         cache.move_to_end(key)
     else:
-        cache[key] = Backend(solver, nlp, dict(options))
+        cache[key] = Backend(solver, nlp, dict(options), library)
         while len(cache) > SHARED_BACKENDS:
             cache.popitem(last=False)
     return cache[key]

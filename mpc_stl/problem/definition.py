@@ -15,6 +15,7 @@ import numpy as np
 
 from mpc_stl.dynamics import Dynamics
 from mpc_stl.errors import ProblemError
+from mpc_stl.problem.compiled import check_mode
 from mpc_stl.problem.limits import ArcLengthLimit
 from mpc_stl.stl import Formula, parse
 from mpc_stl.validate import (
@@ -52,6 +53,9 @@ class Definition:
         :mod:`mpc_stl.problem.costs`).
     k: temperature of the smooth max / min encodings.
     solver_options: extra CasADi / solver options, merged over the tuned defaults.
+    compiled: IPOPT's functions from a compiled library (:mod:`mpc_stl.problem.compiled`):
+        ``"auto"`` when the user cache has one for this structure, ``"yes"`` compiling it
+        first if not (minutes, once per structure), ``"no"`` never.
     outputs: extra signals computed from each sample's state and input, ``name -> f(x, u)``
         (CasADi-traceable), e.g. the centres of the discs that cover a car's footprint.
     input_limits: ``input name -> signal name``: the input at step ``k < N`` wanted at most
@@ -86,6 +90,7 @@ class Definition:
         outputs: Mapping[str, Callable[[ca.SX, ca.SX], ca.SX]] | None = None,
         input_limits: Mapping[str, str | ArcLengthLimit] | None = None,
         limit_weight: float = 1e3,
+        compiled: str = "auto",
     ) -> None:
         if not isinstance(dynamics, Dynamics):
             raise ProblemError(
@@ -99,6 +104,8 @@ class Definition:
                 f"solver_options must be a mapping of option names, got {describe(solver_options)}"
             )
         self.solver_options = dict(solver_options or {})
+        check_mode(compiled)
+        self.compiled = compiled
         if not isinstance(spec, str | Formula):
             raise ProblemError(f"spec must be STL text or a Formula, got {type(spec).__name__}")
         self.formula = parse(spec) if isinstance(spec, str) else spec

@@ -1,0 +1,209 @@
+"""The staged NLP (what one sample decides, from one stage function mapped over the samples)
+is the flat NLP at every point, and its compiled library is built once, cached under a key of
+the structure, loaded by later problems of that structure and solves as the virtual machine
+does; without a compiler the virtual machine runs, with one line on stderr."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from mpc_stl import ProblemError, Unicycle
+from mpc_stl.planners.nlp import NLPSettings
+from mpc_stl.problem import ArcLengthLimit, Problem, compiled
+from mpc_stl.problem.stages import staged_nlp
+from mpc_stl.problem.transcription import transcribe
+
+N, DT = 30, 0.2
+SPEC = (
+    "always[0,6](not (fx > ob_xlb and fx < ob_xub and fy > ob_ylb and fy < ob_yub))"
+    " and eventually[4,6](x > 3 and abs(y) < 0.5)"
+    " and always[0,6]((light > 0.5) implies not (x > 1.0 and x < 1.5))"
+    " and ((v < 1.5) until[0,6] (x > 2))"
+)
+
+
+def _signals() -> dict:
+    t = DT * np.arange(N + 1)
+    return {
+        "ob_xlb": 1.8 + 0.1 * t,
+        "ob_xub": 2.4 + 0.1 * t,
+        "ob_ylb": np.full(N + 1, 0.6),
+        "ob_yub": np.full(N + 1, 1.4),
+        "light": (t < 1.0).astype(float),
+    }
+
+
+def _problem(**options) -> Problem:
+    """A unicycle with every part the staging touches: predicates on states, inputs and
+    outputs, an or of predicates on known signals (outlined), a known-operand disjunction (left
+    flat), an until, a reference on features, input rates and an arc-length input limit."""
+    means = np.column_stack([np.linspace(0, 4, N + 1), np.zeros(N + 1), np.zeros(N + 1)])
+    prec = np.tile(np.eye(3), (N + 1, 1, 1))
+    limit = ArcLengthLimit("lim", 0.25, 6.0, window=8)
+    path = np.column_stack([np.linspace(0, 4, N + 1), np.zeros(N + 1)])
+    coefficients = limit.coefficients(path, np.zeros(N + 1), lambda x, y, h: 2.0 + 0 * x)
+    signals = _signals() | limit.signals(path, np.zeros(N + 1), coefficients)
+    return Problem(
+        Unicycle(DT),
+        SPEC,
+        [0.0, 0.0, 0.0],
+        N,
+        u_bounds=([0, -1], [2.5, 1]),
+        du_bounds=([-0.5, -0.5], [0.5, 0.5]),
+        reference=(means, prec),
+        signals=signals,
+        outputs={
+            "fx": lambda x, u: x[0] + 0.5 * ca.cos(x[2]),
+            "fy": lambda x, u: x[1] + 0.5 * ca.sin(x[2]),
+        },
+        input_limits={"v": limit},
+        margin=0.05,
+        **options,
+    )
+
+
+@pytest.mark.parametrize("encoding", ["smooth", "bilinear"])
+def test_the_staged_nlp_is_the_flat_nlp_at_every_point(encoding):
+    problem = _problem()
+    flat = transcribe(problem, encoding, problem.k).nlp
+    staged = staged_nlp(problem, encoding, problem.k)
+    assert staged["x"].numel() == flat["x"].numel() and staged["g"].numel() == flat["g"].numel()
+    f_flat = ca.Function("flat", [flat["x"], flat["p"]], [flat["f"], flat["g"]])
+    f_staged = ca.Function("staged", [staged["x"], staged["p"]], [staged["f"], staged["g"]])
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        z, p = rng.normal(size=flat["x"].numel()), rng.normal(size=flat["p"].numel())
+        a, b = f_flat(z, p), f_staged(z, p)
+        np.testing.assert_allclose(float(b[0]), float(a[0]), rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(np.asarray(b[1]), np.asarray(a[1]), rtol=1e-13, atol=1e-13)
+
+
+def test_outlining_keeps_every_sample_value_of_a_scenario_planner():
+    """valet-b (until, a traffic light, moving obstacles): the planner's own NLP."""
+    from mpc_stl.pipeline import learn_planner
+    from mpc_stl.receding import RunSettings
+    from scenarios import loader
+
+    planner, _ = learn_planner(
+        loader.load("valet-b"), settings=RunSettings(), overrides={"compiled": "no"}
+    )
+    problem = planner.problem
+    flat = problem._transcription.built("smooth").nlp
+    staged = staged_nlp(problem, "smooth", problem.k)
+    f_flat = ca.Function("flat", [flat["x"], flat["p"]], [flat["f"], flat["g"]])
+    f_staged = ca.Function("staged", [staged["x"], staged["p"]], [staged["f"], staged["g"]])
+    rng = np.random.default_rng(0)
+    z, p = rng.normal(size=flat["x"].numel()), rng.normal(size=flat["p"].numel())
+    a, b = f_flat(z, p), f_staged(z, p)
+    np.testing.assert_allclose(float(b[0]), float(a[0]), rtol=1e-13)
+    np.testing.assert_allclose(np.asarray(b[1]), np.asarray(a[1]), rtol=1e-13, atol=1e-12)
+    # what one sample decides left the graph for one stage function: a fraction remains
+    assert f_staged.n_instructions() < f_flat.n_instructions() / 3
+
+
+needs_cc = pytest.mark.skipif(compiled.compiler() is None, reason="no C compiler")
+
+
+@needs_cc
+def test_a_compiled_library_is_cached_per_structure_and_solves_like_the_virtual_machine(
+    tmp_path, monkeypatch
+):
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    vm = _problem(compiled="no")
+    assert vm.library() is None
+    first = _problem(compiled="yes")
+    library = first.library()
+    assert library is not None and library.parent == tmp_path and library.exists()
+    assert not list(tmp_path.glob(".*partial"))  # written atomically
+    a, b = vm.solve(strategy="local"), first.solve(strategy="local")
+    assert a.iterations == b.iterations
+    np.testing.assert_allclose(b.x, a.x, atol=1e-7)
+    assert b.robustness == pytest.approx(a.robustness, abs=1e-8)
+
+    # another problem of the same structure (other parameter values) loads it: no compiling
+    monkeypatch.setattr(compiled, "compile_library", _never)
+    monkeypatch.setattr("mpc_stl.problem.backends.compile_library", _never)
+    again = _problem(compiled="auto")
+    assert again.library() == library
+    # a different structure has another key: auto does not load a wrong library
+    other = Problem(Unicycle(DT), "eventually[4,6](x > 3)", [0, 0, 0], N, compiled="auto")
+    assert other.library() is None
+
+
+def _never(*args, **kwargs):
+    raise AssertionError("compiled again")
+
+
+def test_the_key_holds_the_casadi_version_and_the_flags(monkeypatch):
+    path = compiled.library_path("graph")
+    monkeypatch.setattr(compiled, "FLAGS", ("-O2", "-fPIC", "-shared"))
+    assert compiled.library_path("graph") != path
+    monkeypatch.undo()
+    monkeypatch.setattr(ca, "__version__", "0.0.0")
+    assert compiled.library_path("graph") != path
+    assert compiled.library_path("other") != compiled.library_path("graph")
+
+
+def test_without_a_compiler_the_virtual_machine_runs_and_says_so_once(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    monkeypatch.setattr(compiled, "compiler", lambda: None)
+    monkeypatch.setattr(compiled, "_noticed", set())
+    problem = _problem(compiled="yes")
+    assert problem.library() is None
+    assert problem.solve(strategy="local").x.shape == (N + 1, 3)
+    _problem(compiled="yes").library()
+    err = capsys.readouterr().err
+    assert err.count("no C compiler found") == 1 and len(err.strip().splitlines()) == 1
+    assert not list(tmp_path.iterdir())
+
+
+def test_a_failing_compiler_leaves_no_library_and_the_virtual_machine_runs(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    fake = tmp_path / "cc"
+    fake.write_text("#!/bin/sh\necho 'cc: internal error' >&2\nexit 1\n")
+    fake.chmod(0o755)
+    monkeypatch.setattr(compiled, "compiler", lambda: str(fake))
+    monkeypatch.setattr(compiled, "_noticed", set())
+    assert _problem(compiled="yes").library() is None
+    assert "compiling the NLP failed (cc: internal error)" in capsys.readouterr().err
+    assert [p.name for p in tmp_path.iterdir()] == ["cc"]
+
+
+@pytest.mark.parametrize(
+    "make", [lambda: _problem(compiled="maybe"), lambda: NLPSettings(compiled="on")]
+)
+def test_an_unknown_compiled_mode_is_refused(make):
+    with pytest.raises(ProblemError, match="unknown compiled mode"):
+        make()
+
+
+def test_the_compile_command_refuses_bad_input_with_one_line(monkeypatch, capsys):
+    from mpc_stl.cli import main
+
+    assert main(["compile", "no-such-scenario"]) == 2
+    monkeypatch.setattr(compiled, "compiler", lambda: None)
+    assert main(["compile", "valet-a"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "no-such-scenario" in err[0] and "C compiler" in err[1]
+
+
+@needs_cc
+@pytest.mark.slow
+def test_the_compile_command_fills_the_cache_that_a_run_then_loads(tmp_path, monkeypatch, capsys):
+    """Minutes: valet-a's NLP compiled into the cache, then a planner of another seed's
+    demonstrations (another reference, the same structure) loads it."""
+    from mpc_stl.cli import main
+    from mpc_stl.pipeline import learn_planner
+    from mpc_stl.receding import RunSettings
+    from scenarios import loader
+
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    assert main(["compile", "valet-a"]) == 0
+    library = next(tmp_path.glob("nlp-*.so"))
+    assert str(library) in capsys.readouterr().out
+    planner, _ = learn_planner(loader.load("valet-a").variant(3), settings=RunSettings(seed=3))
+    assert planner.problem.library() == library
