@@ -18,11 +18,12 @@ import pytest
 
 from mpc_stl import DoubleIntegrator, Problem, ProblemError, Unicycle
 from mpc_stl.problem.backends import Backend, check_solver
+from mpc_stl.problem.builds import Transcription
 from mpc_stl.problem.rollouts import Rollouts
 from mpc_stl.problem.solution import better, judge, rank, reached
 from mpc_stl.problem.solve import Run, bounds
 from mpc_stl.problem.strategies import SearchSettings, cross_entropy, knot_inputs
-from mpc_stl.problem.transcription import Transcription, dynamics_residual, parameters, point
+from mpc_stl.problem.transcription import dynamics_residual, parameters, point
 from mpc_stl.stl.semantics import robustness
 from tests.test_strategies import either_or
 
