@@ -28,6 +28,7 @@ from mpc_stl.errors import ProblemError
 
 COMPILE_MODES = ("auto", "yes", "no")  # use a cached library / compile one if missing / never
 FLAGS = ("-O1", "-fPIC", "-shared")  # -O0 ran no faster than the virtual machine (measured)
+# (the last flag links; the others compile)
 CACHE_ENV = "MPC_STL_CACHE"
 FORMAT = "1"  # bump when what a library holds changes
 _noticed: set[str] = set()
@@ -67,33 +68,64 @@ def library_path(graph_key: str) -> Path:
 def compile_library(solver: ca.Function, path: Path) -> Path | None:
     """Generate C for ``solver``'s functions, compile it into ``path`` (atomically: a
     reader never loads a torn library); None, with a one-line notice, without a compiler or
-    when compiling fails (the caller keeps the virtual machine)."""
+    when compiling fails (the caller keeps the virtual machine). The functions are split into
+    one translation unit per core, compiled in parallel."""
     cc = compiler()
     if cc is None:
         _notice("no C compiler found ($CC, cc, gcc): the NLP runs in CasADi's virtual machine")
         return None
     path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
     with tempfile.TemporaryDirectory(prefix="mpc-stl-") as tmp:
-        gen = ca.CodeGenerator("nlp.c")
-        gen.add(solver.oracle())  # what nlpsol loads a library by: the NLP itself, and
-        for name in solver.get_function():  # its derivatives
-            gen.add(solver.get_function(name))
-        gen.generate(tmp + os.sep)
-        partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
+        folder = Path(tmp)
+        jobs: list[tuple[subprocess.Popen, Path]] = []
         try:
-            done = subprocess.run(
-                [cc, *FLAGS, str(Path(tmp) / "nlp.c"), "-o", str(partial)],
-                capture_output=True,
-                text=True,
-            )
-            if done.returncode != 0:
-                first = (done.stderr.strip().splitlines() or ["no output"])[0]
+            for i, functions in enumerate(_units(solver, os.cpu_count() or 1)):
+                gen = ca.CodeGenerator(f"nlp_unit{i}.c")
+                for function in functions:
+                    gen.add(function)
+                gen.generate(tmp + os.sep)
+                unit = folder / f"nlp_unit{i}"
+                command = [cc, *FLAGS[:-1], "-c", f"{unit}.c", "-o", f"{unit}.o"]
+                jobs.append(_start(command, unit.with_suffix(".err")))
+            failed = [errors for job, errors in jobs if job.wait() != 0]
+            if not failed:
+                objects = [str(folder / f"nlp_unit{i}.o") for i in range(len(jobs))]
+                jobs.append(
+                    _start([cc, FLAGS[-1], *objects, "-o", str(partial)], folder / "link.err")
+                )
+                failed = [jobs[-1][1]] if jobs[-1][0].wait() != 0 else []
+            if failed:
+                first = (failed[0].read_text(errors="replace").strip().splitlines() or ["?"])[0]
                 _notice(f"compiling the NLP failed ({first}): it runs in the virtual machine")
                 return None
             os.replace(partial, path)
         finally:
+            for job, _ in jobs:
+                if job.poll() is None:  # interrupted: stop the compilers
+                    job.kill()
+                job.wait()
             partial.unlink(missing_ok=True)
     return path
+
+
+def _units(solver: ca.Function, n: int) -> list[list[ca.Function]]:
+    """The NLP (``nlpsol`` loads a library by it) and its derivatives, in at most ``n``
+    groups of about equal size (by instructions; each unit holds the helpers it calls)."""
+    functions = [solver.oracle()] + [solver.get_function(name) for name in solver.get_function()]
+    units: list[list[ca.Function]] = [[] for _ in range(max(1, n))]
+    sizes = [0] * len(units)
+    for function in sorted(functions, key=lambda f: -f.n_instructions()):
+        smallest = sizes.index(min(sizes))
+        units[smallest].append(function)
+        sizes[smallest] += function.n_instructions()
+    return [unit for unit in units if unit]
+
+
+def _start(command: list[str], errors: Path) -> tuple[subprocess.Popen, Path]:
+    """``command`` started, its stderr going to ``errors`` (read if it fails)."""
+    with errors.open("w") as sink:
+        return subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=sink), errors
 
 
 def _notice(text: str) -> None:
