@@ -5,7 +5,7 @@ For each scenario: the planner's build without a library (``compiled=no``); the 
 (``compiled=yes`` into the cache, skipped when the cache already holds the library); the build
 with the warm cache, in a fresh process (so nothing built in this one is reused); the first
 plan (the first cycle's request), the two back-ends interleaved, median of ``--repeats``; the
-warm re-plans of an untimed periodic run (0.5 s), CPU time per plan. Ratios VM / compiled.
+warm re-plans of an untimed periodic run (0.5 s) by fresh planners, CPU time per plan. Ratios VM / compiled.
 
     python benchmarks/compiled_nlp.py [--scenarios valet-a,valet-b] [--repeats 5]
 """
@@ -105,9 +105,9 @@ def main() -> None:
             f"first plan median of {args.repeats}: vm {med['vm']:.3f} s, compiled "
             f"{med['compiled']:.3f} s, ratio {med['vm'] / med['compiled']:.2f}x (goal <= 0.25 s)"
         )
-        warm = {
-            key: warm_replans(planner, scenario)
-            for key, planner in (("vm", vm), ("compiled", compiled))
+        warm = {  # fresh planners (the solver shared): not the state the first plans left
+            key: warm_replans(build(scenario, model, mode)[1], scenario)
+            for key, mode in (("vm", "no"), ("compiled", "auto"))
         }
         print(
             "warm re-plans (periodic 0.5 s, untimed), CPU per plan: "

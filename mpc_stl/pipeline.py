@@ -46,13 +46,19 @@ def learn_planner(
 ) -> tuple[Planner, dict]:
     """The planner ``planner`` for ``scenario`` (settings checked by ``check_run``), learned
     from its demonstrations seeded by ``settings.seed``, and its configuration
-    (``summary.json``'s ``config``)."""
+    (``summary.json``'s ``config``; for a planner that solves an NLP, ``nlp_library``: the
+    compiled library it loaded, or None for CasADi's virtual machine)."""
     settings = settings or RunSettings()
     knobs = check_run(planner, solver, settings, overrides)
     entry = planner_entry(planner)
     demos = scenario.demonstrations(seed=settings.seed)
     model = fit_demonstrations(demos, n_states, seed=settings.seed)
-    return entry.factory(scenario, model, knobs), configuration(entry, knobs)
+    chosen = entry.factory(scenario, model, knobs)
+    config = configuration(entry, knobs)
+    if entry.uses_solver:  # which back-end evaluates the NLP: a compiled library or the VM
+        library = chosen.problem.library(knobs.solver, knobs.encoding)
+        config["nlp_library"] = None if library is None else str(library)
+    return chosen, config
 
 
 def run_scenario(

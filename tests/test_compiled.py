@@ -84,9 +84,10 @@ def test_outlining_keeps_every_sample_value_of_a_scenario_planner():
     from mpc_stl.receding import RunSettings
     from scenarios import loader
 
-    planner, _ = learn_planner(
+    planner, config = learn_planner(
         loader.load("valet-b"), settings=RunSettings(), overrides={"compiled": "no"}
     )
+    assert config["nlp_library"] is None  # summary.json says the virtual machine ran
     problem = planner.problem
     flat = problem._transcription.built("smooth").nlp
     staged = staged_nlp(problem, "smooth", problem.k)
@@ -205,5 +206,5 @@ def test_the_compile_command_fills_the_cache_that_a_run_then_loads(tmp_path, mon
     assert main(["compile", "valet-a"]) == 0
     library = next(tmp_path.glob("nlp-*.so"))
     assert str(library) in capsys.readouterr().out
-    planner, _ = learn_planner(loader.load("valet-a").variant(3), settings=RunSettings(seed=3))
-    assert planner.problem.library() == library
+    planner, config = learn_planner(loader.load("valet-a").variant(3), settings=RunSettings(seed=3))
+    assert planner.problem.library() == library and config["nlp_library"] == str(library)

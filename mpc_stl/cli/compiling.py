@@ -1,8 +1,8 @@
 """``mpc-stl compile``: compile the ``nlp`` planner's NLP of scenarios into the user cache.
 
-Generating and compiling the C of one scenario's NLP takes minutes (valet-a: about 6 min on
+Generating and compiling the C of one scenario's NLP takes minutes (valet-a: about 5 min on
 a 2-core machine), once per problem structure; afterwards every run, study cell and variant
-of that scenario loads the library in milliseconds and solves about twice as fast
+of that scenario loads the library in milliseconds and solves 1.6 - 1.9x faster
 (``--set compiled=auto``, the default; docs/realtime.md). The cache is
 ``$MPC_STL_CACHE``, else ``$XDG_CACHE_HOME/mpc-stl``, else ``~/.cache/mpc-stl``.
 """

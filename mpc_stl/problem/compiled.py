@@ -4,7 +4,7 @@ CasADi generates C for the solver's functions of the staged NLP
 (:mod:`mpc_stl.problem.stages`: the flat graph's C does not compile in minutes), the system C
 compiler (``$CC``, else ``cc`` or ``gcc``) makes a shared library of it, and ``nlpsol`` loads
 that library instead of evaluating the graphs in CasADi's virtual machine: the same functions,
-about twice as fast a solve on valet-a (docs/realtime.md). Compiling takes minutes, so it is
+each solve 1.6 - 1.9x faster on valet-a and valet-b (docs/realtime.md). Compiling takes minutes, so it is
 done once per structure, on request (``compiled="yes"``, ``mpc-stl compile``), into
 :func:`cache_dir`; later problems of that structure (a study's variants, every later run)
 load the library in milliseconds (``compiled="auto"``, the default). A library is keyed by
