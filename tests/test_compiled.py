@@ -174,6 +174,21 @@ def test_a_failing_compiler_leaves_no_library_and_the_virtual_machine_runs(
     assert [p.name for p in tmp_path.iterdir()] == ["cc"]
 
 
+def test_a_library_that_does_not_load_falls_back_to_the_virtual_machine(
+    tmp_path, monkeypatch, capsys
+):
+    """A cache shared with another kind of machine, or a damaged file: one line, the VM."""
+    broken = tmp_path / "nlp-broken.so"
+    broken.write_bytes(b"not a shared library")
+    monkeypatch.setattr("mpc_stl.problem.backends.library_path", lambda key: broken)
+    monkeypatch.setattr(compiled, "_noticed", set())
+    problem = _problem(compiled="auto")
+    assert problem.library() is None
+    assert problem.solve(strategy="local").x.shape == (N + 1, 3)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not load" in err[0] and err[0].endswith("using the VM")
+
+
 @pytest.mark.parametrize(
     "make", [lambda: _problem(compiled="maybe"), lambda: NLPSettings(compiled="on")]
 )

@@ -32,7 +32,7 @@ import numpy as np
 
 from mpc_stl import interrupts
 from mpc_stl.errors import ProblemError
-from mpc_stl.problem.compiled import check_mode, compile_library, library_path
+from mpc_stl.problem.compiled import check_mode, compile_library, library_path, notice
 from mpc_stl.timing import decayed_max
 
 SOLVERS = ("ipopt", "fatrop", "sqpmethod")
@@ -348,7 +348,14 @@ def shared_backend(
     if key in cache:
         cache.move_to_end(key)
     else:
-        cache[key] = Backend(solver, nlp, dict(options), library)
+        try:
+            cache[key] = Backend(solver, nlp, dict(options), library)
+        except ProblemError as err:  # e.g. a cache shared with a machine of another kind
+            if library is None:
+                raise
+            first = str(err).splitlines()[0]
+            notice(f"the compiled NLP {library} does not load ({first}): using the VM")
+            cache[key] = Backend(solver, nlp, dict(options))
         while len(cache) > SHARED_BACKENDS:
             cache.popitem(last=False)
     return cache[key]

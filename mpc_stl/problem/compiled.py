@@ -72,7 +72,7 @@ def compile_library(solver: ca.Function, path: Path) -> Path | None:
     one translation unit per core, compiled in parallel."""
     cc = compiler()
     if cc is None:
-        _notice("no C compiler found ($CC, cc, gcc): the NLP runs in CasADi's virtual machine")
+        notice("no C compiler found ($CC, cc, gcc): the NLP runs in CasADi's virtual machine")
         return None
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
@@ -97,7 +97,7 @@ def compile_library(solver: ca.Function, path: Path) -> Path | None:
                 failed = [jobs[-1][1]] if jobs[-1][0].wait() != 0 else []
             if failed:
                 first = (failed[0].read_text(errors="replace").strip().splitlines() or ["?"])[0]
-                _notice(f"compiling the NLP failed ({first}): it runs in the virtual machine")
+                notice(f"compiling the NLP failed ({first}): it runs in the virtual machine")
                 return None
             os.replace(partial, path)
         finally:
@@ -128,7 +128,7 @@ def _start(command: list[str], errors: Path) -> tuple[subprocess.Popen, Path]:
         return subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=sink), errors
 
 
-def _notice(text: str) -> None:
+def notice(text: str) -> None:
     """One line on stderr, once per process and text."""
     if text not in _noticed:
         _noticed.add(text)
