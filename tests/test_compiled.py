@@ -174,6 +174,16 @@ def test_a_failing_compiler_leaves_no_library_and_the_virtual_machine_runs(
     assert [p.name for p in tmp_path.iterdir()] == ["cc"]
 
 
+def test_a_cache_that_cannot_be_written_leaves_the_virtual_machine(tmp_path, monkeypatch, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv(compiled.CACHE_ENV, str(blocker / "cache"))
+    monkeypatch.setattr(compiled, "_noticed", set())
+    assert _problem(compiled="yes").library() is None
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot write to the cache" in err[0]
+
+
 def test_a_library_that_does_not_load_falls_back_to_the_virtual_machine(
     tmp_path, monkeypatch, capsys
 ):

@@ -3,9 +3,10 @@
 CasADi generates C for the solver's functions of the staged NLP
 (:mod:`mpc_stl.problem.stages`: the flat graph's C does not compile in minutes), the system C
 compiler (``$CC``, else ``cc`` or ``gcc``) makes a shared library of it, and ``nlpsol`` loads
-that library instead of evaluating the graphs in CasADi's virtual machine: the same functions,
-each solve 1.6 - 1.9x faster on valet-a and valet-b (docs/realtime.md). Compiling takes minutes, so it is
-done once per structure, on request (``compiled="yes"``, ``mpc-stl compile``), into
+that library instead of evaluating the graphs in CasADi's virtual machine: the same
+functions, each solve 1.6 - 1.9x faster on valet-a and valet-b (docs/realtime.md). Compiling
+takes minutes, so it is done once per structure, on request (``compiled="yes"``,
+``mpc-stl compile``), into
 :func:`cache_dir`; later problems of that structure (a study's variants, every later run)
 load the library in milliseconds (``compiled="auto"``, the default). A library is keyed by
 the SHA-256 of the flat NLP graph, the CasADi version and the compiler flags, so a changed
@@ -74,7 +75,11 @@ def compile_library(solver: ca.Function, path: Path) -> Path | None:
     if cc is None:
         notice("no C compiler found ($CC, cc, gcc): the NLP runs in CasADi's virtual machine")
         return None
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        notice(f"cannot write to the cache {path.parent} ({err}): the NLP runs in the VM")
+        return None
     partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
     with tempfile.TemporaryDirectory(prefix="mpc-stl-") as tmp:
         folder = Path(tmp)
