@@ -122,7 +122,6 @@ def test_a_compiled_library_is_cached_per_structure_and_solves_like_the_virtual_
     assert b.robustness == pytest.approx(a.robustness, abs=1e-8)
 
     # another problem of the same structure (other parameter values) loads it: no compiling
-    monkeypatch.setattr(compiled, "compile_library", _never)
     monkeypatch.setattr("mpc_stl.problem.backends.compile_library", _never)
     again = _problem(compiled="auto")
     assert again.library() == library

@@ -41,8 +41,8 @@ def execute(args: argparse.Namespace) -> int:
     print(f"compiling into {cache_dir()} (minutes per scenario the first time)", flush=True)
     for scenario in loaded:
         start = time.perf_counter()
-        planner, _ = learn_planner(scenario, settings=RunSettings(), overrides=overrides)
-        library = planner.problem.library(planner.settings.solver, planner.settings.encoding)
+        _, config = learn_planner(scenario, settings=RunSettings(), overrides=overrides)
         took = time.perf_counter() - start
-        print(f"{scenario.name}: {library or 'not compiled'} ({took:.1f} s)", flush=True)
+        library = config["nlp_library"] or "not compiled"
+        print(f"{scenario.name}: {library} ({took:.1f} s)", flush=True)
     return 0

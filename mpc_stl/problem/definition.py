@@ -218,18 +218,23 @@ class Definition:
             raise ProblemError("every output must be a scalar expression of (x, u)")
         return ca.Function("outputs", [x, u], [ca.vertcat(*values)])
 
+    def sample_signals(self, xt, ut) -> dict:
+        """Signals at samples given as columns, one state and one input each (CasADi
+        ``(nx, n)`` and ``(nu, n)``): states, inputs and outputs, a row ``(1, n)`` each."""
+        rows = {name: xt[i, :] for i, name in enumerate(self.dynamics.state_names)}
+        rows |= {name: ut[i, :] for i, name in enumerate(self.dynamics.input_names)}
+        if self.outputs is not None:
+            out = self.outputs.map(xt.shape[1])(xt, ut)
+            rows |= {name: out[j, :] for j, name in enumerate(self.output_names)}
+        return rows
+
     def trajectory_signals(self, x, u) -> dict:
         """Signals of a trajectory: states ``(N+1, nx)``, inputs ``(N, nu)`` (the last input is
         repeated), outputs. Works on numpy arrays and, transposed, on CasADi SX matrices."""
         symbolic = isinstance(x, ca.SX)
         xt = x if symbolic else ca.DM(np.asarray(x, dtype=float).T)
         ut = u if symbolic else ca.DM(np.asarray(u, dtype=float).T)
-        upad = ca.horzcat(ut, ut[:, -1])
-        rows = {name: xt[i, :] for i, name in enumerate(self.dynamics.state_names)}
-        rows |= {name: upad[i, :] for i, name in enumerate(self.dynamics.input_names)}
-        if self.outputs is not None:
-            out = self.outputs.map(xt.shape[1])(xt, upad)
-            rows |= {name: out[j, :] for j, name in enumerate(self.output_names)}
+        rows = self.sample_signals(xt, ca.horzcat(ut, ut[:, -1]))
         if symbolic:
             return {name: row.T for name, row in rows.items()}
         return {name: np.asarray(row, dtype=float).ravel() for name, row in rows.items()}

@@ -58,16 +58,11 @@ def stage_function(problem: Definition, ex: Expressions, per_sample: list[str]) 
     """``stage(x, u, known) -> outlined values`` at one sample
     (``known``: that sample of each signal in ``per_sample``); a separate function in the
     graph (never inlined), so that derivatives call its derivatives."""
-    dyn = problem.dynamics
-    x = ca.SX.sym("x", dyn.nx)
-    u = ca.SX.sym("u", dyn.nu)
+    x = ca.SX.sym("x", problem.dynamics.nx)
+    u = ca.SX.sym("u", problem.dynamics.nu)
     known = ca.SX.sym("known", len(per_sample))
     columns = {name: known[i] for i, name in enumerate(per_sample)}
-    columns |= {name: x[i] for i, name in enumerate(dyn.state_names)}
-    columns |= {name: u[i] for i, name in enumerate(dyn.input_names)}
-    if problem.outputs is not None:
-        out = problem.outputs(x, u)
-        columns |= {name: out[j] for j, name in enumerate(problem.output_names)}
+    columns |= problem.sample_signals(x, u)
     enc = ex.encoding
     values = sample_values(enc.outlined, columns, enc.k, enc.smooth_max)
     return ca.Function("stage", [x, u, known], [values], {"never_inline": True})
