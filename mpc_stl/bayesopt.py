@@ -6,6 +6,9 @@ respects the integer dimensions and takes ~0.05 s, which is what a planning cycl
 ``gp_restarts`` sets how many extra L-BFGS starts fit the Gaussian process's hyperparameters
 per suggestion (bayes_opt's default: 5); the fit is ~90 % of a suggestion's time, so the
 ``nlp`` planner, which screens against a cycle budget, fits once (``gp_restarts=0``).
+Observations go straight to the optimiser's target space (:func:`register`): bayes_opt's own
+``register`` also rebuilds the list of all results for its logger on every call, quadratic in
+the observations (0.07 s of a 31-observation screening, measured).
 
 A suggestion runs with BLAS limited to one thread: the fit's Cholesky factorisations are of a
 few hundred rows, where OpenBLAS's threads only wait for each other, and on a loaded 2-core
@@ -51,3 +54,10 @@ def make_optimizer(
         )
     optimizer.set_gp_params(n_restarts_optimizer=gp_restarts)
     return optimizer
+
+
+def register(optimizer: BayesianOptimization, params: dict, target: float) -> None:
+    """Add one observation of ``target`` at ``params`` to ``optimizer``, quietly."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        optimizer.space.register(params, target)

@@ -4,14 +4,29 @@ from __future__ import annotations
 
 from threadpoolctl import threadpool_info, threadpool_limits
 
-from mpc_stl.bayesopt import make_optimizer
+import numpy as np
+
+from mpc_stl.bayesopt import make_optimizer, register
 
 
-def _fitted(seed: int):
+def _fitted(seed: int, own_register: bool = False):
     optimizer = make_optimizer({"a": (-1.0, 1.0), "k": (0, 4, int)}, seed, samples=200)
     for params in optimizer.random_sample(6):
-        optimizer.register(params=params, target=-((params["a"] - 0.3) ** 2) - params["k"])
+        target = -((params["a"] - 0.3) ** 2) - params["k"]
+        if own_register:
+            register(optimizer, params, target)
+        else:
+            optimizer.register(params=params, target=target)
     return optimizer
+
+
+def test_register_observes_like_bayes_opts_own():
+    ours, theirs = _fitted(5, own_register=True), _fitted(5)
+    assert len(ours.space) == len(theirs.space) == 6
+    np.testing.assert_array_equal(ours.space.params, theirs.space.params)
+    np.testing.assert_array_equal(ours.space.target, theirs.space.target)
+    assert ours.max == theirs.max
+    assert ours.suggest() == theirs.suggest()
 
 
 def test_suggestions_run_with_one_blas_thread(monkeypatch):

@@ -18,13 +18,12 @@ time); a warm plan that loses robustness searches again.
 from __future__ import annotations
 
 import time
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from hsmm import HSMM
-from mpc_stl.bayesopt import make_optimizer
+from mpc_stl.bayesopt import make_optimizer, register
 from mpc_stl.errors import ProblemError
 from mpc_stl.occlusion import fail_safe_speed
 from mpc_stl.planners.base import Plan, PlanRequest
@@ -503,7 +502,7 @@ class NLPPlanner:
             ranked = [(float(v), *c[1:]) for v, c in zip(scores, fixed, strict=True)]
         optimizer = make_optimizer(bounds, s.seed + request.step, gp_restarts=0)
         for score, c in zip(ranked, fixed, strict=True):
-            self._register(optimizer, c[0], score[0])
+            register(optimizer, c[0], score[0])
         clock = _Steps(deadline)
         for _ in range(len(probes[:budget]), budget):
             if clock.late():
@@ -513,16 +512,10 @@ class NLPPlanner:
                 continue
             params, model, reference, guess = found
             score = self._exact(guess[0], guess[1], signals)
-            self._register(optimizer, params, score)
+            register(optimizer, params, score)
             ranked.append((score, model, reference, guess))
         ranked.sort(key=lambda c: -c[0])
         return ranked
-
-    @staticmethod
-    def _register(optimizer, params: dict, score: float) -> None:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            optimizer.register(params=params, target=score)
 
 
 class _Steps:

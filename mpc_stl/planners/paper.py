@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hsmm import HSMM
-from mpc_stl.bayesopt import make_optimizer
+from mpc_stl.bayesopt import make_optimizer, register
 from mpc_stl.errors import ProblemError
 from mpc_stl.planners.base import Plan, PlanRequest
 from mpc_stl.planners.registry import PlannerEntry
@@ -200,7 +200,7 @@ class PaperPlanner:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             optimizer = make_optimizer(bounds, s.seed + request.step, s.acquisition_samples)
-            optimizer.register(params=dict.fromkeys(bounds, 0.0), target=nominal.reward)
+            register(optimizer, dict.fromkeys(bounds, 0.0), nominal.reward)
             queue = optimizer.random_sample(s.initial_points)
             while (status := self._stop(best, evaluations)) is None:
                 if self._late(evaluations, request, started):
@@ -211,7 +211,7 @@ class PaperPlanner:
                 except DeadlinePassed:  # abandoned: its plan would be late
                     return best, evaluations, _TIME_SPENT, True
                 evaluations += 1
-                optimizer.register(params=params, target=candidate.reward)
+                register(optimizer, params, candidate.reward)
                 if candidate.score > best.score:
                     best = candidate
         return best, evaluations, status, False
