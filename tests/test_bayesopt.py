@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from threadpoolctl import threadpool_info, threadpool_limits
-
 import numpy as np
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from mpc_stl.bayesopt import make_optimizer, register
 
