@@ -10,8 +10,10 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from matplotlib.figure import Figure
+if TYPE_CHECKING:  # matplotlib is imported by whoever draws, not by every writer
+    from matplotlib.figure import Figure
 
 
 @contextmanager
@@ -22,6 +24,7 @@ def replacing(path: Path) -> Iterator[Path]:
     fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
     os.close(fd)
     tmp = Path(name)
+    tmp.chmod(0o666 & ~umask())  # mkstemp makes it private; the target gets open()'s mode
     try:
         yield tmp
         with tmp.open("rb+") as handle:
@@ -31,10 +34,23 @@ def replacing(path: Path) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
+def umask() -> int:
+    """The process's file-mode creation mask (read without changing it for good)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def write_text(path: Path, text: str) -> None:
     """``text`` (UTF-8, newlines as given) into ``path``, atomically."""
     with replacing(path) as tmp:
         tmp.write_text(text, encoding="utf-8", newline="")
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    """``data`` into ``path``, atomically."""
+    with replacing(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def save_figure(figure: Figure, path: Path, **savefig) -> None:

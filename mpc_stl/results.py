@@ -54,6 +54,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from mpc_stl.atomic import umask
 from mpc_stl.errors import DataError
 from mpc_stl.plots.run import (
     distances_figure,
@@ -231,19 +232,13 @@ def check_output(directory: Path | str, *, overwrite: bool = False) -> Path:
     return target
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def _staging(target: Path) -> Path:
     """A new hidden folder next to ``target`` (same file system, so renames are atomic)."""
     parent = target.absolute().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
-        staging.chmod(0o777 & ~_umask())  # mkdtemp makes it private; a run folder is not
+        staging.chmod(0o777 & ~umask())  # mkdtemp makes it private; a run folder is not
         return staging
     except OSError as err:
         raise DataError(f"output folder {target}: cannot write in {parent}: {err}") from None
