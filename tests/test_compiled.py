@@ -9,7 +9,7 @@ import pytest
 
 from mpc_stl import ProblemError, Unicycle
 from mpc_stl.planners.nlp import NLPSettings
-from mpc_stl.problem import ArcLengthLimit, Problem, compiled
+from mpc_stl.problem import ArcLengthLimit, Problem, compiled, stored
 from mpc_stl.problem.stages import staged_nlp
 from mpc_stl.problem.transcription import transcribe
 
@@ -39,34 +39,32 @@ def _problem(**options) -> Problem:
     flat), an until, a reference on features, input rates and an arc-length input limit."""
     means = np.column_stack([np.linspace(0, 4, N + 1), np.zeros(N + 1), np.zeros(N + 1)])
     prec = np.tile(np.eye(3), (N + 1, 1, 1))
-    limit = ArcLengthLimit("lim", 0.25, 6.0, window=8)
+    limit = options.pop("limit", ArcLengthLimit("lim", 0.25, 6.0, window=8))
     path = np.column_stack([np.linspace(0, 4, N + 1), np.zeros(N + 1)])
     coefficients = limit.coefficients(path, np.zeros(N + 1), lambda x, y, h: 2.0 + 0 * x)
     signals = _signals() | limit.signals(path, np.zeros(N + 1), coefficients)
-    return Problem(
-        Unicycle(DT),
-        SPEC,
-        [0.0, 0.0, 0.0],
-        N,
-        u_bounds=([0, -1], [2.5, 1]),
-        du_bounds=([-0.5, -0.5], [0.5, 0.5]),
-        reference=(means, prec),
-        signals=signals,
-        outputs={
+    arguments = {
+        "u_bounds": ([0, -1], [2.5, 1]),
+        "du_bounds": ([-0.5, -0.5], [0.5, 0.5]),
+        "reference": (means, prec),
+        "signals": signals,
+        "outputs": {
             "fx": lambda x, u: x[0] + 0.5 * ca.cos(x[2]),
             "fy": lambda x, u: x[1] + 0.5 * ca.sin(x[2]),
         },
-        input_limits={"v": limit},
-        margin=0.05,
-        **options,
-    )
+        "input_limits": {"v": limit},
+        "margin": 0.05,
+    }
+    x0 = options.pop("x0", [0.0, 0.0, 0.0])
+    return Problem(Unicycle(DT), SPEC, x0, N, **(arguments | options))
 
 
 @pytest.mark.parametrize("encoding", ["smooth", "bilinear"])
 def test_the_staged_nlp_is_the_flat_nlp_at_every_point(encoding):
     problem = _problem()
-    flat = transcribe(problem, encoding, problem.k).nlp
-    staged = staged_nlp(problem, encoding, problem.k)
+    built = transcribe(problem, encoding, problem.k)
+    flat = built.nlp
+    staged, judges = staged_nlp(problem, encoding, problem.k)
     assert staged["x"].numel() == flat["x"].numel() and staged["g"].numel() == flat["g"].numel()
     f_flat = ca.Function("flat", [flat["x"], flat["p"]], [flat["f"], flat["g"]])
     f_staged = ca.Function("staged", [staged["x"], staged["p"]], [staged["f"], staged["g"]])
@@ -76,6 +74,12 @@ def test_the_staged_nlp_is_the_flat_nlp_at_every_point(encoding):
         a, b = f_flat(z, p), f_staged(z, p)
         np.testing.assert_allclose(float(b[0]), float(a[0]), rtol=1e-13, atol=1e-13)
         np.testing.assert_allclose(np.asarray(b[1]), np.asarray(a[1]), rtol=1e-13, atol=1e-13)
+        for judge in judges:  # the staged judges (compiled into the library) judge alike
+            xu = z[: built.layout.inputs.stop]
+            args = (xu, p) if judge.name() == "aux_guess" else (z, p)
+            ours, theirs = judge(*args), getattr(built, judge.name())(*args)
+            np.testing.assert_allclose(np.asarray(ours), np.asarray(theirs), rtol=1e-13, atol=1e-13)
+    assert sorted(j.name() for j in judges) == sorted(stored.JUDGES)
 
 
 def test_outlining_keeps_every_sample_value_of_a_scenario_planner():
@@ -90,7 +94,7 @@ def test_outlining_keeps_every_sample_value_of_a_scenario_planner():
     assert config["nlp_library"] is None  # summary.json says the virtual machine ran
     problem = planner.problem
     flat = problem._transcription.built("smooth").nlp
-    staged = staged_nlp(problem, "smooth", problem.k)
+    staged, _ = staged_nlp(problem, "smooth", problem.k)
     f_flat = ca.Function("flat", [flat["x"], flat["p"]], [flat["f"], flat["g"]])
     f_staged = ca.Function("staged", [staged["x"], staged["p"]], [staged["f"], staged["g"]])
     rng = np.random.default_rng(0)
@@ -122,9 +126,23 @@ def test_a_compiled_library_is_cached_per_structure_and_solves_like_the_virtual_
     assert b.robustness == pytest.approx(a.robustness, abs=1e-8)
 
     # another problem of the same structure (other parameter values) loads it: no compiling
-    monkeypatch.setattr("mpc_stl.problem.backends.compile_library", _never)
-    again = _problem(compiled="auto")
-    assert again.library() == library
+    # without building its graph: the library judges, the bounds come from beside it
+    monkeypatch.setattr("mpc_stl.problem.builds.compile_ipopt", _never)
+    assert stored.built_path(library).exists()
+    with monkeypatch.context() as patch:
+        patch.setattr("mpc_stl.problem.builds.transcribe", _never)
+        again = _problem(compiled="auto")
+        assert again.library() == library
+        assert again._transcription.built("smooth").nlp is None
+        c = again.solve(strategy="local")
+    assert c.iterations == b.iterations and c.status == b.status
+    np.testing.assert_array_equal(c.x, b.x)
+    assert c.robustness == b.robustness and c.objective == b.objective
+    assert again.sizes() == vm.sizes()
+    # unreadable saved bounds: the graph is built, and the bounds are written again
+    stored.built_path(library).write_bytes(b"damaged")
+    assert _problem(compiled="auto").library() == library
+    assert stored.load_built(library) is not None
     # a different structure has another key: auto does not load a wrong library
     other = Problem(Unicycle(DT), "eventually[4,6](x > 3)", [0, 0, 0], N, compiled="auto")
     assert other.library() is None
@@ -189,7 +207,7 @@ def test_a_library_that_does_not_load_falls_back_to_the_virtual_machine(
     """A cache shared with another kind of machine, or a damaged file: one line, the VM."""
     broken = tmp_path / "nlp-broken.so"
     broken.write_bytes(b"not a shared library")
-    monkeypatch.setattr("mpc_stl.problem.backends.library_path", lambda key: broken)
+    monkeypatch.setattr("mpc_stl.problem.builds.library_path", lambda key: broken)
     monkeypatch.setattr(compiled, "_noticed", set())
     problem = _problem(compiled="auto")
     assert problem.library() is None
@@ -220,15 +238,30 @@ def test_the_compile_command_refuses_bad_input_with_one_line(monkeypatch, capsys
 @pytest.mark.slow
 def test_the_compile_command_fills_the_cache_that_a_run_then_loads(tmp_path, monkeypatch, capsys):
     """Minutes: valet-a's NLP compiled into the cache, then a planner of another seed's
-    demonstrations (another reference, the same structure) loads it."""
+    demonstrations (another reference, the same structure) loads it and plans without ever
+    building the NLP's graph."""
     from mpc_stl.cli import main
     from mpc_stl.pipeline import learn_planner
+    from mpc_stl.planners import PlanRequest
+    from mpc_stl.problem import builds
+    from mpc_stl.problem.stored import built_path
     from mpc_stl.receding import RunSettings
+    from mpc_stl.world import World
     from scenarios import loader
 
     monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
     assert main(["compile", "valet-a"]) == 0
     library = next(tmp_path.glob("nlp-*.so"))
-    assert str(library) in capsys.readouterr().out
-    planner, config = learn_planner(loader.load("valet-a").variant(3), settings=RunSettings(seed=3))
+    assert str(library) in capsys.readouterr().out and built_path(library).exists()
+
+    def no_graph(*args, **kwargs):
+        raise AssertionError("the NLP graph was built although its library is cached")
+
+    monkeypatch.setattr(builds, "transcribe", no_graph)
+    scenario = loader.load("valet-a").variant(3)
+    planner, config = learn_planner(scenario, settings=RunSettings(seed=3))
     assert planner.problem.library() == library and config["nlp_library"] == str(library)
+    world = World(scenario, seed=3)
+    signals = world.perceive().signals(scenario.n_samples)
+    plan = planner.plan(PlanRequest(0, world.states, world.inputs, signals))
+    assert plan.success and plan.robustness > 0

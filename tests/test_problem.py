@@ -197,31 +197,35 @@ def test_problems_of_one_structure_share_a_solver_and_solve_alike() -> None:
     import threading
 
     from mpc_stl.problem.backends import SHARED_BACKENDS, shared_backend
+    from mpc_stl.problem.structure import structure_key
     from mpc_stl.problem.transcription import transcribe
 
-    def nlp(spec: str = REACH_AVOID, n: int = 30) -> dict:
+    def backend(solver: str = "ipopt", spec: str = REACH_AVOID, n: int = 30, options=None):
         prob = Problem(DoubleIntegrator(2, dt=0.2), spec, np.zeros(4), n, u_bounds=U_BOUNDS)
-        return transcribe(prob, "smooth", prob.k).nlp
+        key = structure_key(prob, "smooth", prob.k)
+        return shared_backend(
+            solver, options or {}, key, lambda: transcribe(prob, "smooth", prob.k).nlp
+        )
 
-    first = shared_backend("ipopt", nlp(), {})
-    assert shared_backend("ipopt", nlp(), {}) is first  # another build of the same graph
+    first = backend()
+    assert backend() is first  # another problem of the same structure
     wider_goal = REACH_AVOID.replace("y < 5", "y < 6")
     assert wider_goal != REACH_AVOID
-    for solver, graph, options in (
-        ("ipopt", nlp(wider_goal), {}),  # another constant in the spec
-        ("ipopt", nlp(), {"ipopt.max_iter": 5}),
-        ("sqpmethod", nlp(), {}),
+    for change in (
+        {"spec": wider_goal},  # another constant in the spec
+        {"options": {"ipopt.max_iter": 5}},
+        {"solver": "sqpmethod"},
     ):
-        assert shared_backend(solver, graph, options) is not first
-        assert shared_backend("ipopt", nlp(), {}) is first  # still kept: used last
+        assert backend(**change) is not first
+        assert backend() is first  # still kept: used last
     other = []
-    worker = threading.Thread(target=lambda: other.append(shared_backend("ipopt", nlp(), {})))
+    worker = threading.Thread(target=lambda: other.append(backend()))
     worker.start()
     worker.join()
     assert other[0] is not first  # one cache per thread: IPOPT / MUMPS calls are not shared
     for n in range(31, 31 + SHARED_BACKENDS):  # the least recently used is dropped
-        shared_backend("ipopt", nlp(n=n), {})
-    assert shared_backend("ipopt", nlp(), {}) is not first
+        backend(n=n)
+    assert backend() is not first
     # a problem whose solver is shared solves exactly as one built first
     one, two = reach_avoid(u_bounds=U_BOUNDS), reach_avoid(u_bounds=U_BOUNDS)
     a, b = one.solve(), two.solve()

@@ -12,14 +12,14 @@ refused up front.
 Building an ``nlpsol`` (its symbolic Jacobian and Hessian) takes seconds on long horizons, and
 problems of the same structure have the same NLP graph: a study's randomized variants differ
 only in parameter values (obstacle predictions, references). :func:`shared_backend` therefore
-keeps the last few back-ends of each thread, keyed by a hash of the serialised graph, the
-solver and its options, so that such problems build their solver once per process.
+keeps the last few back-ends of each thread, keyed by the problem's structure key
+(:mod:`mpc_stl.problem.structure`), the solver, its options and the compiled library loaded,
+so that such problems build their solver once per process.
 """
 
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import threading
 import time
 from collections import OrderedDict
@@ -32,7 +32,7 @@ import numpy as np
 
 from mpc_stl import interrupts
 from mpc_stl.errors import ProblemError
-from mpc_stl.problem.compiled import check_mode, compile_library, library_path, notice
+from mpc_stl.problem.compiled import compile_library, notice
 from mpc_stl.timing import decayed_max
 
 SOLVERS = ("ipopt", "fatrop", "sqpmethod")
@@ -225,14 +225,17 @@ def starts_warm(args: dict) -> bool:
 class Backend:
     """One built solver of one NLP; :meth:`solve` runs it from a start point until a deadline."""
 
-    def __init__(self, solver: str, nlp: dict, options: dict, library: Path | None = None) -> None:
+    def __init__(
+        self, solver: str, nlp: dict | None, options: dict, library: Path | None = None
+    ) -> None:
+        """``nlp``: the SX graph, evaluated in CasADi's virtual machine; or None with a
+        compiled ``library`` of it (IPOPT)."""
         check_solver(solver)
         self.solver = solver
         opts: dict = {"print_time": False, "show_eval_warnings": False}
         self._deadline: _Deadline | None = None
         if solver in INTERRUPTIBLE:
-            sizes = (nlp["x"].numel(), nlp["g"].numel(), nlp["p"].numel())
-            self._deadline = _Deadline(*sizes)
+            self._deadline = _Deadline(*_sizes(nlp, library))
             opts["iteration_callback"] = self._deadline
         if solver == "ipopt":
             opts |= _IPOPT_OPTIONS | _IPOPT_WARM
@@ -315,47 +318,54 @@ class Backend:
         )
 
 
+def compile_ipopt(nlp: dict, path: Path, extra: list[ca.Function]) -> Path | None:
+    """Compile IPOPT's functions of ``nlp`` and ``extra`` into the library ``path``
+    (:func:`mpc_stl.problem.compiled.compile_library`; None where it cannot)."""
+    opts = {"print_time": False} | _IPOPT_OPTIONS
+    return compile_library(ca.nlpsol("stl_staged", "ipopt", nlp, opts), path, extra)
+
+
+def _sizes(nlp: dict | None, library: Path | None) -> tuple[int, int, int]:
+    """The numbers of variables, constraints and parameters of ``nlp`` or ``library``."""
+    if nlp is not None:
+        return nlp["x"].numel(), nlp["g"].numel(), nlp["p"].numel()
+    try:
+        oracle = ca.external("nlp", str(library))
+    except RuntimeError as err:
+        raise ProblemError(f"the library {library} does not load: {err}") from None
+    return oracle.nnz_in(0), oracle.nnz_out(1), oracle.nnz_in(1)
+
+
 SHARED_BACKENDS = 2  # back-ends kept per thread (each holds its derivative functions)
 _local = threading.local()
 
 
 def shared_backend(
     solver: str,
-    nlp: dict,
     options: Mapping,
-    compiled: str = "no",
-    staged: Callable[[], dict] | None = None,
+    key: str,
+    graph: Callable[[], dict],
+    library: Path | None = None,
 ) -> Backend:
-    """The back-end of ``nlp`` for ``solver`` with ``options``, built once per thread and NLP
-    graph (the least recently used of :data:`SHARED_BACKENDS` is dropped).
-
-    ``compiled`` (IPOPT): ``"auto"`` loads the graph's compiled library from the user cache if
-    there is one, ``"yes"`` also compiles it first if there is none (minutes; ``staged``
-    gives the NLP to generate it from, equal to ``nlp``), ``"no"`` keeps the virtual
-    machine."""
-    check_mode(compiled)
-    graph = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize()
-    graph_key = hashlib.sha256(graph.encode()).hexdigest()
-    library = None
-    if compiled != "no" and solver == "ipopt":
-        path = library_path(graph_key)
-        if not path.exists() and compiled == "yes" and staged is not None:
-            opts = {"print_time": False} | _IPOPT_OPTIONS
-            compile_library(ca.nlpsol("stl_staged", solver, staged(), opts), path)
-        library = path if path.exists() else None
-    key = (solver, graph_key, repr(sorted(options.items())), library)
+    """The back-end for ``solver`` with ``options`` of the NLP whose structure key is ``key``
+    (:mod:`mpc_stl.problem.structure`), built once per thread (the least recently used of
+    :data:`SHARED_BACKENDS` is dropped). ``graph`` builds the NLP's SX graph when CasADi's
+    virtual machine evaluates it; ``library``, a compiled library of that NLP, is loaded
+    instead, and when it does not load, the virtual machine runs with a one-line notice."""
+    cache_key = (solver, key, repr(sorted(options.items())), library)
     cache: OrderedDict = _local.__dict__.setdefault("backends", OrderedDict())
-    if key in cache:
-        cache.move_to_end(key)
+    if cache_key in cache:
+        cache.move_to_end(cache_key)
     else:
         try:
-            cache[key] = Backend(solver, nlp, dict(options), library)
+            nlp = graph() if library is None else None
+            cache[cache_key] = Backend(solver, nlp, dict(options), library)
         except ProblemError as err:  # e.g. a cache shared with a machine of another kind
             if library is None:
                 raise
             first = str(err).splitlines()[0]
             notice(f"the compiled NLP {library} does not load ({first}): using the VM")
-            cache[key] = Backend(solver, nlp, dict(options))
+            cache[cache_key] = Backend(solver, graph(), dict(options))
         while len(cache) > SHARED_BACKENDS:
             cache.popitem(last=False)
-    return cache[key]
+    return cache[cache_key]

@@ -1,12 +1,22 @@
 """What a problem builds once: one NLP per (encoding, k) and one solver back-end per
 (solver, encoding, k), compiled where the problem asks for it (:mod:`mpc_stl.problem.compiled`).
+
+With a compiled library in the cache (``compiled`` "auto" or "yes"), the NLP's graph is not
+built at all: the library evaluates the NLP and its judges, and the layout and bounds saved
+beside it (:mod:`mpc_stl.problem.stored`) complete the :class:`Built`. Everything is found by
+the structure key (:mod:`mpc_stl.problem.structure`), computed in milliseconds.
 """
 
 from __future__ import annotations
 
-from mpc_stl.problem.backends import Backend, shared_backend
+from pathlib import Path
+
+from mpc_stl.problem.backends import Backend, compile_ipopt, shared_backend
+from mpc_stl.problem.compiled import library_path
 from mpc_stl.problem.definition import Definition
 from mpc_stl.problem.stages import staged_nlp
+from mpc_stl.problem.stored import built_path, load_built, save_built
+from mpc_stl.problem.structure import structure_key
 from mpc_stl.problem.transcription import Built, transcribe
 
 
@@ -16,14 +26,26 @@ class Transcription:
     def __init__(self, problem: Definition) -> None:
         self.problem = problem
         self._built: dict[tuple[str, float], Built] = {}
+        self._keys: dict[tuple[str, float], str] = {}
         self._backends: dict[tuple[str, str, float], Backend] = {}
 
     def built(self, encoding: str, k: float | None = None) -> Built:
-        """The NLP for ``encoding`` at temperature ``k`` (default: the problem's)."""
+        """The NLP for ``encoding`` at temperature ``k`` (default: the problem's); loaded
+        without its graph when a compiled library of its structure is cached."""
         k = self.problem.k if k is None else float(k)
         if (encoding, k) not in self._built:
-            self._built[(encoding, k)] = transcribe(self.problem, encoding, k)
+            built = None
+            if self.problem.compiled != "no":
+                library = library_path(self.key(encoding, k))
+                built = load_built(library) if library.exists() else None
+            self._built[(encoding, k)] = built or transcribe(self.problem, encoding, k)
         return self._built[(encoding, k)]
+
+    def key(self, encoding: str, k: float) -> str:
+        """The structure key of the NLP for ``encoding`` at ``k``."""
+        if (encoding, k) not in self._keys:
+            self._keys[(encoding, k)] = structure_key(self.problem, encoding, k)
+        return self._keys[(encoding, k)]
 
     def backend(self, built: Built, encoding: str, solver: str) -> Backend:
         """The solver ``solver`` built for ``built`` (its derivatives compiled as the problem's
@@ -32,9 +54,31 @@ class Transcription:
         if key not in self._backends:
             self._backends[key] = shared_backend(
                 solver,
-                built.nlp,
                 self.problem.solver_options,
-                compiled=self.problem.compiled,
-                staged=lambda: staged_nlp(self.problem, encoding, built.k),
+                self.key(encoding, built.k),
+                lambda: self._graph(encoding, built),
+                self._library(built, encoding, solver),
             )
         return self._backends[key]
+
+    def _library(self, built: Built, encoding: str, solver: str) -> Path | None:
+        """The compiled library to load for ``solver`` (compiled first in mode "yes"), with
+        ``built``'s layout and bounds saved beside it; None: the virtual machine."""
+        if self.problem.compiled == "no" or solver != "ipopt":
+            return None
+        path = library_path(self.key(encoding, built.k))
+        if not path.exists() and self.problem.compiled == "yes":
+            nlp, judges = staged_nlp(self.problem, encoding, built.k)
+            compile_ipopt(nlp, path, judges)
+        if not path.exists():
+            return None
+        if built.nlp is not None:  # transcribed: the saved bounds are missing or unreadable
+            save_built(built, built_path(path))
+        return path
+
+    def _graph(self, encoding: str, built: Built) -> dict:
+        """``built``'s SX graph, transcribed now if it was loaded without one (kept)."""
+        if built.nlp is None:
+            built = transcribe(self.problem, encoding, built.k)
+            self._built[(encoding, built.k)] = built
+        return built.nlp

@@ -9,8 +9,12 @@ takes minutes, so it is done once per structure, on request (``compiled="yes"``,
 ``mpc-stl compile``), into
 :func:`cache_dir`; later problems of that structure (a study's variants, every later run)
 load the library in milliseconds (``compiled="auto"``, the default). A library is keyed by
-the SHA-256 of the flat NLP graph, the CasADi version and the compiler flags, so a changed
-problem or CasADi never loads a stale one.
+the problem's structure key (:mod:`mpc_stl.problem.structure`: what the graph is built from,
+the CasADi version and the code that builds it), the compiler flags and :data:`FORMAT`, so a
+changed problem, CasADi or transcription never loads a stale one. It also holds the staged
+judges of a point (``aux_guess``, ``encoded``, ``costs``, ``objective``), so that with the
+library and the bounds saved beside it (:mod:`mpc_stl.problem.stored`) a problem starts
+without building its graph.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -31,7 +36,7 @@ COMPILE_MODES = ("auto", "yes", "no")  # use a cached library / compile one if m
 FLAGS = ("-O1", "-fPIC", "-shared")  # -O0 ran no faster than the virtual machine (measured)
 # (the last flag links; the others compile)
 CACHE_ENV = "MPC_STL_CACHE"
-FORMAT = "1"  # bump when what a library holds changes
+FORMAT = "2"  # bump when what a library holds changes
 _noticed: set[str] = set()
 
 
@@ -58,16 +63,19 @@ def compiler() -> str | None:
     return None
 
 
-def library_path(graph_key: str) -> Path:
-    """The cache file of the NLP whose flat graph hashes to ``graph_key``."""
+def library_path(key: str) -> Path:
+    """The cache file of the compiled NLP whose structure key is ``key``."""
     digest = hashlib.sha256(
-        "\n".join((graph_key, ca.__version__, " ".join(FLAGS), FORMAT)).encode()
+        "\n".join((key, ca.__version__, " ".join(FLAGS), FORMAT)).encode()
     ).hexdigest()
     return cache_dir() / f"nlp-{digest[:32]}.so"
 
 
-def compile_library(solver: ca.Function, path: Path) -> Path | None:
-    """Generate C for ``solver``'s functions, compile it into ``path`` (atomically: a
+def compile_library(
+    solver: ca.Function, path: Path, extra: Sequence[ca.Function] = ()
+) -> Path | None:
+    """Generate C for ``solver``'s functions and ``extra`` (loaded by name with
+    ``casadi.external``), compile it into ``path`` (atomically: a
     reader never loads a torn library); None, with a one-line notice, without a compiler or
     when compiling fails (the caller keeps the virtual machine). The functions are split into
     one translation unit per core, compiled in parallel."""
@@ -85,7 +93,7 @@ def compile_library(solver: ca.Function, path: Path) -> Path | None:
         folder = Path(tmp)
         jobs: list[tuple[subprocess.Popen, Path]] = []
         try:
-            for i, functions in enumerate(_units(solver, os.cpu_count() or 1)):
+            for i, functions in enumerate(_units(solver, extra, os.cpu_count() or 1)):
                 gen = ca.CodeGenerator(f"nlp_unit{i}.c")
                 for function in functions:
                     gen.add(function)
@@ -114,10 +122,11 @@ def compile_library(solver: ca.Function, path: Path) -> Path | None:
     return path
 
 
-def _units(solver: ca.Function, n: int) -> list[list[ca.Function]]:
-    """The NLP (``nlpsol`` loads a library by it) and its derivatives, in at most ``n``
-    groups of about equal size (by instructions; each unit holds the helpers it calls)."""
+def _units(solver: ca.Function, extra: Sequence[ca.Function], n: int) -> list[list[ca.Function]]:
+    """The NLP (``nlpsol`` loads a library by it), its derivatives and ``extra``, in at most
+    ``n`` groups of about equal size (by instructions; each unit holds the helpers it calls)."""
     functions = [solver.oracle()] + [solver.get_function(name) for name in solver.get_function()]
+    functions += list(extra)
     units: list[list[ca.Function]] = [[] for _ in range(max(1, n))]
     sizes = [0] * len(units)
     for function in sorted(functions, key=lambda f: -f.n_instructions()):

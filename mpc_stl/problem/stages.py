@@ -25,29 +25,41 @@ from mpc_stl.problem.transcription import Expressions, expressions
 from mpc_stl.stl.encoding import sample_values
 
 
-def staged_nlp(problem: Definition, encoding: str, k: float) -> dict:
+def staged_nlp(problem: Definition, encoding: str, k: float) -> tuple[dict, list[ca.Function]]:
     """``{"x", "p", "f", "g"}`` (SX): the NLP of
     :func:`~mpc_stl.problem.transcription.transcribe`, its per-sample values computed by one
-    mapped stage function."""
+    mapped stage function; and its judges, staged the same way (``aux_guess``, ``encoded``,
+    ``costs``, ``objective``: the :class:`~mpc_stl.problem.transcription.Built` functions of
+    the same names)."""
     ex = expressions(problem, encoding, k, outline=True)
     outlined = ex.encoding.outlined
-    if not outlined:
-        return {"x": ex.z, "p": ex.p, "f": ex.f, "g": ex.g}
     symbols = ca.vertcat(ca.SX(0, 1), *[item.values for item in outlined])
-    rest = ca.Function("rest", [ex.z, ex.p, symbols], [ex.f, ex.g])
-    f, g = rest(ex.z, ex.p, _stage_table(problem, ex))
-    return {"x": ex.z, "p": ex.p, "f": f, "g": g}
+    costs = ca.vertcat(*ex.costs.values())
+    rest = ca.Function("rest", [ex.z, ex.p, symbols], [ex.f, ex.g, ex.encoded, costs, ex.aux_guess])
+    f, g, encoded, costs, _ = rest(ex.z, ex.p, _stage_table(problem, ex, ex.z))
+    xu = ca.SX.sym("xu", ex.xu.shape[0])
+    z_of_xu = ca.vertcat(xu, ca.SX(ex.z.shape[0] - xu.shape[0], 1))  # the rest unread
+    aux_guess = rest(z_of_xu, ex.p, _stage_table(problem, ex, z_of_xu))[4]
+    judges = [
+        ca.Function("aux_guess", [xu, ex.p], [aux_guess]),
+        ca.Function("encoded", [ex.z, ex.p], [encoded]),
+        ca.Function("costs", [ex.z, ex.p], [costs]),
+        ca.Function("objective", [ex.z, ex.p], [f]),
+    ]
+    return {"x": ex.z, "p": ex.p, "f": f, "g": g}, judges
 
 
-def _stage_table(problem: Definition, ex: Expressions) -> ca.SX:
-    """The values behind ``symbols`` of :func:`staged_nlp`, in its order, from one mapped
-    call of the stage function."""
+def _stage_table(problem: Definition, ex: Expressions, z: ca.SX) -> ca.SX:
+    """The values behind the outlined symbols of :func:`staged_nlp`, in its order, at the
+    decision vector ``z``, from one mapped call of the stage function."""
     lay, dyn, n = ex.layout, problem.dynamics, problem.N
     outlined = ex.encoding.outlined
+    if not outlined:
+        return ca.SX(0, 1)
     per_sample = [name for name in problem.signal_names if problem.signal_sizes[name] == n + 1]
     stage = stage_function(problem, ex, per_sample)
-    X = ca.reshape(ex.z[lay.states], dyn.nx, n + 1)
-    U = ca.reshape(ex.z[lay.inputs], dyn.nu, n)
+    X = ca.reshape(z[lay.states], dyn.nx, n + 1)
+    U = ca.reshape(z[lay.inputs], dyn.nu, n)
     known = ca.horzcat(ca.SX(n + 1, 0), *[ex.p[lay.p_signals[name]] for name in per_sample]).T
     table = ca.vec(stage.map(n + 1)(X, ca.horzcat(U, U[:, -1]), known))
     where = [np.asarray(item.rows) * len(outlined) + q for q, item in enumerate(outlined)]

@@ -80,7 +80,7 @@ class Layout:
 class Built:
     """One transcribed NLP with its bounds and the functions that judge a point of it."""
 
-    nlp: dict
+    nlp: dict | None  # the SX graph; None when loaded with a compiled library (stored.py)
     layout: Layout
     lbz: np.ndarray
     ubz: np.ndarray

@@ -1,0 +1,104 @@
+"""The structure key names every field the NLP graph is built from, changes with each of them,
+stays with per-solve data, and is the same in every process."""
+
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from mpc_stl import DoubleIntegrator, Unicycle
+from mpc_stl.problem import ArcLengthLimit, Problem, structure
+from mpc_stl.problem.stages import staged_nlp
+from mpc_stl.problem.structure import FIELDS, structure_key
+from mpc_stl.problem.transcription import transcribe
+from tests.test_compiled import _problem, _signals
+
+
+def _key(problem: Problem, encoding: str = "smooth", k: float | None = None) -> str:
+    return structure_key(problem, encoding, problem.k if k is None else k)
+
+
+@pytest.mark.parametrize("encoding", ["smooth", "bilinear"])
+def test_the_key_names_every_field_that_the_transcription_reads(encoding):
+    problem = _problem()
+    read: set[str] = set()
+
+    class Recording(type(problem)):
+        def __getattribute__(self, name):
+            read.add(name)
+            return super().__getattribute__(name)
+
+    problem.__class__ = Recording
+    transcribe(problem, encoding, 10.0)
+    staged_nlp(problem, encoding, 10.0)
+    problem.__class__ = Recording.__mro__[1]
+    fields = {name for name in read if name in vars(problem)}  # data, not methods
+    assert fields and fields <= set(FIELDS), sorted(fields - set(FIELDS))
+
+
+def test_every_builder_path_exists():
+    for name in structure.BUILDERS:
+        assert (structure._PACKAGE / name).exists(), name
+
+
+def test_the_key_stays_with_per_solve_data_and_changes_with_the_structure():
+    base = _key(_problem())
+    moved = _problem(x0=[0.1, 0.0, 0.2])
+    assert _key(moved) == base  # x0 is a bound of each solve
+    other_signals = {name: value + 0.3 for name, value in _signals().items()}
+    assert _key(_problem(signals=other_signals | _limit_signals())) == base  # parameter values
+    assert _key(_problem(solver_options={"ipopt.max_iter": 3})) == base  # the solver's
+    assert _key(_problem(), "bilinear") != base
+    assert _key(_problem(), k=11.0) != base
+    changed = [
+        {"u_bounds": ([0, -1], [2.4, 1])},
+        {"du_bounds": ([-0.4, -0.5], [0.5, 0.5])},
+        {"x_bounds": ([-9, -9, -np.inf], [9, 9, np.inf])},
+        {"Q": np.array([0.0, 0.0, 1e-3])},
+        {"R": [2e-3, 1e-3]},
+        {"S": [1e-2, 2e-2]},
+        {"robustness_weight": 99.0},
+        {"reference_weight": 2.0},
+        {"limit_weight": 999.0},
+        {"margin": 0.06},
+        {"outputs": {"fx": lambda x, u: x[0] + 0.4 * ca.cos(x[2]), "fy": _fy}},
+        {"features": lambda x: 2.0 * x},
+        {"limit": ArcLengthLimit("lim", 0.25, 6.0, window=6)},
+    ]
+    keys = {_key(_problem(**change)) for change in changed}
+    assert base not in keys and len(keys) == len(changed)
+    spec = "eventually[4,6](x > 3)"
+    a = Problem(Unicycle(0.2), spec, [0, 0, 0], 30)
+    assert _key(Problem(Unicycle(0.2), spec, [1, 0, 0], 30)) == _key(a)
+    for other in (
+        Problem(Unicycle(0.2), spec.replace("3", "3.5"), [0, 0, 0], 30),  # a constant
+        Problem(Unicycle(0.2), spec, [0, 0, 0], 31),  # the horizon
+        Problem(Unicycle(0.1), spec, [0, 0, 0], 60),  # dt: the dynamics
+        Problem(DoubleIntegrator(1, dt=0.2), spec, [0, 0], 30),  # other dynamics
+    ):
+        assert _key(other) != _key(a)
+
+
+def _fy(x, u):
+    return x[1] + 0.5 * ca.sin(x[2])
+
+
+def _limit_signals() -> dict:
+    """The arc-length limit's signals of ``_problem`` (its other values)."""
+    n = 30
+    limit = ArcLengthLimit("lim", 0.25, 6.0, window=8)
+    path = np.column_stack([np.linspace(0, 4, n + 1), np.zeros(n + 1)])
+    coefficients = limit.coefficients(path, np.zeros(n + 1), lambda x, y, h: 1.5 + 0 * x)
+    return limit.signals(path, np.zeros(n + 1), coefficients)
+
+
+def test_the_key_is_the_same_in_another_process():
+    code = (
+        "from tests.test_compiled import _problem; "
+        "from mpc_stl.problem.structure import structure_key; "
+        "p = _problem(); print(structure_key(p, 'smooth', p.k))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == _key(_problem())
