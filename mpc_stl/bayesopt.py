@@ -19,9 +19,10 @@ machine they waited so long that a 160 x 160 factorisation took 54 ms instead of
 from __future__ import annotations
 
 import warnings
+from functools import cache
 
 from bayes_opt import BayesianOptimization, acquisition
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 
 class SampledUCB(acquisition.UpperConfidenceBound):
@@ -32,10 +33,17 @@ class SampledUCB(acquisition.UpperConfidenceBound):
         self.n_random = n_random
 
     def suggest(self, gp, target_space, n_random=None, n_smart=0, fit_gp=True, random_state=None):
-        with threadpool_limits(limits=1, user_api="blas"):
+        with _threadpools().limit(limits=1, user_api="blas"):
             return super().suggest(
                 gp, target_space, self.n_random, 0, fit_gp=fit_gp, random_state=random_state
             )
+
+
+@cache
+def _threadpools() -> ThreadpoolController:
+    """The process's thread pools, found once: ``threadpool_limits`` searches the loaded
+    libraries on every call (3 ms, a fifth of a screening's suggestions, measured)."""
+    return ThreadpoolController()
 
 
 def make_optimizer(

@@ -19,6 +19,10 @@ def _fitted(seed: int, own_register: bool = False):
     return optimizer
 
 
+def _blas_threads() -> list[int]:
+    return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+
 def test_register_observes_like_bayes_opts_own():
     ours, theirs = _fitted(5, own_register=True), _fitted(5)
     assert len(ours.space) == len(theirs.space) == 6
@@ -39,8 +43,11 @@ def test_suggestions_run_with_one_blas_thread(monkeypatch):
 
     monkeypatch.setattr(optimizer._gp, "fit", recording)
     with threadpool_limits(limits=2):  # what a caller may have set; a 1-core machine has 1
+        before = _blas_threads()
         suggestion = optimizer.suggest()
+        after = _blas_threads()  # restored for the caller
     assert seen and set(seen) == {1}
+    assert after == before
     assert -1.0 <= suggestion["a"] <= 1.0 and suggestion["k"] in range(5)
 
 
