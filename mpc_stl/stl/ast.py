@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import ClassVar
 
 from mpc_stl.errors import SpecError
@@ -292,7 +293,7 @@ class Formula(_Tree):
     def children(self) -> tuple[Formula, ...]:
         return ()
 
-    @property
+    @cached_property  # a formula is immutable; planners ask for its signals at every plan
     def signals(self) -> frozenset[str]:
         """Names of all signals the formula reads."""
         out: frozenset[str] = frozenset()
@@ -339,7 +340,7 @@ class Predicate(Formula):
             raise ValueError(f"unknown comparison {self.op!r}")
         _measure(self, (_expr(self.lhs), _expr(self.rhs)))
 
-    @property
+    @cached_property
     def signals(self) -> frozenset[str]:
         return self.lhs.signals() | self.rhs.signals()
 
