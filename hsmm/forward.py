@@ -20,30 +20,40 @@ def forward_variable(
     initial: np.ndarray, transmat: np.ndarray, pmf: np.ndarray, n_steps: int
 ) -> np.ndarray:
     """``(n_steps, K)`` state probabilities from ``initial`` ``(K, Dmax)`` and ``pmf`` ``(K, Dmax)``."""
-    k, d_max = pmf.shape
-    terminal = transmat.sum(axis=1) == 0.0
-    trans_t = np.ascontiguousarray(transmat.T)
-    pmf_t = np.ascontiguousarray(pmf.T)
+    return forward_variables(initial[None], transmat[None], pmf[None], n_steps)[0]
+
+
+def forward_variables(
+    initial: np.ndarray, transmat: np.ndarray, pmf: np.ndarray, n_steps: int
+) -> np.ndarray:
+    """``(B, n_steps, K)``: :func:`forward_variable` of ``B`` chains at once, from ``initial``
+    and ``pmf`` ``(B, K, Dmax)`` and ``transmat`` ``(B, K, K)`` (one loop over the steps for
+    all of them: a planner screens tens of timings of one model). A chain whose durations
+    are shorter is padded with zero probabilities: the same chain."""
+    b, k, d_max = pmf.shape
+    terminal = transmat.sum(axis=2) == 0.0  # (B, K)
+    trans_t = np.ascontiguousarray(transmat.transpose(0, 2, 1))
+    pmf_t = np.ascontiguousarray(pmf.transpose(0, 2, 1))  # (B, Dmax, K)
     m = min(n_steps, d_max)
-    ending = np.zeros((n_steps + d_max, k))  # ending[t]: mass whose visit ends at step t
-    ending[:m] = initial[:, :m].T
-    entering = np.zeros((n_steps, k))  # entering[t]: mass starting a visit at step t >= 1
-    push = np.empty((d_max, k))
+    ending = np.zeros((b, n_steps + d_max, k))  # ending[:, t]: mass whose visit ends at step t
+    ending[:, :m] = initial[:, :, :m].transpose(0, 2, 1)
+    entering = np.zeros((b, n_steps, k))  # entering[:, t]: mass starting a visit at step t >= 1
+    push = np.empty((b, d_max, k))
     for t in range(n_steps - 1):
-        e = trans_t @ ending[t]
-        entering[t + 1] = e
-        np.multiply(pmf_t, e, out=push)
-        ending[t + 1 : t + 1 + d_max] += push
+        e = np.matmul(trans_t, ending[:, t, :, None])[:, :, 0]
+        entering[:, t + 1] = e
+        np.multiply(pmf_t, e[:, None, :], out=push)
+        ending[:, t + 1 : t + 1 + d_max] += push
     # P(D > j) for j = 0..Dmax-1; terminal visits never end and are added as cumulative sums.
-    survival = np.concatenate([np.ones((k, 1)), 1.0 - np.cumsum(pmf, axis=1)[:, :-1]], axis=1)
+    survival = np.concatenate([np.ones((b, k, 1)), 1.0 - np.cumsum(pmf, axis=2)[:, :, :-1]], axis=2)
     survival = np.maximum(survival, 0.0)
     survival[terminal] = 0.0
-    padded = np.concatenate([np.zeros((d_max - 1, k)), entering])
+    padded = np.concatenate([np.zeros((b, d_max - 1, k)), entering], axis=1)
     occupancy = np.einsum(
-        "tkj,kj->tk", sliding_window_view(padded, d_max, axis=0), survival[:, ::-1]
+        "btkj,bkj->btk", sliding_window_view(padded, d_max, axis=1), survival[:, :, ::-1]
     )
-    occupancy[:, terminal] += np.cumsum(entering[:, terminal], axis=0)
-    remaining = np.cumsum(initial[:, ::-1], axis=1)[:, ::-1]  # [:, j] = P(visit covers step j)
-    occupancy[:m] += remaining[:, :m].T * ~terminal
-    occupancy[:, terminal] += initial[terminal].sum(axis=1)
+    occupancy += np.cumsum(entering, axis=1) * terminal[:, None, :]
+    remaining = np.cumsum(initial[:, :, ::-1], axis=2)[:, :, ::-1]  # P(visit covers step j)
+    occupancy[:, :m] += remaining[:, :, :m].transpose(0, 2, 1) * ~terminal[:, None, :]
+    occupancy += (initial.sum(axis=2) * terminal)[:, None, :]
     return occupancy

@@ -25,7 +25,7 @@ from hsmm.durations import (
     segment_durations,
 )
 from hsmm.errors import HSMMError
-from hsmm.forward import forward_variable
+from hsmm.forward import forward_variables as _forward
 from hsmm.gaussian import inverse_cholesky, log_gaussian
 from hsmm.sampling import sample_observations, sample_states
 from hsmm.timing import bypass
@@ -256,19 +256,7 @@ class HSMM:
         non-skipped states, with the remaining duration distribution of a visit entered at an
         unknown time (``P(R = d) ~ P(D >= d)``): the planner re-derives the reference mid-task.
         """
-        self._check_fitted()
-        if isinstance(n_steps, bool) or int(n_steps) != n_steps or n_steps < 1:
-            raise HSMMError(f"n_steps must be an integer >= 1, got {n_steps!r}")
-        pmf = self.duration_pmf()
-        if start is None:
-            initial = self.startprob_[:, None] * pmf
-        else:
-            obs = check_observation("start", start, self.n_features_in_)
-            log_p = log_gaussian(obs, self.means_, self._inv_chol, self._log_det)
-            log_p[self.skipped_] = -np.inf
-            post = np.exp(log_p - log_p.max())
-            initial = (post / post.sum())[:, None] * residual_pmf(pmf)
-        return forward_variable(initial, self.transmat_, pmf, int(n_steps))
+        return forward_variables([self], n_steps, start)[0]
 
     def state_sequence(self, n_steps: int, start: np.ndarray | None = None) -> np.ndarray:
         """The most probable state at each step (argmax of the forward variable)."""
@@ -278,8 +266,18 @@ class HSMM:
         self, n_steps: int, start: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Per-step ``(means (n, D), covariances (n, D, D))`` of the state sequence's states."""
-        q = self.state_sequence(n_steps, start)
-        return self.means_[q], self.covariances_[q]
+        return references([self], n_steps, start)[0]
+
+    def _initial(self, start: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The residual-duration table of step 0 and the duration pmf, both ``(K, Dmax)``."""
+        pmf = self.duration_pmf()
+        if start is None:
+            return self.startprob_[:, None] * pmf, pmf
+        obs = check_observation("start", start, self.n_features_in_)
+        log_p = log_gaussian(obs, self.means_, self._inv_chol, self._log_det)
+        log_p[self.skipped_] = -np.inf
+        post = np.exp(log_p - log_p.max())
+        return (post / post.sum())[:, None] * residual_pmf(pmf), pmf
 
     def score(self, demos: Sequence[np.ndarray]) -> float:
         """Total log-likelihood of the demos under the HMM part (``startprob_``,
@@ -357,6 +355,39 @@ class HSMM:
             )
         except (HSMMError, TypeError, ValueError) as err:
             raise HSMMError(f"{path}: invalid model: {err}") from err
+
+
+def forward_variables(
+    models: Sequence[HSMM], n_steps: int, start: np.ndarray | None = None
+) -> np.ndarray:
+    """``(B, n_steps, K)``: ``HSMM.forward_variable`` of each of ``models`` (fitted, of one
+    number of states; e.g. one model under many timings) in one recursion over the steps."""
+    if not models:
+        raise HSMMError("forward_variables needs at least one model")
+    for model in models:
+        model._check_fitted()
+    if isinstance(n_steps, bool) or int(n_steps) != n_steps or n_steps < 1:
+        raise HSMMError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+    if len({model.n_states for model in models}) > 1:
+        raise HSMMError("forward_variables needs models of one number of states")
+    tables = [model._initial(start) for model in models]
+    d_max = max(pmf.shape[1] for _, pmf in tables)
+
+    def padded(a: np.ndarray) -> np.ndarray:
+        return np.pad(a, ((0, 0), (0, d_max - a.shape[1])))
+
+    initial = np.stack([padded(table) for table, _ in tables])
+    pmf = np.stack([padded(pmf) for _, pmf in tables])
+    transmat = np.stack([model.transmat_ for model in models])
+    return _forward(initial, transmat, pmf, int(n_steps))
+
+
+def references(
+    models: Sequence[HSMM], n_steps: int, start: np.ndarray | None = None
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``HSMM.reference`` of each of ``models``, their forward variables in one pass."""
+    states = forward_variables(models, n_steps, start).argmax(axis=2)
+    return [(m.means_[q], m.covariances_[q]) for m, q in zip(models, states, strict=True)]
 
 
 def _skip_mask(skip: Sequence[int] | np.ndarray, n_states: int) -> np.ndarray:

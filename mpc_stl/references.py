@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from hsmm import HSMM
+from hsmm.model import references
 from mpc_stl.tracking import track
 from mpc_stl.vehicles import VehicleModel
 
@@ -38,11 +39,23 @@ def soft_reference(
 
     ``start_pose`` conditions the first step on the current pose (re-timing mid-task).
     """
+    return soft_references([model], n_steps, start_pose, min_std)[0]
+
+
+def soft_references(
+    models: Sequence[HSMM],
+    n_steps: int,
+    start_pose: np.ndarray | None = None,
+    min_std: float = 0.05,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`soft_reference` of each of ``models`` (e.g. one model under many timings), their
+    HSMM reproductions in one pass."""
     start = None if start_pose is None else VehicleModel.features(np.asarray(start_pose)[:3])
-    means, covs = model.reference(n_steps, start=start)
-    d = means.shape[1]
-    precisions = np.linalg.inv(covs + (min_std**2) * np.eye(d))
-    return means, precisions
+    out = []
+    for means, covs in references(models, n_steps, start):
+        d = means.shape[1]
+        out.append((means, np.linalg.inv(covs + (min_std**2) * np.eye(d))))
+    return out
 
 
 def smooth_path(means: np.ndarray, start_pose: np.ndarray | None = None) -> np.ndarray:

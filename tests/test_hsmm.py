@@ -5,6 +5,7 @@ from hmmlearn.hmm import GaussianHMM
 from hsmm import HSMM, HSMMError, features_to_pose, pose_to_features, unwrap_heading
 from hsmm.em import _pad, decode, emission_log_likelihood, forward_backward, init_params
 from hsmm.forward import forward_variable
+from hsmm.model import forward_variables, references
 
 DUR = np.array([20.0, 30.0, 25.0, 15.0])
 
@@ -96,6 +97,35 @@ def test_forward_variable_matches_naive_recursion_and_sampling(truth):
     seqs = np.array([truth.sample(100, random_state=s)[1] for s in range(400)])
     freq = np.stack([(seqs == i).mean(axis=0) for i in range(4)], axis=1)
     assert np.abs(freq - truth.forward_variable(100)).max() < 0.1
+
+
+def test_many_timings_reproduce_in_one_pass_as_each_alone(model, truth):
+    """The planner's screening path: one model under many timings (duration supports of
+    different lengths, a skipped state), with and without a start, in one recursion."""
+    timings = [
+        model,
+        model.with_timing(duration_shifts=[30, 0, 0, 0]),
+        model.with_timing(duration_shifts=[0, -5, 12, 0], skip=[1]),
+        model.with_timing(duration_shifts=[0, 0, 0, 40]),
+    ]
+    assert len({m.duration_pmf().shape[1] for m in timings}) > 1  # padded to one length
+    for start in (None, truth.means_[2]):
+        batch = forward_variables(timings, 90, start)
+        assert batch.shape == (len(timings), 90, model.n_states)
+        for m, alone, (means, covs) in zip(
+            timings, batch, references(timings, 90, start), strict=True
+        ):
+            np.testing.assert_allclose(alone, m.forward_variable(90, start), rtol=0, atol=1e-14)
+            ref_means, ref_covs = m.reference(90, start)
+            np.testing.assert_array_equal(means, ref_means)
+            np.testing.assert_array_equal(covs, ref_covs)
+    with pytest.raises(HSMMError, match="at least one"):
+        forward_variables([], 10)
+    with pytest.raises(HSMMError, match="n_steps"):
+        forward_variables(timings, 0)
+    other = HSMM(3, random_state=0).fit([np.random.default_rng(0).normal(size=(30, 2))])
+    with pytest.raises(HSMMError, match="one number of states"):
+        forward_variables([model, other], 10)
 
 
 def test_conditioning_on_mid_path_observation(model, truth):

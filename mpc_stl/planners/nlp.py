@@ -32,7 +32,7 @@ from mpc_stl.problem import ENCODINGS, ArcLengthLimit, Problem, Solution
 from mpc_stl.problem.backends import SOLVERS
 from mpc_stl.problem.compiled import check_mode
 from mpc_stl.problem.limits import arc_length
-from mpc_stl.references import reproduce, smooth_path, soft_reference
+from mpc_stl.references import reproduce, smooth_path, soft_reference, soft_references
 from mpc_stl.stl.semantics import robustness as exact_robustness
 from mpc_stl.timing import decayed_max
 
@@ -172,13 +172,20 @@ class NLPPlanner:
 
     def _reference(self, model: HSMM, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
         """The model's reference for the remaining task, conditioned on the current pose."""
-        if request.step == 0 and model is self.model:
-            return self.nominal
-        means, prec = soft_reference(
-            model, self.n - request.step, request.x_now, self.settings.min_std
+        return self._references([model], request)[0]
+
+    def _references(self, models: list[HSMM], request: PlanRequest) -> list[tuple]:
+        """:meth:`_reference` of each of ``models``, reproduced in one pass."""
+        if request.step == 0 and all(model is self.model for model in models):
+            return [self.nominal] * len(models)
+        futures = soft_references(
+            models, self.n - request.step, request.x_now, self.settings.min_std
         )
         past_means, past_prec = self.nominal[0][: request.step], self.nominal[1][: request.step]
-        return np.vstack([past_means, means]), np.concatenate([past_prec, prec])
+        return [
+            (np.vstack([past_means, means]), np.concatenate([past_prec, prec]))
+            for means, prec in futures
+        ]
 
     def _guess(self, reference, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
         s = request.step
@@ -475,25 +482,34 @@ class NLPPlanner:
         budget = max(s.screen_budget, 1)
         seen: set[tuple] = set()
 
-        def candidate(params: dict) -> tuple | None:
+        def key_of(params: dict) -> tuple:
+            return tuple(params[name] for name in bounds)
+
+        def timing(params: dict) -> tuple | None:
             params = dict.fromkeys(bounds, 0) | {key: round(v) for key, v in params.items()}
-            key = tuple(params[name] for name in bounds)
-            if key in seen:
+            if key_of(params) in seen:
                 return None
-            seen.add(key)
+            seen.add(key_of(params))
             shifts = [params[f"shift_{i}"] for i in range(k)]
             skip = [i for i in range(1, k - 1) if params.get(f"skip_{i}", 0)]
-            model = self.model.with_timing(duration_shifts=shifts, skip=skip or None)
-            reference = self._reference(model, request)
-            return params, model, reference, self._guess(reference, request)
+            return params, self.model.with_timing(duration_shifts=shifts, skip=skip or None)
 
-        fixed = []  # the probes, scored in one vectorised pass
+        def candidates(timings: list[tuple], clock: _Steps | None = None) -> list[tuple]:
+            """The timings' references (reproduced in one pass) and guesses, until ``clock``
+            is late."""
+            references = self._references([model for _, model in timings], request)
+            out = []
+            for (params, model), reference in zip(timings, references, strict=True):
+                if clock is not None and clock.late():
+                    break
+                out.append((params, model, reference, self._guess(reference, request)))
+            return out
+
+        # the probes: reproduced in one pass, scored in one vectorised pass
+        timings = [found for found in map(timing, probes[:budget]) if found is not None]
         clock = _Steps(deadline)
-        for params in probes[:budget]:
-            if clock.late():
-                break
-            fixed.append(candidate(params))
-        fixed = [c for c in fixed if c is not None]
+        fixed = candidates(timings, clock) if timings and not clock.late() else []
+        seen.difference_update(key_of(params) for params, _ in timings[len(fixed) :])
         ranked = []
         if fixed:
             xs = np.stack([c[3][0] for c in fixed])
@@ -507,10 +523,10 @@ class NLPPlanner:
         for _ in range(len(probes[:budget]), budget):
             if clock.late():
                 break
-            found = candidate(optimizer.suggest())
+            found = timing(optimizer.suggest())
             if found is None:
                 continue
-            params, model, reference, guess = found
+            params, model, reference, guess = candidates([found])[0]
             score = self._exact(guess[0], guess[1], signals)
             register(optimizer, params, score)
             ranked.append((score, model, reference, guess))
