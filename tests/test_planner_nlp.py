@@ -55,6 +55,7 @@ def test_the_budget_is_a_hard_limit_and_the_loop_sees_it(setting):
     assert not free.timed_out and free.success and free.robustness > 0
 
 
+@pytest.mark.slow  # the fast version: test_the_search_again_rule_with_scripted_solves
 def test_a_search_that_ended_below_the_margin_is_not_repeated(setting):
     """With a margin no plan reaches, the first plan's search ends below it; the next step keeps
     the warm plan (it satisfies the spec and keeps the robustness the search ended at) instead

@@ -276,6 +276,7 @@ def test_dask_runs_the_same_cells_as_joblib(tmp_path):
     assert _without_timing(_rows(tmp_path / "dask" / "results.csv")) == _without_timing(local)
 
 
+@pytest.mark.slow  # the fast version: test_dask_runs_the_same_cells_as_joblib
 def test_dask_cluster_gives_the_same_results_as_joblib(study_dir, tmp_path):
     """Real runs on a 2-worker LocalCluster against the joblib study, same seeds. Untimed
     (``--untimed``): with a wall-clock budget the search would depend on machine load."""
