@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import scenarios
+from mpc_stl import bayesopt
 from mpc_stl.planners import NLPPlanner, NLPSettings
 from mpc_stl.planners.base import PlanRequest
 from mpc_stl.problem import Problem, Solution
@@ -53,6 +54,21 @@ def test_the_budget_is_a_hard_limit_and_the_loop_sees_it(setting):
     # with room to work the same planner solves and is not marked
     free = planner.plan(request)
     assert not free.timed_out and free.success and free.robustness > 0
+
+
+def test_the_warm_up_does_the_one_time_set_up_and_leaves_no_trace(setting, monkeypatch):
+    """Building the planner screens the start once (so the first plan finds the BLAS thread
+    pools already found); a planner built without it plans exactly the same."""
+    scenario, model, request = setting
+    bayesopt._threadpools.cache_clear()
+    warmed = NLPPlanner(scenario, model, NLPSettings(solve_budget=1))
+    assert bayesopt._threadpools.cache_info().currsize == 1
+    monkeypatch.setattr(NLPPlanner, "_warm_up", lambda self, signals: None)
+    cold = NLPPlanner(scenario, model, NLPSettings(solve_budget=1))
+    first, second = warmed.plan(request), cold.plan(request)
+    np.testing.assert_array_equal(first.x, second.x)
+    np.testing.assert_array_equal(first.u, second.u)
+    assert first.info == second.info
 
 
 @pytest.mark.slow  # the fast version: test_the_search_again_rule_with_scripted_solves

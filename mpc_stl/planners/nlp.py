@@ -141,6 +141,15 @@ class NLPPlanner:
         # the robustness a full search ended at when it satisfied the spec but not the margin
         self._search_ceiling: float | None = None
         self._unoptimised: np.ndarray | None = None
+        self._warm_up(zero_signals)
+
+    def _warm_up(self, signals: dict[str, np.ndarray]) -> None:
+        """One screening of the start with ``signals``, thrown away, so that the first plan
+        pays none of the one-time set-up on its path (finding the BLAS thread pools, scikit-learn's
+        and the batch scorer's first calls: 30 - 40 ms of valet-a's first plan, measured)."""
+        start = self.scenario.ego.start[None]
+        request = PlanRequest(0, start, np.zeros((0, self.vehicle.nu)), signals)
+        self._screen(request, self._signals(request))
 
     # ------------------------------------------------------------------ helpers
     def _signals(self, request: PlanRequest) -> dict[str, np.ndarray]:
