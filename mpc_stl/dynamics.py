@@ -31,6 +31,9 @@ class Dynamics:
     A: np.ndarray | None = None
     B: np.ndarray | None = None
     _jacobian: ca.Function = field(init=False, repr=False, compare=False)
+    _rollouts: dict[int, ca.Function] = field(
+        init=False, repr=False, compare=False, default_factory=dict
+    )
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dt", number(self.dt, "dt", positive=True, unit="s"))
@@ -80,13 +83,20 @@ class Dynamics:
         return np.asarray(self.step(x, u), dtype=float).reshape(self.nx)
 
     def simulate(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Roll the model out from ``x0`` under inputs ``u`` ``(N, nu)``; returns ``(N+1, nx)``."""
+        """Roll the model out from ``x0`` under inputs ``u`` ``(N, nu)``; returns ``(N+1, nx)``.
+
+        One call of the step function mapped over the ``N`` steps (``mapaccum``, kept per
+        ``N``): the same values as ``N`` calls of :meth:`next_state`, without ``N`` trips
+        through Python."""
         u = np.asarray(u, dtype=float).reshape(-1, self.nu)
-        xs = np.empty((u.shape[0] + 1, self.nx))
-        xs[0] = np.asarray(x0, dtype=float).reshape(self.nx)
-        for k in range(u.shape[0]):
-            xs[k + 1] = self.next_state(xs[k], u[k])
-        return xs
+        x0 = np.asarray(x0, dtype=float).reshape(1, self.nx)
+        n = u.shape[0]
+        if n == 0:
+            return x0
+        if n not in self._rollouts:
+            self._rollouts[n] = self.step.mapaccum(n)
+        xs = np.asarray(self._rollouts[n](x0.T, u.T), dtype=float).T
+        return np.vstack([x0, xs])
 
     def linearize(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Jacobians ``(df/dx, df/du)`` at ``(x, u)``."""

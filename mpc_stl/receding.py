@@ -685,12 +685,11 @@ def run(
 def _rollout(world: World, inputs: np.ndarray) -> np.ndarray:
     """States from the current one on as the world's ego drives ``inputs`` (limits applied)."""
     vehicle = world.scenario.ego.vehicle
-    states = [world.ego_state]
+    applied = np.empty((len(inputs), vehicle.nu))
     u = world.inputs[-1] if world.k else vehicle.rest()
-    for command in inputs:
-        u = vehicle.limit(command, u)
-        states.append(vehicle.dynamics.next_state(states[-1], u))
-    return np.array(states)
+    for k, command in enumerate(inputs):
+        applied[k] = u = vehicle.limit(command, u)
+    return vehicle.dynamics.simulate(world.ego_state, applied)
 
 
 def verify(

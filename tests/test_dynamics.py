@@ -36,3 +36,17 @@ def test_custom_dynamics_and_bad_shapes():
         Dynamics.from_casadi(f, ["p", "q"], ["w"], dt=0.1)
     with pytest.raises(ProblemError, match="dt"):
         Dynamics.from_casadi(f, ["p"], ["w"], dt=0)
+
+
+@pytest.mark.parametrize(
+    "dyn", [Unicycle(0.1), DoubleIntegrator(2, dt=0.2)], ids=["unicycle", "double-integrator"]
+)
+def test_a_mapped_rollout_is_the_step_by_step_rollout_bit_for_bit(dyn):
+    rng = np.random.default_rng(4)
+    x0 = rng.normal(size=dyn.nx)
+    for n in (0, 1, 37, 37, 120):  # 37 twice: the mapped function is kept per length
+        u = rng.normal(size=(n, dyn.nu))
+        by_step = [x0]
+        for k in range(n):
+            by_step.append(dyn.next_state(by_step[-1], u[k]))
+        np.testing.assert_array_equal(dyn.simulate(x0, u), np.array(by_step))
