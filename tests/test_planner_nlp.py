@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -54,6 +56,23 @@ def test_the_budget_is_a_hard_limit_and_the_loop_sees_it(setting):
     # with room to work the same planner solves and is not marked
     free = planner.plan(request)
     assert not free.timed_out and free.success and free.robustness > 0
+
+
+def test_screening_in_batches_before_a_deadline_scores_as_one_batch(setting):
+    """Under a deadline the probes are reproduced and scored in batches of 1, 2, 4, ...; with
+    time for all of them, the ranking is the one batch's without a deadline; with the deadline
+    already past nothing is screened."""
+    scenario, model, request = setting
+    planner = NLPPlanner(scenario, model, NLPSettings(solve_budget=1))
+    signals = planner._signals(request)
+    whole = planner._screen(request, signals)
+    batched = planner._screen(request, signals, time.perf_counter() + 600.0)
+    assert len(batched) == len(whole) > 26
+    for (a, model_a, _, (x_a, _)), (b, model_b, _, (x_b, _)) in zip(whole, batched, strict=True):
+        assert a == pytest.approx(b, abs=1e-12)
+        np.testing.assert_array_equal(model_a.duration_means_, model_b.duration_means_)
+        np.testing.assert_array_equal(x_a, x_b)
+    assert planner._screen(request, signals, time.perf_counter() - 1.0) == []
 
 
 def test_the_warm_up_does_the_one_time_set_up_and_leaves_no_trace(setting, monkeypatch):

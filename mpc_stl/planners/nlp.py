@@ -138,6 +138,7 @@ class NLPPlanner:
         self._used_reference = self.nominal  # and the reference it tracked
         self._resume: HSMM | None = None  # a budget-cut first search's best timing, to go on from
         self._tail = 0.0  # seconds from the deadline to the plan's return after a stop (measured)
+        self._suggestion_s = 0.0  # seconds of one Bayesian suggestion and its scoring (measured)
         # the robustness a full search ended at when it satisfied the spec but not the margin
         self._search_ceiling: float | None = None
         self._unoptimised: np.ndarray | None = None
@@ -503,32 +504,42 @@ class NLPPlanner:
             skip = [i for i in range(1, k - 1) if params.get(f"skip_{i}", 0)]
             return params, self.model.with_timing(duration_shifts=shifts, skip=skip or None)
 
-        def candidates(timings: list[tuple], clock: _Steps | None = None) -> list[tuple]:
-            """The timings' references (reproduced in one pass) and guesses, until ``clock``
-            is late."""
+        def candidates(timings: list[tuple]) -> list[tuple]:
+            """The timings' references (reproduced in one pass) and guesses."""
             references = self._references([model for _, model in timings], request)
-            out = []
-            for (params, model), reference in zip(timings, references, strict=True):
-                if clock is not None and clock.late():
-                    break
-                out.append((params, model, reference, self._guess(reference, request)))
-            return out
+            return [
+                (params, model, reference, self._guess(reference, request))
+                for (params, model), reference in zip(timings, references, strict=True)
+            ]
 
-        # the probes: reproduced in one pass, scored in one vectorised pass
+        # the probes, reproduced and scored in batches that end before the deadline: one batch
+        # without one, else 1, 2, 4, ... probes while the last batch's time per probe predicts
+        # that the next batch fits
         timings = [found for found in map(timing, probes[:budget]) if found is not None]
-        clock = _Steps(deadline)
-        fixed = candidates(timings, clock) if timings and not clock.late() else []
-        seen.difference_update(key_of(params) for params, _ in timings[len(fixed) :])
-        ranked = []
-        if fixed:
-            xs = np.stack([c[3][0] for c in fixed])
-            us = np.stack([c[3][1] for c in fixed])
+        fixed: list[tuple] = []
+        ranked: list[tuple] = []
+        size, per_probe = 1, None
+        while len(fixed) < len(timings):
+            start = time.perf_counter()
+            if not np.isfinite(deadline):
+                size = len(timings)
+            elif per_probe is not None:
+                size = min(size, int((deadline - start) / per_probe))
+            if size < 1 or start >= deadline:
+                break
+            batch = candidates(timings[len(fixed) : len(fixed) + size])
+            xs = np.stack([c[3][0] for c in batch])
+            us = np.stack([c[3][1] for c in batch])
             scores = self.problem.robustness_of(xs, us, signals)
-            ranked = [(float(v), *c[1:]) for v, c in zip(scores, fixed, strict=True)]
+            ranked += [(float(v), *c[1:]) for v, c in zip(scores, batch, strict=True)]
+            fixed += batch
+            per_probe = (time.perf_counter() - start) / len(batch)  # less in larger batches
+            size *= 2
+        seen.difference_update(key_of(params) for params, _ in timings[len(fixed) :])
         optimizer = make_optimizer(bounds, s.seed + request.step, gp_restarts=0)
         for score, c in zip(ranked, fixed, strict=True):
             register(optimizer, c[0], score[0])
-        clock = _Steps(deadline)
+        clock = _Steps(deadline, self._suggestion_s)
         for _ in range(len(probes[:budget]), budget):
             if clock.late():
                 break
@@ -539,6 +550,7 @@ class NLPPlanner:
             score = self._exact(guess[0], guess[1], signals)
             register(optimizer, params, score)
             ranked.append((score, model, reference, guess))
+        self._suggestion_s = clock.step
         ranked.sort(key=lambda c: -c[0])
         return ranked
 
@@ -548,18 +560,19 @@ class _Steps:
     take as long as the longest one so far (halved at every step, so one slow step does not
     stop the loop for good)."""
 
-    def __init__(self, deadline: float) -> None:
+    def __init__(self, deadline: float, step: float = 0.0) -> None:
+        """``step``: the first step's predicted duration (e.g. measured in an earlier loop)."""
         self.deadline = deadline
         self._last: float | None = None
-        self._step = 0.0
+        self.step = step
 
     def late(self) -> bool:
         """Called before each step: the next one would end past the deadline."""
         now = time.perf_counter()
         if self._last is not None:
-            self._step = decayed_max(self._step, now - self._last)
+            self.step = decayed_max(self.step, now - self._last)
         self._last = now
-        return now + self._step >= self.deadline
+        return now + self.step >= self.deadline
 
 
 ENTRY = PlannerEntry("nlp", NLPSettings, uses_solver=True, factory=NLPPlanner)
