@@ -6,7 +6,7 @@ whole run folder the same way, by renaming the folder.)"""
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -16,15 +16,30 @@ if TYPE_CHECKING:  # matplotlib is imported by whoever draws, not by every write
     from matplotlib.figure import Figure
 
 
+def new_sibling(path: Path, suffix: str, directory: bool = False) -> Path:
+    """A new hidden file (or folder) next to ``path``, created with the mode a plain ``open``
+    (``mkdir``) gives: the kernel applies the umask, which is never read or changed here
+    (``tempfile`` makes private ones, and changing the umask would race other threads)."""
+    path = Path(path)
+    for _ in range(100):
+        name = path.parent / f".{path.name}.{secrets.token_hex(4)}{suffix}"
+        try:
+            if directory:
+                name.mkdir(0o777)
+            else:
+                os.close(os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+            return name
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name next to {path}")
+
+
 @contextmanager
 def replacing(path: Path) -> Iterator[Path]:
     """A temporary path in ``path``'s folder to write; renamed onto ``path`` when the block
     ends without an error, removed in every case."""
     path = Path(path)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-    os.close(fd)
-    tmp = Path(name)
-    tmp.chmod(0o666 & ~umask())  # mkstemp makes it private; the target gets open()'s mode
+    tmp = new_sibling(path, ".partial")
     try:
         yield tmp
         with tmp.open("rb+") as handle:
@@ -32,13 +47,6 @@ def replacing(path: Path) -> Iterator[Path]:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
-
-
-def umask() -> int:
-    """The process's file-mode creation mask (read without changing it for good)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def write_text(path: Path, text: str) -> None:

@@ -47,14 +47,13 @@ import math
 import os
 import secrets
 import shutil
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
-from mpc_stl.atomic import umask
+from mpc_stl.atomic import new_sibling
 from mpc_stl.errors import DataError
 from mpc_stl.plots.run import (
     distances_figure,
@@ -237,9 +236,7 @@ def _staging(target: Path) -> Path:
     parent = target.absolute().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
-        staging.chmod(0o777 & ~umask())  # mkdtemp makes it private; a run folder is not
-        return staging
+        return new_sibling(target.absolute(), ".tmp", directory=True)
     except OSError as err:
         raise DataError(f"output folder {target}: cannot write in {parent}: {err}") from None
 

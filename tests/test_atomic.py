@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from mpc_stl.atomic import write_bytes, write_text
+from mpc_stl.atomic import new_sibling, write_bytes, write_text
 
 
 @pytest.mark.parametrize("mask", [0o022, 0o077, 0o002])
@@ -16,8 +16,12 @@ def test_a_written_file_has_the_mode_that_open_gives(tmp_path, mask):
         (tmp_path / "plain").write_text("x")
         write_text(tmp_path / "text", "x")
         write_bytes(tmp_path / "bytes", b"x")
+        folder = new_sibling(tmp_path / "run", ".tmp", directory=True)
+        assert os.umask(mask) == mask  # never changed behind the caller's back
     finally:
         os.umask(old)
+    assert folder.stat().st_mode & 0o777 == 0o777 & ~mask  # a run folder's staging
+    folder.rmdir()
     modes = {p.name: p.stat().st_mode & 0o777 for p in tmp_path.iterdir()}
     assert modes == dict.fromkeys(("plain", "text", "bytes"), 0o666 & ~mask)
 
