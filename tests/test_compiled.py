@@ -140,9 +140,10 @@ def test_a_compiled_library_is_cached_per_structure_and_solves_like_the_virtual_
     assert c.robustness == b.robustness and c.objective == b.objective
     assert again.sizes() == vm.sizes()
     # unreadable saved bounds: the graph is built, and the bounds are written again
-    stored.built_path(library).write_bytes(b"damaged")
-    assert _problem(compiled="auto").library() == library
-    assert stored.load_built(library) is not None
+    for damage in (b"damaged", b""):  # not a zip; empty (numpy: EOFError)
+        stored.built_path(library).write_bytes(damage)
+        assert _problem(compiled="auto").library() == library
+        assert stored.load_built(library) is not None
     # a different structure has another key: auto does not load a wrong library
     other = Problem(Unicycle(DT), "eventually[4,6](x > 3)", [0, 0, 0], N, compiled="auto")
     assert other.library() is None

@@ -85,5 +85,5 @@ def load_built(library: Path) -> Built | None:
             k=float(arrays["k"]),
             **judges,
         )
-    except (OSError, KeyError, ValueError, TypeError, RuntimeError, zipfile.BadZipFile):
+    except (OSError, EOFError, KeyError, ValueError, TypeError, RuntimeError, zipfile.BadZipFile):
         return None
