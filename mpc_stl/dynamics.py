@@ -59,6 +59,10 @@ class Dynamics:
         jac = ca.Function("dynamics_jacobian", [x, u], [ca.jacobian(nxt, x), ca.jacobian(nxt, u)])
         object.__setattr__(self, "_jacobian", jac)
 
+    def __getstate__(self) -> dict:
+        """Pickled without the mapped rollouts (rebuilt on use: a run's lengths pickle to MBs)."""
+        return self.__dict__ | {"_rollouts": {}}
+
     @property
     def nx(self) -> int:
         return len(self.state_names)
@@ -92,7 +96,7 @@ class Dynamics:
         x0 = np.asarray(x0, dtype=float).reshape(1, self.nx)
         n = u.shape[0]
         if n == 0:
-            return x0
+            return x0.copy()
         if n not in self._rollouts:
             self._rollouts[n] = self.step.mapaccum(n)
         xs = np.asarray(self._rollouts[n](x0.T, u.T), dtype=float).T

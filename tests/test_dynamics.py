@@ -1,3 +1,5 @@
+import pickle
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -50,3 +52,16 @@ def test_a_mapped_rollout_is_the_step_by_step_rollout_bit_for_bit(dyn):
         for k in range(n):
             by_step.append(dyn.next_state(by_step[-1], u[k]))
         np.testing.assert_array_equal(dyn.simulate(x0, u), np.array(by_step))
+
+
+def test_a_rollout_of_no_steps_is_a_copy_and_pickles_leave_the_mapped_rollouts_out():
+    dyn = Unicycle(0.1)
+    x0 = np.array([1.0, 2.0, 0.5])
+    dyn.simulate(x0, np.zeros((0, 2)))[0, 0] = 9.0
+    assert x0[0] == 1.0
+    dyn.simulate(x0, np.ones((30, 2)))
+    again = pickle.loads(pickle.dumps(dyn))
+    assert dyn._rollouts and not again._rollouts
+    np.testing.assert_array_equal(
+        again.simulate(x0, np.ones((30, 2))), dyn.simulate(x0, np.ones((30, 2)))
+    )
