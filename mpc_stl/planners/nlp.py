@@ -513,8 +513,8 @@ class NLPPlanner:
             ]
 
         # the probes, reproduced and scored in batches that end before the deadline: one batch
-        # without one, else 1, 2, 4, ... probes while the last batch's time per probe predicts
-        # that the next batch fits
+        # without one, else one probe (to time it), then as many as the last batch's time per
+        # probe says fit (a batch's time per probe falls with its size)
         timings = [found for found in map(timing, probes[:budget]) if found is not None]
         fixed: list[tuple] = []
         ranked: list[tuple] = []
@@ -524,7 +524,7 @@ class NLPPlanner:
             if not np.isfinite(deadline):
                 size = len(timings)
             elif per_probe is not None:
-                size = min(size, int((deadline - start) / per_probe))
+                size = int((deadline - start) / per_probe)
             if size < 1 or start >= deadline:
                 break
             batch = candidates(timings[len(fixed) : len(fixed) + size])
@@ -533,8 +533,7 @@ class NLPPlanner:
             scores = self.problem.robustness_of(xs, us, signals)
             ranked += [(float(v), *c[1:]) for v, c in zip(scores, batch, strict=True)]
             fixed += batch
-            per_probe = (time.perf_counter() - start) / len(batch)  # less in larger batches
-            size *= 2
+            per_probe = (time.perf_counter() - start) / len(batch)
         seen.difference_update(key_of(params) for params, _ in timings[len(fixed) :])
         optimizer = make_optimizer(bounds, s.seed + request.step, gp_restarts=0)
         for score, c in zip(ranked, fixed, strict=True):
