@@ -126,8 +126,10 @@ def test_a_compiled_library_is_cached_per_structure_and_solves_like_the_virtual_
     assert b.robustness == pytest.approx(a.robustness, abs=1e-8)
 
     # another problem of the same structure (other parameter values) loads it: no compiling
-    # without building its graph: the library judges, the bounds come from beside it
+    # without building its graph: the library judges, the bounds come from beside it (as in
+    # a new process: the NLP this thread keeps for the structure is not offered)
     monkeypatch.setattr("mpc_stl.problem.builds.compile_ipopt", _never)
+    monkeypatch.setattr("mpc_stl.problem.builds._shared", lambda key: None)
     assert stored.built_path(library).exists()
     with monkeypatch.context() as patch:
         patch.setattr("mpc_stl.problem.builds.transcribe", _never)

@@ -233,6 +233,44 @@ def test_problems_of_one_structure_share_a_solver_and_solve_alike() -> None:
     assert (a.robustness, a.iterations, a.status) == (b.robustness, b.iterations, b.status)
 
 
+def test_problems_of_one_structure_share_the_built_nlp_and_solve_alike(monkeypatch) -> None:
+    """A later problem of the same structure in the same thread takes the NLP an earlier one
+    built (no transcription): another x0 and reference solve exactly as with its own; another
+    structure, another thread, or one beyond the kept ones build their own."""
+    import threading
+
+    from mpc_stl.problem import builds
+
+    def make(x0=(0.0, 0.0, 0.0, 0.0), spec: str = REACH_AVOID, n: int = 30) -> Problem:
+        return Problem(DoubleIntegrator(2, dt=0.2), spec, np.asarray(x0), n, u_bounds=U_BOUNDS)
+
+    first = make()._transcription.built("smooth")
+    calls = []
+    real = builds.transcribe
+    monkeypatch.setattr(builds, "transcribe", lambda *a, **k: calls.append(a) or real(*a, **k))
+    shared = make(x0=(0.5, 0.2, 0.0, 0.0))
+    assert shared._transcription.built("smooth") is first and not calls
+    a = shared.solve(strategy="local")
+    monkeypatch.setattr(builds, "_shared", lambda key: None)  # as in a new process
+    own = make(x0=(0.5, 0.2, 0.0, 0.0))
+    b = own.solve(strategy="local")
+    assert len(calls) == 1 and own._transcription.built("smooth") is not first
+    np.testing.assert_array_equal(a.x, b.x)
+    assert (a.robustness, a.iterations, a.objective) == (b.robustness, b.iterations, b.objective)
+    monkeypatch.undo()
+    assert (
+        make(spec=REACH_AVOID.replace("y < 5", "y < 6"))._transcription.built("smooth") is not first
+    )
+    other = []
+    worker = threading.Thread(target=lambda: other.append(make()._transcription.built("smooth")))
+    worker.start()
+    worker.join()
+    assert other[0] is not first  # one cache per thread
+    for n in range(31, 31 + builds.SHARED_BUILDS):  # the least recently used is dropped
+        make(n=n)._transcription.built("smooth")
+    assert make()._transcription.built("smooth") is not first
+
+
 def test_cold_solves_start_further_inside_the_bounds_than_warm_ones() -> None:
     """IPOPT's cold solves run on their own instance, pushed 1e-2 inside the bounds; warm ones
     (given multipliers) keep the 1e-6 pushes. From a guess with every input at its bound, one

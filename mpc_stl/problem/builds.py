@@ -9,6 +9,8 @@ the structure key (:mod:`mpc_stl.problem.structure`), computed in milliseconds.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from pathlib import Path
 
 from mpc_stl.problem.backends import Backend, compile_ipopt, shared_backend
@@ -30,15 +32,19 @@ class Transcription:
         self._backends: dict[tuple[str, str, float], Backend] = {}
 
     def built(self, encoding: str, k: float | None = None) -> Built:
-        """The NLP for ``encoding`` at temperature ``k`` (default: the problem's); loaded
-        without its graph when a compiled library of its structure is cached."""
+        """The NLP for ``encoding`` at temperature ``k`` (default: the problem's): the one
+        an earlier problem of the same structure built in this thread, else loaded without
+        its graph when a compiled library of its structure is cached, else transcribed."""
         k = self.problem.k if k is None else float(k)
         if (encoding, k) not in self._built:
-            built = None
-            if self.problem.compiled != "no":
-                library = library_path(self.key(encoding, k))
+            key = self.key(encoding, k)
+            built = _shared(key)
+            if built is not None and built.nlp is None and self.problem.compiled == "no":
+                built = None  # its judges are the library's, which "no" never loads
+            if built is None and self.problem.compiled != "no":
+                library = library_path(key)
                 built = load_built(library) if library.exists() else None
-            self._built[(encoding, k)] = built or transcribe(self.problem, encoding, k)
+            self._built[(encoding, k)] = _keep(key, built or transcribe(self.problem, encoding, k))
         return self._built[(encoding, k)]
 
     def key(self, encoding: str, k: float) -> str:
@@ -79,6 +85,30 @@ class Transcription:
     def _graph(self, encoding: str, built: Built) -> dict:
         """``built``'s SX graph, transcribed now if it was loaded without one (kept)."""
         if built.nlp is None:
-            built = transcribe(self.problem, encoding, built.k)
+            key = self.key(encoding, built.k)
+            built = _keep(key, transcribe(self.problem, encoding, built.k))
             self._built[(encoding, built.k)] = built
         return built.nlp
+
+
+SHARED_BUILDS = 2  # NLPs kept per thread, by structure key (a study's variants share one)
+_local = threading.local()
+
+
+def _shared(key: str) -> Built | None:
+    """The NLP of structure ``key`` built earlier in this thread, if it is still kept."""
+    cache: OrderedDict = _local.__dict__.setdefault("builds", OrderedDict())
+    if key in cache:
+        cache.move_to_end(key)
+    return cache.get(key)
+
+
+def _keep(key: str, built: Built) -> Built:
+    """Keep ``built`` for later problems of structure ``key`` (the least recently used of
+    :data:`SHARED_BUILDS` is dropped); returns it."""
+    cache: OrderedDict = _local.__dict__.setdefault("builds", OrderedDict())
+    cache[key] = built
+    cache.move_to_end(key)
+    while len(cache) > SHARED_BUILDS:
+        cache.popitem(last=False)
+    return built
