@@ -261,6 +261,7 @@ def test_the_compile_command_fills_the_cache_that_a_run_then_loads(tmp_path, mon
         raise AssertionError("the NLP graph was built although its library is cached")
 
     monkeypatch.setattr(builds, "transcribe", no_graph)
+    monkeypatch.setattr(builds, "_shared", lambda key: None)  # as a new process would
     scenario = loader.load("valet-a").variant(3)
     planner, config = learn_planner(scenario, settings=RunSettings(seed=3))
     assert planner.problem.library() == library and config["nlp_library"] == str(library)
