@@ -129,7 +129,7 @@ def test_a_compiled_library_is_cached_per_structure_and_solves_like_the_virtual_
     # without building its graph: the library judges, the bounds come from beside it (as in
     # a new process: the NLP this thread keeps for the structure is not offered)
     monkeypatch.setattr("mpc_stl.problem.builds.compile_ipopt", _never)
-    monkeypatch.setattr("mpc_stl.problem.builds._shared", lambda key: None)
+    monkeypatch.setattr("mpc_stl.problem.builds._BUILDS.get", lambda key: None)
     assert stored.built_path(library).exists()
     with monkeypatch.context() as patch:
         patch.setattr("mpc_stl.problem.builds.transcribe", _never)
@@ -261,7 +261,7 @@ def test_the_compile_command_fills_the_cache_that_a_run_then_loads(tmp_path, mon
         raise AssertionError("the NLP graph was built although its library is cached")
 
     monkeypatch.setattr(builds, "transcribe", no_graph)
-    monkeypatch.setattr(builds, "_shared", lambda key: None)  # as a new process would
+    monkeypatch.setattr(builds._BUILDS, "get", lambda key: None)  # as a new process would
     scenario = loader.load("valet-a").variant(3)
     planner, config = learn_planner(scenario, settings=RunSettings(seed=3))
     assert planner.problem.library() == library and config["nlp_library"] == str(library)

@@ -251,7 +251,7 @@ def test_problems_of_one_structure_share_the_built_nlp_and_solve_alike(monkeypat
     shared = make(x0=(0.5, 0.2, 0.0, 0.0))
     assert shared._transcription.built("smooth") is first and not calls
     a = shared.solve(strategy="local")
-    monkeypatch.setattr(builds, "_shared", lambda key: None)  # as in a new process
+    monkeypatch.setattr(builds._BUILDS, "get", lambda key: None)  # as in a new process
     own = make(x0=(0.5, 0.2, 0.0, 0.0))
     b = own.solve(strategy="local")
     assert len(calls) == 1 and own._transcription.built("smooth") is not first

@@ -20,9 +20,7 @@ so that such problems build their solver once per process.
 from __future__ import annotations
 
 import contextlib
-import threading
 import time
-from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +31,7 @@ import numpy as np
 from mpc_stl import interrupts
 from mpc_stl.errors import ProblemError
 from mpc_stl.problem.compiled import compile_library, notice
+from mpc_stl.problem.kept import Kept
 from mpc_stl.timing import decayed_max
 
 SOLVERS = ("ipopt", "fatrop", "sqpmethod")
@@ -337,7 +336,7 @@ def _sizes(nlp: dict | None, library: Path | None) -> tuple[int, int, int]:
 
 
 SHARED_BACKENDS = 2  # back-ends kept per thread (each holds its derivative functions)
-_local = threading.local()
+_BACKENDS: Kept[Backend] = Kept(SHARED_BACKENDS)
 
 
 def shared_backend(
@@ -353,19 +352,16 @@ def shared_backend(
     virtual machine evaluates it; ``library``, a compiled library of that NLP, is loaded
     instead, and when it does not load, the virtual machine runs with a one-line notice."""
     cache_key = (solver, key, repr(sorted(options.items())), library)
-    cache: OrderedDict = _local.__dict__.setdefault("backends", OrderedDict())
-    if cache_key in cache:
-        cache.move_to_end(cache_key)
-    else:
+    backend = _BACKENDS.get(cache_key)
+    if backend is None:
         try:
             nlp = graph() if library is None else None
-            cache[cache_key] = Backend(solver, nlp, dict(options), library)
+            backend = Backend(solver, nlp, dict(options), library)
         except ProblemError as err:  # e.g. a cache shared with a machine of another kind
             if library is None:
                 raise
             first = str(err).splitlines()[0]
             notice(f"the compiled NLP {library} does not load ({first}): using the VM")
-            cache[cache_key] = Backend(solver, graph(), dict(options))
-        while len(cache) > SHARED_BACKENDS:
-            cache.popitem(last=False)
-    return cache[cache_key]
+            backend = Backend(solver, graph(), dict(options))
+        _BACKENDS.keep(cache_key, backend)
+    return backend

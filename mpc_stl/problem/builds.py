@@ -9,13 +9,12 @@ the structure key (:mod:`mpc_stl.problem.structure`), computed in milliseconds.
 
 from __future__ import annotations
 
-import threading
-from collections import OrderedDict
 from pathlib import Path
 
 from mpc_stl.problem.backends import Backend, compile_ipopt, shared_backend
 from mpc_stl.problem.compiled import library_path
 from mpc_stl.problem.definition import Definition
+from mpc_stl.problem.kept import Kept
 from mpc_stl.problem.stages import staged_nlp
 from mpc_stl.problem.stored import built_path, load_built, save_built
 from mpc_stl.problem.structure import structure_key
@@ -38,14 +37,27 @@ class Transcription:
         k = self.problem.k if k is None else float(k)
         if (encoding, k) not in self._built:
             key = self.key(encoding, k)
-            built = _shared(key)
+            built = _BUILDS.get(key)
             if built is not None and built.nlp is None and self.problem.compiled == "no":
                 built = None  # its judges are the library's, which "no" never loads
             if built is None and self.problem.compiled != "no":
-                library = library_path(key)
-                built = load_built(library) if library.exists() else None
-            self._built[(encoding, k)] = _keep(key, built or transcribe(self.problem, encoding, k))
+                built = self._load(key, encoding, k)
+            built = built or transcribe(self.problem, encoding, k)
+            self._built[(encoding, k)] = _BUILDS.keep(key, built)
         return self._built[(encoding, k)]
+
+    def _load(self, key: str, encoding: str, k: float) -> Built | None:
+        """The NLP of a cached library of structure ``key``; transcribed, and its layout and
+        bounds saved again, when what is saved beside the library is missing or unreadable;
+        None without a library."""
+        library = library_path(key)
+        if not library.exists():
+            return None
+        built = load_built(library)
+        if built is None:
+            built = transcribe(self.problem, encoding, k)
+            save_built(built, built_path(library))
+        return built
 
     def key(self, encoding: str, k: float) -> str:
         """The structure key of the NLP for ``encoding`` at ``k``."""
@@ -75,40 +87,18 @@ class Transcription:
         path = library_path(self.key(encoding, built.k))
         if not path.exists() and self.problem.compiled == "yes":
             nlp, judges = staged_nlp(self.problem, encoding, built.k)
-            compile_ipopt(nlp, path, judges)
-        if not path.exists():
-            return None
-        if built.nlp is not None:  # transcribed: the saved bounds are missing or unreadable
-            save_built(built, built_path(path))
-        return path
+            if compile_ipopt(nlp, path, judges) is not None:
+                save_built(built, built_path(path))
+        return path if path.exists() else None
 
     def _graph(self, encoding: str, built: Built) -> dict:
         """``built``'s SX graph, transcribed now if it was loaded without one (kept)."""
         if built.nlp is None:
             key = self.key(encoding, built.k)
-            built = _keep(key, transcribe(self.problem, encoding, built.k))
+            built = _BUILDS.keep(key, transcribe(self.problem, encoding, built.k))
             self._built[(encoding, built.k)] = built
         return built.nlp
 
 
 SHARED_BUILDS = 2  # NLPs kept per thread, by structure key (a study's variants share one)
-_local = threading.local()
-
-
-def _shared(key: str) -> Built | None:
-    """The NLP of structure ``key`` built earlier in this thread, if it is still kept."""
-    cache: OrderedDict = _local.__dict__.setdefault("builds", OrderedDict())
-    if key in cache:
-        cache.move_to_end(key)
-    return cache.get(key)
-
-
-def _keep(key: str, built: Built) -> Built:
-    """Keep ``built`` for later problems of structure ``key`` (the least recently used of
-    :data:`SHARED_BUILDS` is dropped); returns it."""
-    cache: OrderedDict = _local.__dict__.setdefault("builds", OrderedDict())
-    cache[key] = built
-    cache.move_to_end(key)
-    while len(cache) > SHARED_BUILDS:
-        cache.popitem(last=False)
-    return built
+_BUILDS: Kept[Built] = Kept(SHARED_BUILDS)
