@@ -239,9 +239,9 @@ def capture(name: str) -> tuple[object, list[dict]]:
     calls: list[dict] = []
     solve = backends.Backend.solve
 
-    def recording(self, args, deadline=np.inf):
+    def recording(self, args, deadline=np.inf, second_start=False):
         calls.append({k: np.asarray(v, dtype=float).copy() for k, v in args.items()})
-        return solve(self, args, deadline)
+        return solve(self, args, deadline, second_start)
 
     backends.Backend.solve = recording
     try:
