@@ -3,14 +3,16 @@ stays with per-solve data, and is the same in every process."""
 
 import subprocess
 import sys
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
 
 from mpc_stl import DoubleIntegrator, Unicycle
-from mpc_stl.problem import ArcLengthLimit, Problem, structure
+from mpc_stl.problem import ArcLengthLimit, Problem, compiled, structure
 from mpc_stl.problem.stages import staged_nlp
+from mpc_stl.problem.stored import save_built
 from mpc_stl.problem.structure import FIELDS, structure_key
 from mpc_stl.problem.transcription import transcribe
 from tests.test_compiled import _problem, _signals
@@ -36,6 +38,46 @@ def test_the_key_names_every_field_that_the_transcription_reads(encoding):
     problem.__class__ = Recording.__mro__[1]
     fields = {name for name in read if name in vars(problem)}  # data, not methods
     assert fields and fields <= set(FIELDS), sorted(fields - set(FIELDS))
+
+
+def _covered(path: Path) -> bool:
+    return any(
+        path == structure._PACKAGE / name or (structure._PACKAGE / name) in path.parents
+        for name in structure.BUILDERS
+    )
+
+
+@pytest.mark.parametrize("encoding", ["smooth", "bilinear"])
+def test_every_module_that_builds_the_nlp_is_in_the_key(encoding, tmp_path, monkeypatch):
+    """The code whose edits change a library's contents or its saved layout is hashed: every
+    module of mpc_stl that runs while the graph, the staged NLP and its judges are built, the
+    library is compiled and the layout saved."""
+    problem = _problem()
+    ran: set[Path] = set()
+
+    def calls(frame, event, arg):
+        if event == "call":
+            ran.add(Path(frame.f_code.co_filename).resolve())
+
+    monkeypatch.setattr(compiled, "compiler", lambda: None)  # up to the C compiler
+    monkeypatch.setattr(compiled, "notice", lambda text: None)
+    sys.setprofile(calls)
+    try:
+        built = transcribe(problem, encoding, 10.0)
+        nlp, judges = staged_nlp(problem, encoding, 10.0)
+        compiled.compile_ipopt(nlp, tmp_path / "nlp.so", judges)
+        save_built(built, tmp_path / "nlp.npz")
+    finally:
+        sys.setprofile(None)
+    ours = {path for path in ran if structure._PACKAGE in path.parents}
+    assert structure._PACKAGE / "problem" / "transcription.py" in ours
+    assert sorted(str(p) for p in ours if not _covered(p)) == []
+
+
+def test_the_solvers_are_not_in_the_key():
+    """Editing the solvers, their options or the solve loop keeps the compiled libraries."""
+    for name in ("backends.py", "solve.py", "builds.py", "core.py"):
+        assert not _covered(structure._PACKAGE / "problem" / name), name
 
 
 def test_every_builder_path_exists():

@@ -30,7 +30,7 @@ import numpy as np
 
 from mpc_stl import interrupts
 from mpc_stl.errors import ProblemError
-from mpc_stl.problem.compiled import compile_library, notice
+from mpc_stl.problem.compiled import notice
 from mpc_stl.problem.kept import Kept
 from mpc_stl.timing import decayed_max
 
@@ -315,13 +315,6 @@ class Backend:
             int(stats.get("iter_count", -1)),
             self._deadline is not None and self._deadline.fired,
         )
-
-
-def compile_ipopt(nlp: dict, path: Path, extra: list[ca.Function]) -> Path | None:
-    """Compile IPOPT's functions of ``nlp`` and ``extra`` into the library ``path``
-    (:func:`mpc_stl.problem.compiled.compile_library`; None where it cannot)."""
-    opts = {"print_time": False} | _IPOPT_OPTIONS
-    return compile_library(ca.nlpsol("stl_staged", "ipopt", nlp, opts), path, extra)
 
 
 def _sizes(nlp: dict | None, library: Path | None) -> tuple[int, int, int]:

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mpc_stl.problem.backends import Backend, compile_ipopt, shared_backend
-from mpc_stl.problem.compiled import library_path
+from mpc_stl.problem.backends import Backend, shared_backend
+from mpc_stl.problem.compiled import compile_ipopt, library_path
 from mpc_stl.problem.definition import Definition
 from mpc_stl.problem.kept import Kept
 from mpc_stl.problem.stages import staged_nlp

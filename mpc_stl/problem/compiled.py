@@ -122,6 +122,14 @@ def compile_library(
     return path
 
 
+def compile_ipopt(nlp: dict, path: Path, extra: Sequence[ca.Function]) -> Path | None:
+    """Compile IPOPT's functions of ``nlp`` (the NLP, its gradient, Jacobian and Lagrangian
+    Hessian: the same whatever IPOPT's numerical options) and ``extra`` into the library
+    ``path`` (:func:`compile_library`; None where it cannot)."""
+    solver = ca.nlpsol("stl_staged", "ipopt", nlp, {"print_time": False})
+    return compile_library(solver, path, extra)
+
+
 def _units(solver: ca.Function, extra: Sequence[ca.Function], n: int) -> list[list[ca.Function]]:
     """The NLP (``nlpsol`` loads a library by it), its derivatives and ``extra``, in at most
     ``n`` groups of about equal size (by instructions; each unit holds the helpers it calls)."""

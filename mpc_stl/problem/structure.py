@@ -47,7 +47,24 @@ FIELDS = (  # the Definition's fields an NLP graph (with its bounds and judges) 
     "input_limits",
 )
 _PACKAGE = Path(__file__).resolve().parents[1]
-BUILDERS = ("problem", "stl", "dynamics.py")  # the code (under mpc_stl/) that builds graphs
+# The code (under mpc_stl/) that builds the graph, its judges, the compiled library and the saved
+# layout and bounds; not the solvers, their options or the solve loop, whose edits keep the
+# libraries already compiled (tests/test_structure.py traces the building and checks that every
+# module it runs is here).
+BUILDERS = (
+    "problem/transcription.py",
+    "problem/stages.py",
+    "problem/costs.py",
+    "problem/limits.py",
+    "problem/definition.py",
+    "problem/compiled.py",
+    "problem/stored.py",
+    "problem/structure.py",
+    "stl",
+    "dynamics.py",
+    "validate.py",
+    "atomic.py",
+)
 
 
 def structure_key(problem: Definition, encoding: str, k: float) -> str:
