@@ -327,6 +327,7 @@ def reach_problem(**overrides) -> Problem:
         ({"signals": [1, 2]}, "signals must be a mapping"),
         ({"outputs": {"d": 3}}, "outputs['d'] must be a function"),
         ({"solver_options": 5}, "solver_options must be a mapping"),
+        ({"warm_solver_options": [1]}, "warm_solver_options must be a mapping"),
         ({"dynamics": "unicycle"}, "dynamics must be a Dynamics"),
         (
             {"reference": (np.zeros((5, 4)), np.tile(-np.eye(4), (5, 1, 1)))},

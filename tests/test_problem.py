@@ -65,6 +65,27 @@ def test_warm_start_reuses_structure_and_is_faster_in_iterations():
     assert warm.iterations <= cold.iterations
 
 
+def test_warm_solver_options_apply_to_warm_starts_only():
+    # a perturbed warm start needs IPOPT iterations; with at most one on the warm instance
+    # the cold solve (which reaches the margin: no second start) is as without the option
+    plain = reach_avoid()
+    capped = reach_avoid(warm_solver_options={"ipopt.max_iter": 1})
+    cold, capped_cold = plain.solve(strategy="local"), capped.solve(strategy="local")
+    assert cold.robustness >= plain.margin - 1e-6
+    assert capped_cold.iterations == cold.iterations > 1
+    np.testing.assert_allclose(capped_cold.u, cold.u, atol=1e-8)
+    moved = np.array([0.05, 0.0, 0.02, 0.0])
+    warm = plain.solve(strategy="local", x0=moved, warm_start=cold)
+    capped_warm = capped.solve(strategy="local", x0=moved, warm_start=capped_cold)
+    assert warm.iterations > 1 and capped_warm.iterations == 1
+
+
+def test_warm_solver_options_need_a_solver_with_a_warm_instance():
+    prob = reach_avoid(u_bounds=U_BOUNDS, warm_solver_options={"fatrop.max_iter": 3})
+    with pytest.raises(ProblemError, match="warm_solver_options apply to ipopt only"):
+        prob.solve(solver="fatrop")
+
+
 def test_known_signals_are_parameters():
     # a moving wall: y must stay below a bound that changes over time
     spec = "always[0,2](y < wall) and eventually[1.5,2](x > 1)"

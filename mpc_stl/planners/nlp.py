@@ -47,6 +47,13 @@ FAIL_SAFE_TOL = 0.02  # m/s a plan may keep above the limit at its own poses
 # -10 to -30 % (docs/realtime.md). Not a Problem default: on the small stlpy examples it was
 # up to 35 % slower.
 _SOLVER_OPTIONS = {"ipopt": {"ipopt.mumps_pivot_order": 0}}
+# A re-plan starts from the previous plan shifted by the time since (primal and dual), next to
+# its optimum: IPOPT's tolerance 1e-3 instead of 1e-6 for warm starts ends most valet-a
+# re-plans after one iteration instead of two (valet-b three instead of four), 25 % / 17 % less
+# CPU per re-plan, objectives within 1e-6 and the encoded robustness within 2e-5 of the strict
+# solves (docs/realtime.md). The constraint and complementarity tolerances (1e-4) still hold;
+# the plan is judged by its exact robustness as any other.
+_WARM_OPTIONS = {"ipopt": {"ipopt.tol": 1e-3}}
 
 
 @dataclass(frozen=True)
@@ -130,6 +137,7 @@ class NLPPlanner:
             input_limits=limits,
             limit_weight=s.fail_safe_weight,
             solver_options=_SOLVER_OPTIONS.get(s.solver),
+            warm_solver_options=_WARM_OPTIONS.get(s.solver),
             compiled=s.compiled,
         )
         self.problem.prepare(s.solver, s.encoding)

@@ -225,11 +225,22 @@ class Backend:
     """One built solver of one NLP; :meth:`solve` runs it from a start point until a deadline."""
 
     def __init__(
-        self, solver: str, nlp: dict | None, options: dict, library: Path | None = None
+        self,
+        solver: str,
+        nlp: dict | None,
+        options: dict,
+        library: Path | None = None,
+        warm_options: Mapping | None = None,
     ) -> None:
         """``nlp``: the SX graph, evaluated in CasADi's virtual machine; or None with a
-        compiled ``library`` of it (IPOPT)."""
+        compiled ``library`` of it (IPOPT). ``warm_options``: merged over ``options`` on the
+        instance of warm starts (IPOPT only)."""
         check_solver(solver)
+        if warm_options and solver != "ipopt":
+            raise ProblemError(
+                f"warm_solver_options apply to ipopt only (its warm starts have an instance "
+                f"of their own); {solver!r} has one instance for every start"
+            )
         self.solver = solver
         opts: dict = {"print_time": False, "show_eval_warnings": False}
         self._deadline: _Deadline | None = None
@@ -246,7 +257,7 @@ class Backend:
         self.library = library  # the compiled functions' library, or None: the virtual machine
         source = nlp if library is None else str(library)
         try:
-            self._fn = ca.nlpsol(f"stl_{solver}", solver, source, opts)
+            self._fn = ca.nlpsol(f"stl_{solver}", solver, source, opts | dict(warm_options or {}))
         except RuntimeError as err:
             raise ProblemError(
                 f"solver {solver!r} cannot be built for this problem: {err}"
@@ -279,8 +290,8 @@ class Backend:
     @property
     def second_start(self) -> bool:
         """Whether a cold start can also be run the other way (IPOPT: on the warm-start
-        instance, pushed 1e-6 inside the bounds instead of 1e-2), which ends in other local
-        optima."""
+        instance, pushed 1e-6 inside the bounds instead of 1e-2, with its warm options), which
+        ends in other local optima."""
         return self._cold is not self._fn
 
     def solve(self, args: dict, deadline: float = np.inf, second_start: bool = False) -> RawResult:
@@ -338,23 +349,26 @@ def shared_backend(
     key: str,
     graph: Callable[[], dict],
     library: Path | None = None,
+    warm_options: Mapping | None = None,
 ) -> Backend:
     """The back-end for ``solver`` with ``options`` of the NLP whose structure key is ``key``
     (:mod:`mpc_stl.problem.structure`), built once per thread (the least recently used of
     :data:`SHARED_BACKENDS` is dropped). ``graph`` builds the NLP's SX graph when CasADi's
     virtual machine evaluates it; ``library``, a compiled library of that NLP, is loaded
-    instead, and when it does not load, the virtual machine runs with a one-line notice."""
-    cache_key = (solver, key, repr(sorted(options.items())), library)
+    instead, and when it does not load, the virtual machine runs with a one-line notice.
+    ``warm_options``: options of the warm starts' instance (:class:`Backend`)."""
+    warm = dict(warm_options or {})
+    cache_key = (solver, key, repr(sorted(options.items())), repr(sorted(warm.items())), library)
     backend = _BACKENDS.get(cache_key)
     if backend is None:
         try:
             nlp = graph() if library is None else None
-            backend = Backend(solver, nlp, dict(options), library)
+            backend = Backend(solver, nlp, dict(options), library, warm)
         except ProblemError as err:  # e.g. a cache shared with a machine of another kind
             if library is None:
                 raise
             first = str(err).splitlines()[0]
             notice(f"the compiled NLP {library} does not load ({first}): using the VM")
-            backend = Backend(solver, graph(), dict(options))
+            backend = Backend(solver, graph(), dict(options), warm_options=warm)
         _BACKENDS.keep(cache_key, backend)
     return backend

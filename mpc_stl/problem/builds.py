@@ -76,6 +76,7 @@ class Transcription:
                 self.key(encoding, built.k),
                 lambda: self._graph(encoding, built),
                 self._library(built, encoding, solver),
+                self.problem.warm_solver_options,
             )
         return self._backends[key]
 

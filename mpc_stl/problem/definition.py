@@ -53,6 +53,10 @@ class Definition:
         :mod:`mpc_stl.problem.costs`).
     k: temperature of the smooth max / min encodings.
     solver_options: extra CasADi / solver options, merged over the tuned defaults.
+    warm_solver_options: options for warm-started solves only (given multipliers: a re-plan
+        from the previous solution, a solve resumed after a time limit), merged over
+        ``solver_options``; IPOPT only, whose warm starts have their own instance (e.g. a
+        looser ``ipopt.tol`` for re-plans that start next to their optimum).
     compiled: IPOPT's functions from a compiled library (:mod:`mpc_stl.problem.compiled`):
         ``"auto"`` when the user cache has one for this structure, ``"yes"`` compiling it
         first if not (minutes, once per structure), ``"no"`` never.
@@ -87,6 +91,7 @@ class Definition:
         margin: float = 0.2,
         k: float = 10.0,
         solver_options: Mapping[str, object] | None = None,
+        warm_solver_options: Mapping[str, object] | None = None,
         outputs: Mapping[str, Callable[[ca.SX, ca.SX], ca.SX]] | None = None,
         input_limits: Mapping[str, str | ArcLengthLimit] | None = None,
         limit_weight: float = 1e3,
@@ -99,11 +104,8 @@ class Definition:
             )
         self.dynamics = dynamics
         self.outputs = self._check_outputs(callables(outputs, "outputs"))
-        if solver_options is not None and not isinstance(solver_options, Mapping):
-            raise ProblemError(
-                f"solver_options must be a mapping of option names, got {describe(solver_options)}"
-            )
-        self.solver_options = dict(solver_options or {})
+        self.solver_options = _options(solver_options, "solver_options")
+        self.warm_solver_options = _options(warm_solver_options, "warm_solver_options")
         check_mode(compiled)
         self.compiled = compiled
         if not isinstance(spec, str | Formula):
@@ -376,6 +378,13 @@ def as_bounds(bounds, n: int, name: str) -> tuple[np.ndarray, np.ndarray]:
             f"{name} must satisfy lower <= upper: entry {i} has lower {lo[i]:g} > upper {hi[i]:g}"
         )
     return lo, hi
+
+
+def _options(options: Mapping[str, object] | None, name: str) -> dict:
+    """A copy of the solver options ``options`` (None: none)."""
+    if options is not None and not isinstance(options, Mapping):
+        raise ProblemError(f"{name} must be a mapping of option names, got {describe(options)}")
+    return dict(options or {})
 
 
 def _weight(w, n: int, name: str, default: float = 0.0) -> np.ndarray:
