@@ -18,7 +18,7 @@ is one ``mapaccum`` call; they are compiled once per (dynamics, features, horizo
 The backward (Riccati) sweep is one CasADi function too (``_sweep``, cached per (nx, nu, N)): a
 stage function unrolled in SX (the clamping by a mask, the regularised ``Q_uu``'s Cholesky
 factor with a flag for a pivot <= 0) run over the steps by ``mapaccum``. Every call evaluates on
-numpy buffers (``Function.buffer``) rather than converting to ``DM`` and back, which cost more
+numpy buffers (:class:`mpc_stl.calls.Call`) rather than converting to ``DM`` and back, which cost more
 than the evaluations. Measured on valet-a (CPU, ``benchmarks/tracking_bench.py``; the numpy loop
 it replaced is kept there as the reference the tests compare against; a shared, loaded machine,
 so ranges): one sweep of 200 steps 0.8 - 1.2 ms instead of 10 - 16 ms (12.5 - 18x in the same
@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import functools
 import math
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -40,6 +39,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from mpc_stl.calls import Call
 from mpc_stl.dynamics import Dynamics
 from mpc_stl.errors import ProblemError
 from mpc_stl.vehicles.base import pose_features_casadi
@@ -92,52 +92,7 @@ def _feature_map(dynamics: Dynamics, features: Features, x: ca.SX) -> ca.SX:
     return ca.vertcat(*(x[i] for i in idx))
 
 
-_Numeric = Callable[..., list[np.ndarray]]
-
-
-def _numeric(fn: ca.Function) -> _Numeric:
-    """``fn`` evaluated on numpy buffers (``Function.buffer``, one per thread): the arguments are
-    not converted to ``DM`` nor the results back, which cost more than evaluating the tracker's
-    functions (module docstring). The inputs and outputs must be dense; arguments broadcast to
-    the inputs' shapes (a vector is a column), the results are new arrays of the outputs'
-    shapes."""
-    dense = [fn.sparsity_in(i).is_dense() for i in range(fn.n_in())]
-    dense += [fn.sparsity_out(i).is_dense() for i in range(fn.n_out())]
-    if not all(dense):
-        raise ProblemError(f"{fn.name()}: the tracker evaluates dense functions only")
-    shapes_in = [fn.size_in(i) for i in range(fn.n_in())]
-    shapes_out = [fn.size_out(i) for i in range(fn.n_out())]
-    local = threading.local()
-
-    def call(*args: np.ndarray | float) -> list[np.ndarray]:
-        if not hasattr(local, "buffer"):
-            local.buffer, local.evaluate = fn.buffer()
-        buffer = local.buffer
-        flat = [_fortran(a, shape) for a, shape in zip(args, shapes_in, strict=True)]
-        out = [np.empty(rows * cols) for rows, cols in shapes_out]
-        for i, values in enumerate(flat):
-            buffer.set_arg(i, values)
-        for i, values in enumerate(out):
-            buffer.set_res(i, values)
-        local.evaluate()
-        if buffer.ret():
-            raise ProblemError(f"{fn.name()} failed to evaluate")
-        return [
-            values.reshape(shape, order="F") for values, shape in zip(out, shapes_out, strict=True)
-        ]
-
-    return call
-
-
-def _fortran(a: np.ndarray | float, shape: tuple[int, int]) -> np.ndarray:
-    """``a`` as the column-major floats of a ``shape`` input (a vector is a column; scalars and
-    columns broadcast)."""
-    values = np.asarray(a, dtype=float)
-    if values.ndim == 1:
-        values = values[:, None]
-    if values.shape != shape:
-        values = np.broadcast_to(values, shape)
-    return np.ravel(values, order="F")
+_Numeric = Callable[..., list[np.ndarray]]  # a Call's shaped outputs
 
 
 @dataclass(frozen=True)
@@ -172,9 +127,9 @@ def _compile(dynamics: Dynamics, features: Features, horizon: int) -> _Compiled:
     )
     return _Compiled(
         n_features=phi.size1(),
-        linearize=_numeric(lin.map(horizon)),
-        features=_numeric(feat.map(horizon + 1)),
-        rollout=_numeric(closed.mapaccum("rollout", horizon)),
+        linearize=Call(lin.map(horizon)).shaped,
+        features=Call(feat.map(horizon + 1)).shaped,
+        rollout=Call(closed.mapaccum("rollout", horizon)).shaped,
     )
 
 
@@ -548,7 +503,7 @@ def _sweep(nx: int, nu: int, horizon: int) -> _Numeric:
         [a_all, b_all, lx_all, lxx_all, lu_all, lb_all, ub_all, luu_m, mu_m],
         [reverse(out[5], 1), reverse(out[6], 1), *(o[:, horizon - 1] for o in out[2:5])],
     )
-    return _numeric(sweep)
+    return Call(sweep).shaped
 
 
 def _backward(a, b, lx, lxx, lu, luu, at_lb, at_ub, mu):

@@ -29,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from mpc_stl import interrupts
+from mpc_stl.calls import Call
 from mpc_stl.errors import ProblemError
 from mpc_stl.problem.compiled import notice
 from mpc_stl.problem.kept import Kept
@@ -269,6 +270,9 @@ class Backend:
             if library is None:
                 shared = {key: self._fn.get_function(name) for key, name in _DERIVATIVES.items()}
             self._cold = ca.nlpsol(f"stl_{solver}_cold", solver, source, opts | cold | shared)
+        # each instance called on numpy arrays (no DM conversions: 1.3 ms per valet re-plan)
+        self._warm_call = Call(self._fn)
+        self._cold_call = self._warm_call if self._cold is self._fn else Call(self._cold)
 
     @property
     def first_iteration_s(self) -> float:
@@ -284,7 +288,7 @@ class Backend:
         if self.solver in REALTIME and False not in self._deadline.first_s:
             self._deadline.arm(np.inf, iterations=1)
             with contextlib.suppress(RuntimeError):  # an evaluation error: nothing measured
-                self._cold(**args)
+                self._cold_call.named(**args)
             interrupts.check()
 
     @property
@@ -306,21 +310,21 @@ class Backend:
             if self._deadline.too_short(deadline, warm):
                 return _at_start(args, "time limit reached before the first iteration", 0, True)
             self._deadline.arm(deadline, warm)
-        fn = self._fn if warm or second_start else self._cold
+        call = self._warm_call if warm or second_start else self._cold_call
         try:
-            res = fn(**args)
+            res = call.named(**args)
         except RuntimeError as err:  # evaluation errors inside the solver
             interrupts.check()
             return _at_start(args, f"solver error: {err}".splitlines()[0], -1, False)
         interrupts.check()
-        stats = fn.stats()
+        stats = call.stats()
         status = stats.get("return_status", "unknown")
         if not isinstance(status, str):  # fatrop reports a bare return code
             status = f"{self.solver} return code {status}"
         return RawResult(
-            np.asarray(res["x"], dtype=float).ravel(),
-            np.asarray(res["lam_x"], dtype=float).ravel(),
-            np.asarray(res["lam_g"], dtype=float).ravel(),
+            res["x"],
+            res["lam_x"],
+            res["lam_g"],
             status,
             bool(stats.get("success", False)),
             int(stats.get("iter_count", -1)),

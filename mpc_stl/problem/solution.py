@@ -61,15 +61,15 @@ def judge(
     robustness, the objective and its terms."""
     xs, us = built.layout.trajectory(z)
     values = dict(signals) | problem.trajectory_signals(xs, us)
-    terms = dict(zip(TERMS, np.asarray(built.costs(z, p), dtype=float).ravel(), strict=True))
+    terms = dict(zip(TERMS, built.cost_terms(z, p).tolist(), strict=True))
     rho, _ = problem.penalised(exact_robustness(problem.formula, values, dt=problem.dt), xs)
     return Solution(
         x=xs,
         u=us,
         t=np.arange(problem.N + 1) * problem.dt,
         robustness=float(rho),
-        encoded_robustness=float(built.encoded(z, p)),
-        objective=float(built.objective(z, p)),
+        encoded_robustness=built.encoded_robustness(z, p),
+        objective=sum(terms.values(), 0.0),  # the objective is the terms' sum
         tracking_cost=terms["tracking"],
         z=z,
         lam_x=lam_x,

@@ -13,10 +13,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
 
+from mpc_stl.calls import Call
 from mpc_stl.errors import ProblemError
 from mpc_stl.problem.costs import Symbols, terms
 from mpc_stl.problem.definition import Definition
@@ -93,6 +95,24 @@ class Built:
     objective: ca.Function
     description: str
     k: float
+
+    @cached_property
+    def _calls(self) -> dict[str, Call]:
+        """The judges called on numpy arrays without conversions (:mod:`mpc_stl.calls`)."""
+        return {name: Call(getattr(self, name)) for name in ("aux_guess", "encoded", "costs")}
+
+    def encoded_robustness(self, z: np.ndarray, p: np.ndarray) -> float:
+        """The encoded (smooth) robustness of the point ``z`` under parameters ``p``."""
+        return float(self._calls["encoded"](z, p)[0][0])
+
+    def cost_terms(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Each cost term's value at ``z`` (:data:`mpc_stl.problem.costs.TERMS`); the objective
+        is their sum."""
+        return self._calls["costs"](z, p)[0]
+
+    def natural_aux(self, xu: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The auxiliaries' natural (feasible) values for the states and inputs ``xu``."""
+        return self._calls["aux_guess"](xu, p)[0]
 
     def sizes(self) -> dict[str, int]:
         """Decision variables by block, constraint rows, and the rows of IPOPT's KKT system
@@ -298,9 +318,8 @@ def point(problem: Definition, built: Built, p: np.ndarray, xs, us) -> np.ndarra
     """The decision vector of a trajectory: auxiliaries and slacks at their natural (feasible)
     values, the margin variable at ``min(encoded robustness, margin)``."""
     xu = np.concatenate([np.ravel(xs), np.ravel(us)])
-    w = np.asarray(built.aux_guess(xu, p), dtype=float).ravel()
-    z = np.concatenate([xu, w, [0.0]])
-    z[-1] = min(float(built.encoded(z, p)), problem.margin)
+    z = np.concatenate([xu, built.natural_aux(xu, p), [0.0]])
+    z[-1] = min(built.encoded_robustness(z, p), problem.margin)
     return z
 
 
