@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from mpc_stl.calls import Call
 from mpc_stl.errors import ProblemError
 from mpc_stl.validate import describe, integer, number
 
@@ -31,7 +32,7 @@ class Dynamics:
     A: np.ndarray | None = None
     B: np.ndarray | None = None
     _jacobian: ca.Function = field(init=False, repr=False, compare=False)
-    _rollouts: dict[int, ca.Function] = field(
+    _rollouts: dict[tuple[str, int], Call] = field(  # mapped steps, by kind and length
         init=False, repr=False, compare=False, default_factory=dict
     )
 
@@ -97,10 +98,25 @@ class Dynamics:
         n = u.shape[0]
         if n == 0:
             return x0.copy()
-        if n not in self._rollouts:
-            self._rollouts[n] = self.step.mapaccum(n)
-        xs = np.asarray(self._rollouts[n](x0.T, u.T), dtype=float).T
+        xs = self._mapped("mapaccum", n).shaped(x0.T, u.T)[0].T
         return np.vstack([x0, xs])
+
+    def successors(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``f(x_k, u_k)`` for each row of states ``x`` and inputs ``u`` ``(N, nx)``,
+        ``(N, nu)`` in one mapped call (kept per ``N``); ``(N, nx)``."""
+        x = np.asarray(x, dtype=float).reshape(-1, self.nx)
+        u = np.asarray(u, dtype=float).reshape(-1, self.nu)
+        if not x.shape[0]:
+            return x.copy()
+        return self._mapped("map", x.shape[0]).shaped(x.T, u.T)[0].T
+
+    def _mapped(self, kind: str, n: int) -> Call:
+        """The step function mapped (``map``) or accumulated (``mapaccum``) over ``n`` steps,
+        called on numpy arrays (:mod:`mpc_stl.calls`); made once per kind and length."""
+        if (kind, n) not in self._rollouts:
+            mapped = self.step.mapaccum(n) if kind == "mapaccum" else self.step.map(n)
+            self._rollouts[(kind, n)] = Call(mapped)
+        return self._rollouts[(kind, n)]
 
     def linearize(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Jacobians ``(df/dx, df/du)`` at ``(x, u)``."""

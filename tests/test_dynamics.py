@@ -54,6 +54,17 @@ def test_a_mapped_rollout_is_the_step_by_step_rollout_bit_for_bit(dyn):
         np.testing.assert_array_equal(dyn.simulate(x0, u), np.array(by_step))
 
 
+@pytest.mark.parametrize(
+    "dyn", [Unicycle(0.1), DoubleIntegrator(2, dt=0.2)], ids=["unicycle", "double-integrator"]
+)
+def test_successors_are_each_rows_step(dyn):
+    rng = np.random.default_rng(5)
+    for n in (0, 1, 25):
+        x, u = rng.normal(size=(n, dyn.nx)), rng.normal(size=(n, dyn.nu))
+        expected = np.array([dyn.next_state(x[k], u[k]) for k in range(n)]).reshape(n, dyn.nx)
+        np.testing.assert_array_equal(dyn.successors(x, u), expected)
+
+
 def test_a_rollout_of_no_steps_is_a_copy_and_pickles_leave_the_mapped_rollouts_out():
     dyn = Unicycle(0.1)
     x0 = np.array([1.0, 2.0, 0.5])

@@ -210,6 +210,16 @@ def test_outputs_become_signals():
     assert sol.robustness > 0
     sig = prob.trajectory_signals(sol.x, sol.u)
     np.testing.assert_allclose(sig["fx"], sol.x[:, 0] + np.cos(sol.x[:, 2]))
+    # the numpy signals are the symbolic ones' values, for every length
+    for n in (len(sol.x), 7):
+        x, u = sol.x[:n], sol.u[: n - 1]
+        xs, us = ca.SX.sym("x", 3, n), ca.SX.sym("u", 2, n - 1)
+        symbolic = prob.trajectory_signals(xs, us)
+        values = ca.Function("s", [xs, us], list(symbolic.values()))(x.T, u.T)
+        got = prob.trajectory_signals(x, u)
+        assert list(got) == list(symbolic) == ["x", "y", "theta", "v", "omega", "fx", "fy"]
+        for name, value in zip(symbolic, values, strict=True):
+            np.testing.assert_array_equal(got[name], np.asarray(value).ravel())
     with pytest.raises(ProblemError, match="clash"):
         Problem(Unicycle(0.1), spec, [0, 0, 0], 40, outputs={"x": front_x, "fy": front_y})
 

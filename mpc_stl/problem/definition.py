@@ -13,6 +13,7 @@ from collections.abc import Callable, Mapping
 import casadi as ca
 import numpy as np
 
+from mpc_stl.calls import Call
 from mpc_stl.dynamics import Dynamics
 from mpc_stl.errors import ProblemError
 from mpc_stl.problem.compiled import check_mode
@@ -233,13 +234,25 @@ class Definition:
     def trajectory_signals(self, x, u) -> dict:
         """Signals of a trajectory: states ``(N+1, nx)``, inputs ``(N, nu)`` (the last input is
         repeated), outputs. Works on numpy arrays and, transposed, on CasADi SX matrices."""
-        symbolic = isinstance(x, ca.SX)
-        xt = x if symbolic else ca.DM(np.asarray(x, dtype=float).T)
-        ut = u if symbolic else ca.DM(np.asarray(u, dtype=float).T)
-        rows = self.sample_signals(xt, ca.horzcat(ut, ut[:, -1]))
-        if symbolic:
+        if isinstance(x, ca.SX):
+            rows = self.sample_signals(x, ca.horzcat(u, u[:, -1]))
             return {name: row.T for name, row in rows.items()}
-        return {name: np.asarray(row, dtype=float).ravel() for name, row in rows.items()}
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        u = np.vstack([u, u[-1:]])
+        dyn = self.dynamics
+        values = {name: np.ascontiguousarray(x[:, i]) for i, name in enumerate(dyn.state_names)}
+        values |= {name: np.ascontiguousarray(u[:, i]) for i, name in enumerate(dyn.input_names)}
+        if self.outputs is not None:  # the same mapped function as the NLP's, on numpy arrays
+            n = x.shape[0]
+            calls = self.__dict__.setdefault("_output_calls", {})
+            if n not in calls:
+                calls[n] = Call(self.outputs.map(n))
+            out = calls[n].shaped(x.T, u.T)[0]
+            values |= {
+                name: np.ascontiguousarray(out[j]) for j, name in enumerate(self.output_names)
+            }
+        return values
 
     # ------------------------------------------------------------------ per-solve arguments
     def check_inside(self, x: np.ndarray, name: str) -> None:

@@ -328,5 +328,4 @@ def dynamics_residual(problem: Definition, built: Built, z: np.ndarray) -> float
     xs, us = built.layout.trajectory(z)
     if not problem.N:
         return 0.0
-    nxt = np.asarray(problem.dynamics.step.map(problem.N)(xs[:-1].T, us.T)).T
-    return float(np.max(np.abs(nxt - xs[1:])))
+    return float(np.max(np.abs(problem.dynamics.successors(xs[:-1], us) - xs[1:])))
