@@ -22,14 +22,19 @@ class Call:
 
     ``call(*args)`` / ``call.named(**args)`` return the outputs as flat float arrays of their
     column-major entries (a sparse output's structural zeros are zeros); ``call.shaped(*args)``
-    returns them in their ``(rows, columns)`` shapes. An argument is read as CasADi reads it: a
-    matrix by row and column, a vector as a column (or as the row the input is), and it
-    broadcasts to the input's shape (a scalar to every entry, a column to every column); a
-    sparse input takes its non-zeros. Wrong sizes raise ``RuntimeError``, as CasADi's own
-    calls do."""
+    returns them in their ``(rows, columns)`` shapes. A matrix argument is read by row and
+    column, a vector as a column (or as the row the input is), and an argument broadcasts to
+    the input's shape by numpy's rules (a scalar to every entry, a column to every column); a
+    sparse input takes its non-zeros. An argument that does not fit raises ``RuntimeError``,
+    as in CasADi's own calls (whose rules differ in corners: it also takes an empty argument
+    as zeros, and refuses a row broadcast to a matrix)."""
 
-    def __init__(self, function: ca.Function) -> None:
+    def __init__(self, function: ca.Function, check: bool = True) -> None:
+        """``check``: raise when the evaluation reports a failure, as CasADi's call of a
+        function does; False for a solver whose failures its statistics tell (``nlpsol`` with
+        ``error_on_fail`` off returns its last iterate and status)."""
         self.function = function
+        self.check = check
         n_in, n_out = function.n_in(), function.n_out()
         self._names_in, self._names_out = function.name_in(), function.name_out()
         self._shapes_in = [function.size_in(i) for i in range(n_in)]
@@ -59,7 +64,7 @@ class Call:
         for i, values in enumerate(held):
             buffer.set_res(i, memoryview(values))
         evaluate()
-        if buffer.ret():
+        if self.check and buffer.ret():
             raise RuntimeError(f"Error in Function::call for '{self.function.name()}': failed")
         outputs = []
         for values, (rows, cols), pick in zip(held, self._shapes_out, self._picks_out, strict=True):
@@ -120,10 +125,10 @@ class Call:
 
     def __getstate__(self) -> dict:
         """Pickled without the buffers (they are per process and thread)."""
-        return {"function": self.function}
+        return {"function": self.function, "check": self.check}
 
     def __setstate__(self, state: dict) -> None:
-        self.__init__(state["function"])
+        self.__init__(state["function"], state["check"])
 
 
 def _nonzeros(sparsity: ca.Sparsity) -> np.ndarray | None:

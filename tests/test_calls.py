@@ -94,3 +94,23 @@ def test_a_call_pickles_without_its_buffers():
     call(np.ones(3), np.eye(2))
     again = pickle.loads(pickle.dumps(call))
     np.testing.assert_array_equal(again(np.ones(3), np.eye(2))[1], call(np.ones(3), np.eye(2))[1])
+
+
+def test_a_solver_call_without_checks_returns_what_the_solver_reports():
+    # sqpmethod stops on a NaN with a nonzero return code but, error_on_fail off, CasADi's
+    # call returns its last iterate and status; so does an unchecked Call
+    x = ca.SX.sym("x", 2)
+    nlp = {"x": x, "f": (x[0] + 2) ** 2 + x[1] ** 2, "g": ca.log(x[0]) + x[1]}
+    options = {"print_time": False, "error_on_fail": False, "print_header": False}
+    options |= {"print_iteration": False, "print_status": False, "qpsol": "qrqp"}
+    options |= {"qpsol_options": {"print_iter": False, "print_header": False, "print_info": False}}
+    solver = ca.nlpsol("s", "sqpmethod", nlp, options)
+    plain = np.asarray(solver(x0=[1.0, 1.0], lbg=-10, ubg=10)["x"]).ravel()
+    status = solver.stats()["return_status"]
+    assert not solver.stats()["success"]
+    call = Call(solver, check=False)
+    got = call.named(x0=np.array([1.0, 1.0]), lbg=-10.0, ubg=10.0)
+    np.testing.assert_array_equal(got["x"], plain)
+    assert call.stats()["return_status"] == status
+    with pytest.raises(RuntimeError, match="Error in Function::call for 's'"):
+        Call(solver).named(x0=np.array([1.0, 1.0]), lbg=-10.0, ubg=10.0)

@@ -80,6 +80,32 @@ def test_warm_solver_options_apply_to_warm_starts_only():
     assert warm.iterations > 1 and capped_warm.iterations == 1
 
 
+def test_a_second_start_runs_without_the_warm_options():
+    # a margin out of reach: the cold start misses it and is solved once more the other way,
+    # as many iterations with the warm options as without them
+    from mpc_stl.problem import backends
+
+    seen = []
+    solve = backends.Backend.solve
+
+    def recording(self, args, deadline=np.inf, second_start=False):
+        raw = solve(self, args, deadline, second_start)
+        seen.append((second_start, raw.iterations))
+        return raw
+
+    results = []
+    for options in (None, {"ipopt.max_iter": 1}):
+        seen.clear()
+        backends.Backend.solve = recording
+        try:
+            reach_avoid(margin=50.0, warm_solver_options=options).solve(strategy="local")
+        finally:
+            backends.Backend.solve = solve
+        results.append(list(seen))
+    assert [second for second, _ in results[0]] == [False, True]
+    assert results[1] == results[0] and results[0][1][1] > 1
+
+
 def test_warm_solver_options_need_a_solver_with_a_warm_instance():
     prob = reach_avoid(u_bounds=U_BOUNDS, warm_solver_options={"fatrop.max_iter": 3})
     with pytest.raises(ProblemError, match="warm_solver_options apply to ipopt only"):

@@ -257,22 +257,33 @@ class Backend:
         opts |= options
         self.library = library  # the compiled functions' library, or None: the virtual machine
         source = nlp if library is None else str(library)
-        try:
-            self._fn = ca.nlpsol(f"stl_{solver}", solver, source, opts | dict(warm_options or {}))
-        except RuntimeError as err:
-            raise ProblemError(
-                f"solver {solver!r} cannot be built for this problem: {err}"
-            ) from None
-        self._cold = self._fn
-        if solver == "ipopt":  # the cold-start instance (see _IPOPT_COLD)
-            cold = {key: value for key, value in _IPOPT_COLD.items() if key not in options}
-            shared = {}
-            if library is None:
-                shared = {key: self._fn.get_function(name) for key, name in _DERIVATIVES.items()}
-            self._cold = ca.nlpsol(f"stl_{solver}_cold", solver, source, opts | cold | shared)
-        # each instance called on numpy arrays (no DM conversions: 1.3 ms per valet re-plan)
-        self._warm_call = Call(self._fn)
-        self._cold_call = self._warm_call if self._cold is self._fn else Call(self._cold)
+
+        def build(suffix: str, extra: dict) -> ca.Function:
+            try:
+                return ca.nlpsol(f"stl_{solver}{suffix}", solver, source, opts | extra)
+            except RuntimeError as err:
+                raise ProblemError(
+                    f"solver {solver!r} cannot be built for this problem: {err}"
+                ) from None
+
+        # IPOPT's instances share the first one's derivative functions: warm starts (with the
+        # warm options, if any, on an instance of their own), cold starts (_IPOPT_COLD) and
+        # second starts (a cold start the other way: the options without either)
+        base = build("", {})
+        shared = {}
+        if solver == "ipopt" and library is None:
+            shared = {key: base.get_function(name) for key, name in _DERIVATIVES.items()}
+        warm = build("_warm", shared | dict(warm_options)) if warm_options else base
+        cold = base
+        if solver == "ipopt":
+            cold = build(
+                "_cold", shared | {k: v for k, v in _IPOPT_COLD.items() if k not in options}
+            )
+        # each instance called on numpy arrays (no DM conversions: 1.3 ms per valet re-plan);
+        # a failed solve is read from its statistics, not raised (error_on_fail is off)
+        self._second_call = Call(base, check=False)
+        self._warm_call = Call(warm, check=False) if warm is not base else self._second_call
+        self._cold_call = Call(cold, check=False) if cold is not base else self._second_call
 
     @property
     def first_iteration_s(self) -> float:
@@ -293,15 +304,15 @@ class Backend:
 
     @property
     def second_start(self) -> bool:
-        """Whether a cold start can also be run the other way (IPOPT: on the warm-start
-        instance, pushed 1e-6 inside the bounds instead of 1e-2, with its warm options), which
-        ends in other local optima."""
-        return self._cold is not self._fn
+        """Whether a cold start can also be run the other way (IPOPT: pushed 1e-6 inside the
+        bounds instead of 1e-2, as warm starts are, without the warm options), which ends in
+        other local optima."""
+        return self._cold_call is not self._second_call
 
     def solve(self, args: dict, deadline: float = np.inf, second_start: bool = False) -> RawResult:
         """Solve from ``args`` (``x0``, ``p``, bounds, multipliers); never raises for a solver
         failure: an evaluation error comes back as an unsuccessful result at the start point.
-        ``second_start``: a cold start on the warm-start instance (:attr:`second_start`)."""
+        ``second_start``: a cold start the other way (:attr:`second_start`)."""
         check_solver(self.solver, timed=bool(np.isfinite(deadline)))
         if self.solver != "ipopt":
             args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
@@ -310,7 +321,7 @@ class Backend:
             if self._deadline.too_short(deadline, warm):
                 return _at_start(args, "time limit reached before the first iteration", 0, True)
             self._deadline.arm(deadline, warm)
-        call = self._warm_call if warm or second_start else self._cold_call
+        call = self._warm_call if warm else self._second_call if second_start else self._cold_call
         try:
             res = call.named(**args)
         except RuntimeError as err:  # evaluation errors inside the solver

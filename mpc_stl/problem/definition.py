@@ -239,10 +239,14 @@ class Definition:
             return {name: row.T for name, row in rows.items()}
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
+        if x.ndim != 2 or u.ndim != 2 or len(u) != len(x) - 1 or not len(u):
+            raise ProblemError(
+                f"a trajectory is n + 1 states and n >= 1 inputs, got {x.shape} and {u.shape}"
+            )
         u = np.vstack([u, u[-1:]])
         dyn = self.dynamics
-        values = {name: np.ascontiguousarray(x[:, i]) for i, name in enumerate(dyn.state_names)}
-        values |= {name: np.ascontiguousarray(u[:, i]) for i, name in enumerate(dyn.input_names)}
+        values = {name: x[:, i].copy() for i, name in enumerate(dyn.state_names)}
+        values |= {name: u[:, i].copy() for i, name in enumerate(dyn.input_names)}
         if self.outputs is not None:  # the same mapped function as the NLP's, on numpy arrays
             n = x.shape[0]
             calls = self.__dict__.setdefault("_output_calls", {})
