@@ -264,7 +264,11 @@ def main() -> None:
     for name in a.scenarios:
         planner, calls = capture(name)
         problem = planner.problem
-        built = problem._transcription.built(planner.settings.encoding)
+        encoding = planner.settings.encoding
+        built = problem._transcription.built(encoding)
+        if built.nlp is None:  # loaded from a compiled library: the lifting needs the graph
+            problem._transcription._graph(encoding, built)
+            built = problem._transcription.built(encoding)
         ipopt = problem._transcription.backend(built, planner.settings.encoding, "ipopt")
         first = calls[0]
         free = np.nonzero(np.isinf(first["lbg"]) & np.isinf(first["ubg"]))[0]
