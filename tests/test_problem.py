@@ -132,6 +132,44 @@ def test_known_signals_are_parameters():
     assert b.x[-1, 1] < -0.5 < a.x[-1, 1]
 
 
+def test_a_warm_start_keeps_the_previous_auxiliaries_while_every_row_holds():
+    # the eventually's smooth max reads epigraph variables that the solver pushes below their
+    # values (their weights vanish); at their natural values the max, and the root, read less
+    from mpc_stl.problem import backends
+
+    spec = "always[0,2](y < wall) and eventually[1.5,2](x > 1 and y > -1)"
+    n = 20
+    prob = Problem(
+        DoubleIntegrator(2, dt=0.1),
+        spec,
+        np.zeros(4),
+        n,
+        u_bounds=U_BOUNDS,
+        signals={"wall": np.full(n + 1, 1.0)},
+    )
+    first = prob.solve(strategy="local")
+    built = prob._transcription.built("smooth")
+    lay, starts = built.layout, []
+    solve = backends.Backend.solve
+
+    def recording(self, args, deadline=np.inf, second_start=False):
+        starts.append(np.array(args["x0"]))
+        return solve(self, args, deadline, second_start)
+
+    backends.Backend.solve = recording
+    try:
+        prob.solve(strategy="local", warm_start=first)  # the same parameters: every row holds
+        closing = np.linspace(1.0, -0.5, n + 1)  # the plan now crosses the wall: rows fail
+        prob.solve(strategy="local", warm_start=first, signals={"wall": closing})
+    finally:
+        backends.Backend.solve = solve
+    same, moved = starts
+    np.testing.assert_array_equal(same[lay.aux], first.z[lay.aux])  # kept as they were
+    assert same[-1] <= first.z[-1]
+    assert np.all(moved[lay.aux] <= first.z[lay.aux])  # min(previous, natural)
+    assert np.any(moved[lay.aux] < first.z[lay.aux])
+
+
 def test_fixed_prefix_is_kept():
     prob = reach_avoid(u_bounds=U_BOUNDS)
     first = prob.solve()

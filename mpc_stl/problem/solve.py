@@ -365,6 +365,16 @@ class SolveLoop:
         xs, us = (a[0] for a in self.trajectories(us[m:][None]))
         return point(self.problem, run.built, run.p, xs, us)
 
+    def _rows_hold(self, run: Run, z: np.ndarray) -> bool:
+        """Whether every inequality row of the NLP holds at ``z`` (the equality rows, the
+        dynamics, are the solver's to close)."""
+        rows = self.transcription.backend(run.built, run.encoding, run.solver).rows(z, run.p)
+        if rows is None:
+            return False
+        _, _, lbg, ubg = run.bounds
+        free = lbg < ubg
+        return bool(np.all(rows[free] <= ubg[free]) and np.all(rows[free] >= lbg[free]))
+
     def initial_point(self, run: Run, initial_guess, warm_start: Solution | None) -> tuple:
         """``(z0, lam_x0, lam_g0)`` from a warm start, a guess or the default (rest at x0)."""
         pb, built = self.problem, run.built
@@ -385,11 +395,17 @@ class SolveLoop:
             natural = point(pb, built, run.p, *lay.trajectory(z))
             z = z.copy()
             aux = lay.aux
-            epigraph = np.isneginf(built.lbz[aux])
-            z[aux] = np.where(epigraph, np.minimum(z[aux], natural[aux]), z[aux])
             z[lay.slacks] = np.maximum(z[lay.slacks], natural[lay.slacks])  # feasible again
             z[: aux.start] = natural[: aux.start]
-            z[-1] = min(z[-1], natural[-1])
+            z[-1] = min(z[-1], built.encoded_robustness(z, run.p))
+            if not self._rows_hold(run, z):
+                # min(previous, natural) is feasible at every level. Not the first choice: a
+                # smooth max whose operands the solver pushed far below their values (their
+                # weights vanish) reads less at the natural values (valet-b's root: 0.005
+                # against 0.1), which cost every re-plan an iteration to climb back
+                epigraph = np.isneginf(built.lbz[aux])
+                z[aux] = np.where(epigraph, np.minimum(z[aux], natural[aux]), z[aux])
+                z[-1] = min(z[-1], built.encoded_robustness(z, run.p))
             return z, lam_x.copy(), lam_g.copy()
         if initial_guess is None:
             u = np.zeros((n, dyn.nu))
