@@ -95,6 +95,20 @@ def _feature_map(dynamics: Dynamics, features: Features, x: ca.SX) -> ca.SX:
 _Numeric = Callable[..., list[np.ndarray]]  # a Call's shaped outputs
 
 
+def _numeric(fn: ca.Function) -> _Numeric:
+    """``fn`` on numpy arrays (:class:`mpc_stl.calls.Call`, outputs in their shapes); a
+    failed evaluation is a :class:`ProblemError`, as the tracker's other errors are."""
+    call = Call(fn)
+
+    def evaluate(*args) -> list[np.ndarray]:
+        try:
+            return call.shaped(*args)
+        except RuntimeError as err:
+            raise ProblemError(f"{fn.name()} failed to evaluate: {err}") from None
+
+    return evaluate
+
+
 @dataclass(frozen=True)
 class _Compiled:
     n_features: int
@@ -127,9 +141,9 @@ def _compile(dynamics: Dynamics, features: Features, horizon: int) -> _Compiled:
     )
     return _Compiled(
         n_features=phi.size1(),
-        linearize=Call(lin.map(horizon)).shaped,
-        features=Call(feat.map(horizon + 1)).shaped,
-        rollout=Call(closed.mapaccum("rollout", horizon)).shaped,
+        linearize=_numeric(lin.map(horizon)),
+        features=_numeric(feat.map(horizon + 1)),
+        rollout=_numeric(closed.mapaccum("rollout", horizon)),
     )
 
 
@@ -503,7 +517,7 @@ def _sweep(nx: int, nu: int, horizon: int) -> _Numeric:
         [a_all, b_all, lx_all, lxx_all, lu_all, lb_all, ub_all, luu_m, mu_m],
         [reverse(out[5], 1), reverse(out[6], 1), *(o[:, horizon - 1] for o in out[2:5])],
     )
-    return Call(sweep).shaped
+    return _numeric(sweep)
 
 
 def _backward(a, b, lx, lxx, lu, luu, at_lb, at_ub, mu):

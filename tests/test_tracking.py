@@ -248,3 +248,11 @@ def test_a_passed_deadline_stops_the_tracker_and_a_future_one_changes_nothing(ra
     with pytest.raises(DeadlinePassed):
         track(dyn, x0, means, prec, deadline=1.5, **kwargs)
     assert next(ticks) == 3  # read before iterations 1, 2 and 3 only
+
+
+def test_a_failed_evaluation_of_the_trackers_functions_is_a_problem_error():
+    x = ca.SX.sym("x", 2)
+    double = tracking._numeric(ca.Function("double", [x], [2 * x]))
+    np.testing.assert_array_equal(double(np.ones(2))[0], [[2.0], [2.0]])
+    with pytest.raises(ProblemError, match="double failed to evaluate"):
+        double(np.ones(3))
