@@ -131,6 +131,34 @@ class Call:
         self.__init__(state["function"], state["check"])
 
 
+class Mapped:
+    """:class:`Call` s of ``function`` over ``n`` samples, mapped (``map``) or accumulated
+    (``mapaccum``), made once per kind and length; pickled without them (a run's lengths
+    pickle to megabytes)."""
+
+    def __init__(self, function: ca.Function) -> None:
+        self.function = function
+        self._calls: dict[tuple[str, int], Call] = {}
+
+    def __call__(self, kind: str, n: int) -> Call:
+        """The call of ``function`` mapped (``kind`` "map") or accumulated ("mapaccum") over
+        ``n`` samples."""
+        if (kind, n) not in self._calls:
+            make = {"map": self.function.map, "mapaccum": self.function.mapaccum}[kind]
+            self._calls[(kind, n)] = Call(make(n))
+        return self._calls[(kind, n)]
+
+    def __len__(self) -> int:
+        """How many calls are made."""
+        return len(self._calls)
+
+    def __getstate__(self) -> dict:
+        return {"function": self.function}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["function"])
+
+
 def _nonzeros(sparsity: ca.Sparsity) -> np.ndarray | None:
     """The column-major positions of ``sparsity``'s non-zeros; None when it is dense."""
     return None if sparsity.is_dense() else np.asarray(sparsity.find(), dtype=int)

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from mpc_stl.calls import Call
+from mpc_stl.calls import Mapped
 from mpc_stl.errors import ProblemError
 from mpc_stl.validate import describe, integer, number
 
@@ -32,9 +32,7 @@ class Dynamics:
     A: np.ndarray | None = None
     B: np.ndarray | None = None
     _jacobian: ca.Function = field(init=False, repr=False, compare=False)
-    _rollouts: dict[tuple[str, int], Call] = field(  # mapped steps, by kind and length
-        init=False, repr=False, compare=False, default_factory=dict
-    )
+    _maps: Mapped = field(init=False, repr=False, compare=False)  # the step over many samples
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "dt", number(self.dt, "dt", positive=True, unit="s"))
@@ -59,10 +57,7 @@ class Dynamics:
         nxt = self.step(x, u)
         jac = ca.Function("dynamics_jacobian", [x, u], [ca.jacobian(nxt, x), ca.jacobian(nxt, u)])
         object.__setattr__(self, "_jacobian", jac)
-
-    def __getstate__(self) -> dict:
-        """Pickled without the mapped rollouts (rebuilt on use: a run's lengths pickle to MBs)."""
-        return self.__dict__ | {"_rollouts": {}}
+        object.__setattr__(self, "_maps", Mapped(self.step))
 
     @property
     def nx(self) -> int:
@@ -98,7 +93,7 @@ class Dynamics:
         n = u.shape[0]
         if n == 0:
             return x0.copy()
-        xs = self._mapped("mapaccum", n).shaped(x0.T, u.T)[0].T
+        xs = self._maps("mapaccum", n).shaped(x0.T, u.T)[0].T
         return np.vstack([x0, xs])
 
     def successors(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -108,15 +103,7 @@ class Dynamics:
         u = np.asarray(u, dtype=float).reshape(-1, self.nu)
         if not x.shape[0]:
             return x.copy()
-        return self._mapped("map", x.shape[0]).shaped(x.T, u.T)[0].T
-
-    def _mapped(self, kind: str, n: int) -> Call:
-        """The step function mapped (``map``) or accumulated (``mapaccum``) over ``n`` steps,
-        called on numpy arrays (:mod:`mpc_stl.calls`); made once per kind and length."""
-        if (kind, n) not in self._rollouts:
-            mapped = self.step.mapaccum(n) if kind == "mapaccum" else self.step.map(n)
-            self._rollouts[(kind, n)] = Call(mapped)
-        return self._rollouts[(kind, n)]
+        return self._maps("map", x.shape[0]).shaped(x.T, u.T)[0].T
 
     def linearize(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Jacobians ``(df/dx, df/du)`` at ``(x, u)``."""

@@ -72,7 +72,7 @@ def test_a_rollout_of_no_steps_is_a_copy_and_pickles_leave_the_mapped_rollouts_o
     assert x0[0] == 1.0
     dyn.simulate(x0, np.ones((30, 2)))
     again = pickle.loads(pickle.dumps(dyn))
-    assert dyn._rollouts and not again._rollouts
+    assert len(dyn._maps) and not len(again._maps)
     np.testing.assert_array_equal(
         again.simulate(x0, np.ones((30, 2))), dyn.simulate(x0, np.ones((30, 2)))
     )

@@ -13,7 +13,7 @@ from collections.abc import Callable, Mapping
 import casadi as ca
 import numpy as np
 
-from mpc_stl.calls import Call
+from mpc_stl.calls import Mapped
 from mpc_stl.dynamics import Dynamics
 from mpc_stl.errors import ProblemError
 from mpc_stl.problem.compiled import check_mode
@@ -105,6 +105,7 @@ class Definition:
             )
         self.dynamics = dynamics
         self.outputs = self._check_outputs(callables(outputs, "outputs"))
+        self._output_maps = None if self.outputs is None else Mapped(self.outputs)
         self.solver_options = _options(solver_options, "solver_options")
         self.warm_solver_options = _options(warm_solver_options, "warm_solver_options")
         check_mode(compiled)
@@ -247,12 +248,8 @@ class Definition:
         dyn = self.dynamics
         values = {name: x[:, i].copy() for i, name in enumerate(dyn.state_names)}
         values |= {name: u[:, i].copy() for i, name in enumerate(dyn.input_names)}
-        if self.outputs is not None:  # the same mapped function as the NLP's, on numpy arrays
-            n = x.shape[0]
-            calls = self.__dict__.setdefault("_output_calls", {})
-            if n not in calls:
-                calls[n] = Call(self.outputs.map(n))
-            out = calls[n].shaped(x.T, u.T)[0]
+        if self._output_maps is not None:  # the NLP's mapped outputs, on numpy arrays
+            out = self._output_maps("map", x.shape[0]).shaped(x.T, u.T)[0]
             values |= {
                 name: np.ascontiguousarray(out[j]) for j, name in enumerate(self.output_names)
             }
