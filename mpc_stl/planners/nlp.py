@@ -505,9 +505,10 @@ class NLPPlanner:
 
         def timing(params: dict) -> tuple | None:
             params = dict.fromkeys(bounds, 0) | {key: round(v) for key, v in params.items()}
-            if key_of(params) in seen:
+            key = key_of(params)
+            if key in seen:
                 return None
-            seen.add(key_of(params))
+            seen.add(key)
             shifts = [params[f"shift_{i}"] for i in range(k)]
             skip = [i for i in range(1, k - 1) if params.get(f"skip_{i}", 0)]
             return params, self.model.with_timing(duration_shifts=shifts, skip=skip or None)

@@ -279,11 +279,11 @@ class Backend:
             cold = build(
                 "_cold", shared | {k: v for k, v in _IPOPT_COLD.items() if k not in options}
             )
-        # each instance called on numpy arrays (no DM conversions: 1.3 ms per valet re-plan);
-        # a failed solve is read from its statistics, not raised (error_on_fail is off)
         self._rows = None  # the constraint rows at a point, where the solver has them
         if "nlp_g" in base.get_function():
             self._rows = Call(base.get_function("nlp_g"))
+        # each instance called on numpy arrays (no DM conversions: 1.3 ms per valet re-plan);
+        # a failed solve is read from its statistics, not raised (error_on_fail is off)
         self._second_call = Call(base, check=False)
         self._warm_call = Call(warm, check=False) if warm is not base else self._second_call
         self._cold_call = Call(cold, check=False) if cold is not base else self._second_call
