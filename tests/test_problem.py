@@ -112,19 +112,27 @@ def test_warm_solver_options_need_a_solver_with_a_warm_instance():
         prob.solve(solver="fatrop")
 
 
+WALL_STEPS = 20
+CLOSING_WALL = np.linspace(1.0, -0.5, WALL_STEPS + 1)  # a wall that closes in over the task
+
+
+def _below_a_wall(goal: str = "x > 1") -> Problem:
+    """A point that must stay below a known wall signal (1 m high unless given) and reach
+    ``goal`` at the end."""
+    return Problem(
+        DoubleIntegrator(2, dt=0.1),
+        f"always[0,2](y < wall) and eventually[1.5,2]({goal})",
+        np.zeros(4),
+        WALL_STEPS,
+        u_bounds=U_BOUNDS,
+        signals={"wall": np.full(WALL_STEPS + 1, 1.0)},
+    )
+
+
 def test_known_signals_are_parameters():
     # a moving wall: y must stay below a bound that changes over time
-    spec = "always[0,2](y < wall) and eventually[1.5,2](x > 1)"
-    n = 20
-    prob = Problem(
-        DoubleIntegrator(2, dt=0.1),
-        spec,
-        np.zeros(4),
-        n,
-        u_bounds=U_BOUNDS,
-        signals={"wall": np.full(n + 1, 1.0)},
-    )
-    closing = np.linspace(1.0, -0.5, n + 1)  # the same structure, a new wall: y must duck
+    prob = _below_a_wall()
+    closing = CLOSING_WALL  # the same structure, a new wall: y must duck
     a = prob.solve()
     b = prob.solve(signals={"wall": closing})
     assert a.robustness > 0 and b.robustness > 0
@@ -137,16 +145,7 @@ def test_a_warm_start_keeps_the_previous_auxiliaries_while_every_row_holds():
     # values (their weights vanish); at their natural values the max, and the root, read less
     from mpc_stl.problem import backends
 
-    spec = "always[0,2](y < wall) and eventually[1.5,2](x > 1 and y > -1)"
-    n = 20
-    prob = Problem(
-        DoubleIntegrator(2, dt=0.1),
-        spec,
-        np.zeros(4),
-        n,
-        u_bounds=U_BOUNDS,
-        signals={"wall": np.full(n + 1, 1.0)},
-    )
+    prob = _below_a_wall("x > 1 and y > -1")
     first = prob.solve(strategy="local")
     built = prob._transcription.built("smooth")
     lay, starts = built.layout, []
@@ -159,8 +158,8 @@ def test_a_warm_start_keeps_the_previous_auxiliaries_while_every_row_holds():
     backends.Backend.solve = recording
     try:
         prob.solve(strategy="local", warm_start=first)  # the same parameters: every row holds
-        closing = np.linspace(1.0, -0.5, n + 1)  # the plan now crosses the wall: rows fail
-        prob.solve(strategy="local", warm_start=first, signals={"wall": closing})
+        # the plan now crosses the wall: rows fail
+        prob.solve(strategy="local", warm_start=first, signals={"wall": CLOSING_WALL})
     finally:
         backends.Backend.solve = solve
     same, moved = starts
