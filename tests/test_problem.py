@@ -80,7 +80,7 @@ def test_warm_solver_options_apply_to_warm_starts_only():
     assert warm.iterations > 1 and capped_warm.iterations == 1
 
 
-def test_a_second_start_runs_without_the_warm_options():
+def test_a_second_start_runs_without_the_warm_options(monkeypatch):
     # a margin out of reach: the cold start misses it and is solved once more the other way,
     # as many iterations with the warm options as without them
     from mpc_stl.problem import backends
@@ -93,14 +93,11 @@ def test_a_second_start_runs_without_the_warm_options():
         seen.append((second_start, raw.iterations))
         return raw
 
+    monkeypatch.setattr(backends.Backend, "solve", recording)
     results = []
     for options in (None, {"ipopt.max_iter": 1}):
         seen.clear()
-        backends.Backend.solve = recording
-        try:
-            reach_avoid(margin=50.0, warm_solver_options=options).solve(strategy="local")
-        finally:
-            backends.Backend.solve = solve
+        reach_avoid(margin=50.0, warm_solver_options=options).solve(strategy="local")
         results.append(list(seen))
     assert [second for second, _ in results[0]] == [False, True]
     assert results[1] == results[0] and results[0][1][1] > 1
@@ -140,7 +137,7 @@ def test_known_signals_are_parameters():
     assert b.x[-1, 1] < -0.5 < a.x[-1, 1]
 
 
-def test_a_warm_start_keeps_the_previous_auxiliaries_while_every_row_holds():
+def test_a_warm_start_keeps_the_previous_auxiliaries_while_every_row_holds(monkeypatch):
     # the eventually's smooth max reads epigraph variables that the solver pushes below their
     # values (their weights vanish); at their natural values the max, and the root, read less
     from mpc_stl.problem import backends
@@ -155,13 +152,10 @@ def test_a_warm_start_keeps_the_previous_auxiliaries_while_every_row_holds():
         starts.append(np.array(args["x0"]))
         return solve(self, args, deadline, second_start)
 
-    backends.Backend.solve = recording
-    try:
-        prob.solve(strategy="local", warm_start=first)  # the same parameters: every row holds
-        # the plan now crosses the wall: rows fail
-        prob.solve(strategy="local", warm_start=first, signals={"wall": CLOSING_WALL})
-    finally:
-        backends.Backend.solve = solve
+    monkeypatch.setattr(backends.Backend, "solve", recording)
+    prob.solve(strategy="local", warm_start=first)  # the same parameters: every row holds
+    # the plan now crosses the wall: rows fail
+    prob.solve(strategy="local", warm_start=first, signals={"wall": CLOSING_WALL})
     same, moved = starts
     np.testing.assert_array_equal(same[lay.aux], first.z[lay.aux])  # kept as they were
     assert same[-1] <= first.z[-1]
