@@ -48,12 +48,16 @@ FAIL_SAFE_TOL = 0.02  # m/s a plan may keep above the limit at its own poses
 # up to 35 % slower.
 _SOLVER_OPTIONS = {"ipopt": {"ipopt.mumps_pivot_order": 0}}
 # A re-plan starts from the previous plan shifted by the time since (primal and dual), next to
-# its optimum: IPOPT's tolerance 1e-3 instead of 1e-6 for warm starts ends most valet-a
-# re-plans after one iteration instead of two (valet-b three instead of four), 25 % / 17 % less
-# CPU per re-plan, objectives within 1e-6 and the encoded robustness within 2e-5 of the strict
-# solves (docs/realtime.md). The constraint and complementarity tolerances (1e-4) still hold;
-# the plan is judged by its exact robustness as any other.
-_WARM_OPTIONS = {"ipopt": {"ipopt.tol": 1e-3}}
+# its optimum, so its instance stops at IPOPT's tolerance 1e-3 instead of 1e-6 (objectives
+# within 1e-5 and the encoded robustness within 2e-5 of the strict solves), and its steps may
+# go 99.99 % of the way to the bounds instead of 99 % (`tau_min`): the first step from a warm
+# start is a full Newton step cut to that fraction, so the dual infeasibility fell only 100x
+# per iteration and most valet-b re-plans stopped after two iterations just above the
+# tolerance. Together: one iteration on 33 of 39 valet-b re-plans, 39 of 39 on valet-a
+# (docs/realtime.md). Cold solves keep IPOPT's defaults (there 0.9999 was no better). The
+# constraint and complementarity tolerances (1e-4) still hold; the plan is judged by its exact
+# robustness as any other.
+_WARM_OPTIONS = {"ipopt": {"ipopt.tol": 1e-3, "ipopt.tau_min": 0.9999}}
 
 
 @dataclass(frozen=True)
