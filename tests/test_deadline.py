@@ -27,7 +27,7 @@ def _iterations_until_stop(callback: _Deadline, clock: Clock, durations: list[fl
     """Run iterations of the given durations; the number done when the callback says stop."""
     for done, seconds in enumerate(durations, start=1):
         clock.now += seconds
-        if callback.eval([]) == [1]:
+        if callback.stop():
             return done
     return len(durations)
 

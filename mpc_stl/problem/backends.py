@@ -186,9 +186,18 @@ class _Deadline(ca.Callback):
         done = len(self._steps) - 1  # the first callback comes before iteration 1
         return now + max(self._steps) > self.deadline or done >= self._iterations
 
-    def eval(self, arg: list) -> list:
+    def has_eval_buffer(self) -> bool:
+        return True  # called on CasADi's buffers: the iterate is never converted to DMs
+
+    def eval_buffer(self, arg: list, res: list) -> int:
+        np.frombuffer(res[0], dtype=float)[0] = float(self.stop())
+        return 0
+
+    def stop(self) -> bool:
+        """Whether the solver is to stop now: one more iteration would end late, or an
+        interrupt is pending (called once per iteration)."""
         self.fired = self.fired or self.late() or interrupts.pending()
-        return [1 if self.fired else 0]
+        return self.fired
 
 
 @dataclass
