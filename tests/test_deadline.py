@@ -141,3 +141,20 @@ def test_prepare_measures_the_first_iteration_once() -> None:
     assert first > 0 and backend.first_iteration_s == first
     prob.prepare()  # measured already: not again
     assert backend._deadline.first_s[False] == first
+
+
+def test_a_solve_that_fails_before_iterating_reports_no_iterations() -> None:
+    # IPOPT ends at once (it cannot reuse a structure it never saw); CasADi's iter_count then
+    # keeps the previous solve's count, the iteration callback counts what was done
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    nlp = {"x": x, "p": p, "f": (x[0] - p) ** 2 + (x[1] - 2 * p) ** 2, "g": x[0] ** 2 + x[1]}
+    args = {"x0": [3.0, -2.0], "p": 1.0, "lbx": [-10, 0.95], "ubx": [10, 10], "ubg": 1.0}
+    args |= {"lbg": -np.inf}
+    plain = backends.Backend("ipopt", nlp, {})
+    done = plain.solve(args)
+    assert done.success and done.iterations > 1
+    failing = backends.Backend("ipopt", nlp, {"ipopt.warm_start_same_structure": "yes"})
+    failing.solve(args)  # the first solve of the instance: its stats are now set
+    failed = failing.solve(args)
+    assert not failed.success and failed.iterations == 0
+    assert failed.status == "Unrecoverable_Exception"

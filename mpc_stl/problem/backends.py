@@ -142,6 +142,7 @@ class _Deadline(ca.Callback):
         self.fired = False  # it asked the solver to stop (reset before every solve)
         self._last = self._armed = 0.0
         self._steps: list[float] = []
+        self._calls = 0  # callbacks since arm
         self._iterations = np.inf
         self._warm = False  # the solve being timed starts from given multipliers
         self.first_s: dict[bool, float] = {}  # warm? -> start to the end of iteration 1
@@ -154,6 +155,7 @@ class _Deadline(ca.Callback):
         self._warm = warm
         self._last = self._armed = self._clock()
         self._steps = []
+        self._calls = 0
 
     def too_short(self, deadline: float, warm: bool = False) -> bool:
         """Less time is left before ``deadline`` than a solve's first iteration took (of a
@@ -176,15 +178,21 @@ class _Deadline(ca.Callback):
     def get_sparsity_in(self, i: int) -> ca.Sparsity:
         return ca.Sparsity.dense(self._sizes.get(ca.nlpsol_out(i), 0), 1)
 
+    @property
+    def iterations_done(self) -> int:
+        """The iterations the solver finished since :meth:`arm` (its first call comes before
+        iteration 1)."""
+        return max(self._calls - 1, 0)
+
     def late(self) -> bool:
         """One more iteration would end past the deadline (records this iteration's time)."""
         now = self._clock()
+        self._calls += 1
         self._steps = [*self._steps[1 - _RECENT :], now - self._last]
         self._last = now
-        if len(self._steps) == 2:  # the callbacks after the set-up and after iteration 1
+        if self._calls == 2:  # the callbacks after the set-up and after iteration 1
             self.first_s[self._warm] = decayed_max(self.first_s.get(self._warm), now - self._armed)
-        done = len(self._steps) - 1  # the first callback comes before iteration 1
-        return now + max(self._steps) > self.deadline or done >= self._iterations
+        return now + max(self._steps) > self.deadline or self.iterations_done >= self._iterations
 
     def has_eval_buffer(self) -> bool:
         return True  # called on CasADi's buffers: the iterate is never converted to DMs
@@ -354,9 +362,18 @@ class Backend:
             res["lam_g"],
             status,
             bool(stats.get("success", False)),
-            int(stats.get("iter_count", -1)),
+            _iterations(stats, self._deadline),
             self._deadline is not None and self._deadline.fired,
         )
+
+
+def _iterations(stats: dict, deadline: _Deadline | None) -> int:
+    """The iterations of a solve: counted by the iteration callback where there is one, since
+    CasADi's ``iter_count`` keeps the previous solve's count (or garbage) when IPOPT fails
+    before iterating (``Unrecoverable_Exception``, ``Invalid_Option``)."""
+    if deadline is not None:
+        return deadline.iterations_done
+    return int(stats.get("iter_count", -1))
 
 
 def _sizes(nlp: dict | None, library: Path | None) -> tuple[int, int, int]:
