@@ -117,11 +117,17 @@ def test_the_first_iteration_is_measured_and_a_solve_it_does_not_fit_is_not_star
     assert not callback.too_short(clock.now + 2.0, warm=True)
 
 
-def test_a_backend_with_no_time_for_its_first_iteration_returns_the_start_point() -> None:
+def _small_nlp() -> tuple[dict, dict]:
+    """A two-variable NLP with a parameter, and the arguments of a cold solve of it."""
     x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
     nlp = {"x": x, "p": p, "f": (x[0] - p) ** 2 + (x[1] - 2 * p) ** 2, "g": x[0] ** 2 + x[1]}
     args = {"x0": [3.0, -2.0], "p": 1.0, "lbx": [-10, 0.95], "ubx": [10, 10], "ubg": 1.0}
-    args |= {"lbg": -np.inf, "lam_x0": [1.0, 2.0], "lam_g0": [3.0]}
+    return nlp, args | {"lbg": -np.inf}
+
+
+def test_a_backend_with_no_time_for_its_first_iteration_returns_the_start_point() -> None:
+    nlp, args = _small_nlp()
+    args |= {"lam_x0": [1.0, 2.0], "lam_g0": [3.0]}
     backend = backends.Backend("ipopt", nlp, {})
     full = backend.solve(args)
     assert full.success and full.iterations > 1
@@ -146,10 +152,7 @@ def test_prepare_measures_the_first_iteration_once() -> None:
 def test_a_solve_that_fails_before_iterating_reports_no_iterations() -> None:
     # IPOPT ends at once (it cannot reuse a structure it never saw); CasADi's iter_count then
     # keeps the previous solve's count, the iteration callback counts what was done
-    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
-    nlp = {"x": x, "p": p, "f": (x[0] - p) ** 2 + (x[1] - 2 * p) ** 2, "g": x[0] ** 2 + x[1]}
-    args = {"x0": [3.0, -2.0], "p": 1.0, "lbx": [-10, 0.95], "ubx": [10, 10], "ubg": 1.0}
-    args |= {"lbg": -np.inf}
+    nlp, args = _small_nlp()
     plain = backends.Backend("ipopt", nlp, {})
     done = plain.solve(args)
     assert done.success and done.iterations > 1
