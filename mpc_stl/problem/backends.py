@@ -185,7 +185,8 @@ class _Deadline(ca.Callback):
         return max(self._calls - 1, 0)
 
     def late(self) -> bool:
-        """One more iteration would end past the deadline (records this iteration's time)."""
+        """One more iteration would end past the deadline (counts this iteration and records
+        its time)."""
         now = self._clock()
         self._calls += 1
         self._steps = [*self._steps[1 - _RECENT :], now - self._last]
