@@ -56,7 +56,8 @@ def _problem(**options) -> Problem:
         "margin": 0.05,
     }
     x0 = options.pop("x0", [0.0, 0.0, 0.0])
-    return Problem(Unicycle(DT), SPEC, x0, N, **(arguments | options))
+    spec = options.pop("spec", SPEC)
+    return Problem(Unicycle(DT), spec, x0, N, **(arguments | options))
 
 
 @pytest.mark.parametrize("encoding", ["smooth", "bilinear"])
@@ -64,7 +65,7 @@ def test_the_staged_nlp_is_the_flat_nlp_at_every_point(encoding):
     problem = _problem()
     built = transcribe(problem, encoding, problem.k)
     flat = built.nlp
-    staged, judges = staged_nlp(problem, encoding, problem.k)
+    staged, _, judges = staged_nlp(problem, encoding, problem.k)
     assert staged["x"].numel() == flat["x"].numel() and staged["g"].numel() == flat["g"].numel()
     f_flat = ca.Function("flat", [flat["x"], flat["p"]], [flat["f"], flat["g"]])
     f_staged = ca.Function("staged", [staged["x"], staged["p"]], [staged["f"], staged["g"]])
@@ -82,6 +83,43 @@ def test_the_staged_nlp_is_the_flat_nlp_at_every_point(encoding):
     assert sorted(j.name() for j in judges) == sorted(stored.JUDGES)
 
 
+def _assert_same_derivatives(staged: dict, derivatives: dict, points: int, seed: int) -> None:
+    """The staged NLP's chain-rule derivatives are CasADi's own of it: same sparsity, same
+    values (to rounding) at random points and multipliers."""
+    ours_jac, ours_hess = derivatives["jac_g"], derivatives["hess_lag"]
+    solver = ca.nlpsol("own", "ipopt", staged, {"print_time": False})
+    jac, hess = solver.get_function("nlp_jac_g"), solver.get_function("nlp_hess_l")
+    assert ours_jac.sparsity_out(1) == jac.sparsity_out(1)
+    assert ours_hess.sparsity_out(0) == hess.sparsity_out(0)
+    rng = np.random.default_rng(seed)
+    for _ in range(points):
+        z, p = rng.normal(size=staged["x"].numel()), rng.normal(size=staged["p"].numel())
+        lam_f, lam_g = rng.normal(), rng.normal(size=staged["g"].numel())
+        a, b = jac(z, p), ours_jac(z, p)
+        np.testing.assert_allclose(np.asarray(b[0]), np.asarray(a[0]), rtol=1e-13, atol=1e-13)
+        scale = np.abs(a[1].nonzeros()).max()
+        np.testing.assert_allclose(b[1].nonzeros(), a[1].nonzeros(), rtol=0, atol=1e-12 * scale)
+        a, b = hess(z, p, lam_f, lam_g), ours_hess(z, p, lam_f, lam_g)
+        scale = np.abs(a.nonzeros()).max()
+        np.testing.assert_allclose(b.nonzeros(), a.nonzeros(), rtol=0, atol=1e-12 * scale)
+
+
+def test_the_staged_derivatives_are_casadis_own():
+    """States, inputs and outputs in the outlined values (the last sample reads the last
+    input, which the sample before reads too), an input limit in the rest."""
+    problem = _problem(spec=SPEC + " and always[0,6](v < 2.2 or omega * v > -0.9)")
+    staged, derivatives, _ = staged_nlp(problem, "smooth", problem.k)
+    assert sorted(derivatives) == ["hess_lag", "jac_g"]
+    _assert_same_derivatives(staged, derivatives, points=5, seed=4)
+
+
+def test_a_staged_nlp_without_outlined_values_keeps_casadis_derivatives():
+    """The bilinear encoding weighs each or's operands by variables: nothing is outlined."""
+    problem = _problem()
+    staged, derivatives, _ = staged_nlp(problem, "bilinear", problem.k)
+    assert derivatives == {} and staged["g"].numel()
+
+
 def test_outlining_keeps_every_sample_value_of_a_scenario_planner():
     """valet-b (until, a traffic light, moving obstacles): the planner's own NLP."""
     from mpc_stl.pipeline import learn_planner
@@ -94,7 +132,7 @@ def test_outlining_keeps_every_sample_value_of_a_scenario_planner():
     assert config["nlp_library"] is None  # summary.json says the virtual machine ran
     problem = planner.problem
     flat = problem._transcription.built("smooth").nlp
-    staged, _ = staged_nlp(problem, "smooth", problem.k)
+    staged, derivatives, _ = staged_nlp(problem, "smooth", problem.k)
     f_flat = ca.Function("flat", [flat["x"], flat["p"]], [flat["f"], flat["g"]])
     f_staged = ca.Function("staged", [staged["x"], staged["p"]], [staged["f"], staged["g"]])
     rng = np.random.default_rng(0)
@@ -104,6 +142,7 @@ def test_outlining_keeps_every_sample_value_of_a_scenario_planner():
     np.testing.assert_allclose(np.asarray(b[1]), np.asarray(a[1]), rtol=1e-13, atol=1e-12)
     # what one sample decides left the graph for one stage function: a fraction remains
     assert f_staged.n_instructions() < f_flat.n_instructions() / 3
+    _assert_same_derivatives(staged, derivatives, points=1, seed=1)
 
 
 needs_cc = pytest.mark.skipif(compiled.compiler() is None, reason="no C compiler")

@@ -64,8 +64,8 @@ def test_every_module_that_builds_the_nlp_is_in_the_key(encoding, tmp_path, monk
     sys.setprofile(calls)
     try:
         built = transcribe(problem, encoding, 10.0)
-        nlp, judges = staged_nlp(problem, encoding, 10.0)
-        compiled.compile_ipopt(nlp, tmp_path / "nlp.so", judges)
+        nlp, derivatives, judges = staged_nlp(problem, encoding, 10.0)
+        compiled.compile_ipopt(nlp, tmp_path / "nlp.so", judges, derivatives)
         save_built(built, tmp_path / "nlp.npz")
     finally:
         sys.setprofile(None)

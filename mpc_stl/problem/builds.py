@@ -87,8 +87,8 @@ class Transcription:
             return None
         path = library_path(self.key(encoding, built.k))
         if not path.exists() and self.problem.compiled == "yes":
-            nlp, judges = staged_nlp(self.problem, encoding, built.k)
-            if compile_ipopt(nlp, path, judges) is not None:
+            nlp, derivatives, judges = staged_nlp(self.problem, encoding, built.k)
+            if compile_ipopt(nlp, path, judges, derivatives) is not None:
                 save_built(built, built_path(path))
         return path if path.exists() else None
 

@@ -25,7 +25,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -36,7 +36,7 @@ COMPILE_MODES = ("auto", "yes", "no")  # use a cached library / compile one if m
 FLAGS = ("-O1", "-fPIC", "-shared")  # -O0 ran no faster than the virtual machine (measured)
 # (the last flag links; the others compile)
 CACHE_ENV = "MPC_STL_CACHE"
-FORMAT = "2"  # bump when what a library holds changes
+FORMAT = "3"  # bump when what a library holds changes
 _noticed: set[str] = set()
 
 
@@ -122,11 +122,17 @@ def compile_library(
     return path
 
 
-def compile_ipopt(nlp: dict, path: Path, extra: Sequence[ca.Function]) -> Path | None:
+def compile_ipopt(
+    nlp: dict,
+    path: Path,
+    extra: Sequence[ca.Function],
+    derivatives: Mapping[str, ca.Function] | None = None,
+) -> Path | None:
     """Compile IPOPT's functions of ``nlp`` (the NLP, its gradient, Jacobian and Lagrangian
-    Hessian: the same whatever IPOPT's numerical options) and ``extra`` into the library
+    Hessian: the same whatever IPOPT's numerical options; ``derivatives``: ``nlpsol``'s
+    options ``jac_g`` / ``hess_lag`` instead of its own) and ``extra`` into the library
     ``path`` (:func:`compile_library`; None where it cannot)."""
-    solver = ca.nlpsol("stl_staged", "ipopt", nlp, {"print_time": False})
+    solver = ca.nlpsol("stl_staged", "ipopt", nlp, {"print_time": False, **(derivatives or {})})
     return compile_library(solver, path, extra)
 
 
