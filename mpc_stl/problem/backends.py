@@ -261,7 +261,9 @@ class Backend:
                 f"of their own); {solver!r} has one instance for every start"
             )
         self.solver = solver
-        opts: dict = {"print_time": False, "show_eval_warnings": False}
+        # (no multipliers of the parameters: nothing reads them, and they cost one more
+        # gradient evaluation per solve, 1 ms of a valet-b re-plan's 20)
+        opts: dict = {"print_time": False, "show_eval_warnings": False, "calc_lam_p": False}
         self._deadline: _Deadline | None = None
         if solver in INTERRUPTIBLE:
             self._deadline = _Deadline(*_sizes(nlp, library))
