@@ -45,8 +45,11 @@ FAIL_SAFE_TOL = 0.02  # m/s a plan may keep above the limit at its own poses
 # the samples): MUMPS with the AMD ordering instead of its automatic choice. Same iterations
 # and solutions; valet-a / valet-b CPU per warm re-plan -28 % / -38 %, per cold solve -15 % /
 # -10 to -30 % (docs/realtime.md). Not a Problem default: on the small stlpy examples it was
-# up to 35 % slower.
-_SOLVER_OPTIONS = {"ipopt": {"ipopt.mumps_pivot_order": 0}}
+# up to 35 % slower. And no iterative refinement of a linear solve whose residual is already
+# small (IPOPT refines at least once by default; it still refines a solve whose residual ratio
+# is above its 1e-10): the same optima on 16 first plans (valet-a, valet-b), CPU -7 to -9 %
+# cold and -5 % warm.
+_SOLVER_OPTIONS = {"ipopt": {"ipopt.mumps_pivot_order": 0, "ipopt.min_refinement_steps": 0}}
 # A re-plan starts from the previous plan shifted by the time since (primal and dual), next to
 # its optimum, so its instance stops at IPOPT's tolerance 1e-3 instead of 1e-6 (objectives
 # within 1e-5 and the encoded robustness within 2e-5 of the strict solves), and its steps may
