@@ -122,21 +122,24 @@ class _Stage:
     def derivatives(self) -> dict[str, ca.Function]:
         """``jac_g`` and ``hess_lag`` of the staged NLP by the chain rule through the
         outlined values (module docstring)."""
-        ex, n = self.ex, self.problem.N
+        inputs = self._inputs(self.ex.z)
+        t_of_z, T = self._values_and_jacobian(inputs)
+        return {"jac_g": self._jac_g(t_of_z, T), "hess_lag": self._hess_lag(inputs, t_of_z, T)}
+
+    def _values_and_jacobian(self, inputs: tuple) -> tuple[ca.SX, ca.SX]:
+        """The outlined values ``t(z)`` and ``T = dt/dz`` (sparse: row i holds the stage
+        Jacobian's row of symbol i at its sample's arguments), from one call per sample of
+        the stage function's values and Jacobian together."""
         xu = ca.vertcat(self.x, self.u)
         nxu = xu.shape[0]
         jacobian = ca.jacobian(self.values, xu)
-        weights = ca.SX.sym("weights", self.values.shape[0])
-        hessian = ca.triu(ca.hessian(ca.dot(weights, self.values), xu)[0])
-        args = [self.x, self.u, self.known]
-        stage_jac = ca.Function("stage_jac", args, [self.values, jacobian], {"never_inline": True})
-        stage_hess = ca.Function("stage_hess", [*args, weights], [hessian], {"never_inline": True})
-        z, p, t = ex.z, ex.p, self.symbols
-        nz, nt = z.shape[0], t.shape[0]
-        inputs = self._inputs(z)
-        values, jacobians = stage_jac.map(n + 1)(*inputs)
-        t_of_z = self._pick(values)
-        # dt/dz: row i holds the stage Jacobian's row of symbol i at its sample's arguments
+        stage_jac = ca.Function(
+            "stage_jac",
+            [self.x, self.u, self.known],
+            [self.values, jacobian],
+            {"never_inline": True},
+        )
+        values, jacobians = stage_jac.map(self.problem.N + 1)(*inputs)
         by_output = defaultdict(list)
         for r, c in zip(*jacobian.sparsity().get_triplet(), strict=True):
             by_output[r].append(c)
@@ -146,57 +149,68 @@ class _Stage:
                 rows.append(i)
                 cols.append(self._column(k, j))
                 entries.append(jacobians[q, k * nxu + j])
-        T = ca.SX.triplet(rows, cols, ca.vertcat(ca.SX(0, 1), *entries), nt, nz)
+        shape = (self.symbols.shape[0], self.ex.z.shape[0])
+        T = ca.SX.triplet(rows, cols, ca.vertcat(ca.SX(0, 1), *entries), *shape)
+        return self._pick(values), T
 
-        g_rest = ca.Function(
-            "g_rest", [z, p, t], [ex.g, ca.jacobian(ex.g, z), ca.jacobian(ex.g, t)]
-        )
+    def _jac_g(self, t_of_z: ca.SX, T: ca.SX) -> ca.Function:
+        """``J = g_z + g_t T``."""
+        z, p, t, g = self.ex.z, self.ex.p, self.symbols, self.ex.g
+        g_rest = ca.Function("g_rest", [z, p, t], [g, ca.jacobian(g, z), ca.jacobian(g, t)])
         g, g_z, g_t = g_rest(z, p, t_of_z)
-        jac_g = ca.Function(
-            "nlp_jac_g", [z, p], [g, g_z + ca.mtimes(g_t, T)], ["x", "p"], ["g", "jac_g_x"]
-        )
+        jac = g_z + ca.mtimes(g_t, T)
+        return ca.Function("nlp_jac_g", [z, p], [g, jac], ["x", "p"], ["g", "jac_g_x"])
 
+    def _hess_lag(self, inputs: tuple, t_of_z: ca.SX, T: ca.SX) -> ca.Function:
+        """``H = L_zz + L_zt T + T' L_tz + T' L_tt T + sum_k H_k`` (its upper triangle)."""
+        ex, n, z, t = self.ex, self.problem.N, self.ex.z, self.symbols
+        nz = z.shape[0]
         lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", ex.g.shape[0])
-        lagrangian = lam_f * ex.f + ca.dot(lam_g, ex.g)
-        both = ca.vertcat(z, t)
-        h, grad = ca.hessian(lagrangian, both)
+        h, grad = ca.hessian(lam_f * ex.f + ca.dot(lam_g, ex.g), ca.vertcat(z, t))
         l_rest = ca.Function(
             "l_rest",
-            [z, p, lam_f, lam_g, t],
+            [z, ex.p, lam_f, lam_g, t],
             [h[:nz, :nz], h[:nz, nz:], h[nz:, nz:], grad[nz:]],
         )
-        l_zz, l_zt, l_tt, l_t = l_rest(z, p, lam_f, lam_g, t_of_z)
-        # each sample's outlined values weighted by dL/dt (a symbol read twice: summed)
+        l_zz, l_zt, l_tt, l_t = l_rest(z, ex.p, lam_f, lam_g, t_of_z)
+        # H_k: the Hessian at sample k of its outlined values weighted by dL/dt (a symbol
+        # read twice: summed), one call per sample
         weight = defaultdict(lambda: ca.SX(0))
         for i, (q, k) in enumerate(self.sources):
             weight[q, k] = weight[q, k] + l_t[i]
-        keys = list(weight)
-        W = ca.SX.triplet(
-            [q for q, _ in keys],
-            [k for _, k in keys],
-            ca.vertcat(*weight.values()),
-            self.values.shape[0],
-            n + 1,
+        W = _triplet(weight, self.values.shape[0], n + 1)
+        xu = ca.vertcat(self.x, self.u)
+        nxu = xu.shape[0]
+        weights = ca.SX.sym("weights", self.values.shape[0])
+        hessian = ca.triu(ca.hessian(ca.dot(weights, self.values), xu)[0])
+        stage_hess = ca.Function(
+            "stage_hess",
+            [self.x, self.u, self.known, weights],
+            [hessian],
+            {"never_inline": True},
         )
         blocks = stage_hess.map(n + 1)(*inputs, W)
-        # the blocks' upper triangles, which land in H's (states before inputs in z); summed
-        # where the last two samples share the last input
-        summed = defaultdict(lambda: ca.SX(0))
+        # the blocks' upper triangles land in H's (states before inputs in z); summed where
+        # the last two samples share the last input
+        upper = defaultdict(lambda: ca.SX(0))
         for k in range(n + 1):
             for r, c in zip(*hessian.sparsity().get_triplet(), strict=True):
                 a, b = self._column(k, r), self._column(k, c)
-                summed[a, b] = summed[a, b] + blocks[r, k * nxu + c]
-        keys = list(summed)
-        S = ca.SX.triplet(
-            [a for a, _ in keys], [b for _, b in keys], ca.vertcat(*summed.values()), nz, nz
-        )
+                upper[a, b] = upper[a, b] + blocks[r, k * nxu + c]
         zt_T = ca.mtimes(l_zt, T)
-        H = l_zz + zt_T + zt_T.T + ca.mtimes(T.T, ca.mtimes(l_tt, T)) + S
-        hess_lag = ca.Function(
+        H = l_zz + zt_T + zt_T.T + ca.mtimes(T.T, ca.mtimes(l_tt, T)) + _triplet(upper, nz, nz)
+        return ca.Function(
             "nlp_hess_l",
-            [z, p, lam_f, lam_g],
+            [z, ex.p, lam_f, lam_g],
             [ca.triu(H)],
             ["x", "p", "lam_f", "lam_g"],
             ["triu_hess_gamma_x_x"],
         )
-        return {"jac_g": jac_g, "hess_lag": hess_lag}
+
+
+def _triplet(entries: dict[tuple[int, int], ca.SX], n_rows: int, n_cols: int) -> ca.SX:
+    """A sparse SX matrix of ``{(row, column): entry}`` (``SX.triplet`` keeps one entry of a
+    repeated position: sum them first)."""
+    keys = list(entries)
+    rows, cols = [r for r, _ in keys], [c for _, c in keys]
+    return ca.SX.triplet(rows, cols, ca.vertcat(ca.SX(0, 1), *entries.values()), n_rows, n_cols)
