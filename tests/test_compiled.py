@@ -12,6 +12,7 @@ from mpc_stl.planners.nlp import NLPSettings
 from mpc_stl.problem import ArcLengthLimit, Problem, compiled, stored
 from mpc_stl.problem.stages import staged_nlp
 from mpc_stl.problem.transcription import transcribe
+from tests.scripts import load
 
 N, DT = 30, 0.2
 SPEC = (
@@ -118,6 +119,17 @@ def test_a_staged_nlp_without_outlined_values_keeps_casadis_derivatives():
     problem = _problem()
     staged, derivatives, _ = staged_nlp(problem, "bilinear", problem.k)
     assert derivatives == {} and staged["g"].numel()
+
+
+def test_the_derivatives_benchmark_measures_both_on_one_problem():
+    """``benchmarks/staged_derivatives.py`` compares the two on the same graph; it refuses a
+    problem with nothing outlined (both would be CasADi's)."""
+    bench = load("benchmarks/staged_derivatives.py")
+    c = bench.compare(_problem(), calls=2)
+    assert c.same_sparsity and c.largest_difference < 1e-12
+    assert min(c.own_ms + c.ours_ms) > 0
+    with pytest.raises(ValueError, match="no outlined values"):
+        bench.compare(_problem(), encoding="bilinear", calls=1)
 
 
 def test_outlining_keeps_every_sample_value_of_a_scenario_planner():

@@ -5,21 +5,14 @@ also the next stage's states)."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import casadi as ca
 import numpy as np
 import pytest
 
 from mpc_stl.examples import either_or, reach_avoid
+from tests.scripts import load
 
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "fatrop_lifted.py"
-_spec = importlib.util.spec_from_file_location("fatrop_lifted", _PATH)
-bench = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = bench  # its dataclass looks its module up
-_spec.loader.exec_module(bench)
+bench = load("benchmarks/fatrop_lifted.py")
 
 
 EXAMPLES = [reach_avoid(), either_or(T=12, dwell=3)]

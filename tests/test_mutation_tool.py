@@ -4,16 +4,13 @@ or everything)."""
 
 from __future__ import annotations
 
-import importlib.util
 from fnmatch import fnmatchcase
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location("mutation_tool", ROOT / "tools" / "mutation.py")
-tool = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(tool)
+from tests.scripts import load
+
+tool = load("tools/mutation.py")
 
 NAMES = [
     "mpc_stl.planners.nlp.x\u01c1NLPPlanner\u01c1plan__mutmut_1",

@@ -6,20 +6,16 @@ concurrent tracks, which evaluate on buffers of their own."""
 
 from __future__ import annotations
 
-import importlib.util
 import itertools
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mpc_stl import Unicycle, tracking
+from tests.scripts import load
 
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "tracking_bench.py"
-_spec = importlib.util.spec_from_file_location("tracking_bench", _PATH)
-bench = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench)
+bench = load("benchmarks/tracking_bench.py")
 
 RTOL = 1e-9
 
