@@ -80,24 +80,17 @@ def test_warm_solver_options_apply_to_warm_starts_only():
     assert warm.iterations > 1 and capped_warm.iterations == 1
 
 
-def test_the_nlp_planners_options_end_next_to_the_strict_optimum_in_fewer_iterations():
-    # the planner's loose solves (tol 1e-3; warm steps up to 99.99 % of the way to the bounds),
-    # cold and from a solution whose start state moved: the strict solve's objective and
-    # robustness to 1e-4, in fewer iterations (here 20 against 27 cold, 3 against 5 - 7 warm;
-    # with tau_min = 0.5 the warm ones take 9 - 10)
-    from mpc_stl.planners.nlp import _SOLVER_OPTIONS, _WARM_OPTIONS
+def test_the_nlp_planners_warm_options_end_next_to_the_strict_optimum_in_fewer_iterations():
+    # the planner's loose warm starts (tol 1e-3, steps up to 99.99 % of the way to the bounds)
+    # from a solution whose start state moved: the strict solve's objective and robustness
+    # to 1e-4, in fewer iterations (here 3 against 5 - 7; with tau_min = 0.5 it takes 9 - 10)
+    from mpc_stl.planners.nlp import _WARM_OPTIONS
 
-    strict = reach_avoid()
-    loose = reach_avoid(
-        solver_options=_SOLVER_OPTIONS["ipopt"], warm_solver_options=_WARM_OPTIONS["ipopt"]
-    )
-    cold, loose_cold = strict.solve(strategy="local"), loose.solve(strategy="local")
-    pairs = [(cold, loose_cold)]
+    strict, loose = reach_avoid(), reach_avoid(warm_solver_options=_WARM_OPTIONS["ipopt"])
+    cold = strict.solve(strategy="local")
     for moved in ([0.05, 0.0, 0.02, 0.0], [0.2, 0.1, -0.1, 0.05]):
         a = strict.solve(strategy="local", x0=np.array(moved), warm_start=cold)
         b = loose.solve(strategy="local", x0=np.array(moved), warm_start=cold)
-        pairs.append((a, b))
-    for a, b in pairs:
         assert a.success and b.success and b.iterations < a.iterations
         assert b.objective == pytest.approx(a.objective, rel=1e-4)
         assert b.robustness == pytest.approx(a.robustness, abs=1e-4)

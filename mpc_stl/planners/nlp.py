@@ -42,30 +42,25 @@ LIMIT_SPACING = 0.25  # m between the knots of that limit along the path
 FAIL_SAFE_ROUNDS = 8  # solves that re-read the speed limit along the result's path
 FAIL_SAFE_TOL = 0.02  # m/s a plan may keep above the limit at its own poses
 # Solver options for the planner's whole-task vehicle NLP (thousands of KKT rows, banded by
-# the samples), each measured (docs/realtime.md):
-# - MUMPS with the AMD ordering instead of its automatic choice: same iterations and
-#   solutions; valet-a / valet-b CPU per warm re-plan -28 % / -38 %, per cold solve -15 % /
-#   -10 to -30 %. Not a Problem default: on the small stlpy examples it was up to 35 % slower.
-# - No iterative refinement of a linear solve whose residual is already small (IPOPT refines
-#   at least once by default; it still refines one whose residual ratio is above 1e-10): the
-#   same optima on 16 first plans (valet-a, valet-b), CPU -7 to -9 % cold and -5 % warm.
-# - IPOPT's tolerance 1e-3 instead of 1e-6 (the constraint and complementarity tolerances,
-#   1e-4, still hold, and every plan is judged by its exact robustness). A re-plan starts next
-#   to its optimum, and a first plan's last iterations only polish a point that already holds
-#   the margin: on 16 first plans of valet-a / valet-b 314 -> 277 and 220 -> 185 iterations
-#   (CPU -13 %, -14 %), the same encoded robustness, objectives within 3e-3; on the cold
-#   solves of crosswalk, occluded and pullout runs -7 to -16 % iterations, the same
-#   robustness; warm re-plans' objectives within 1e-5 of the strict solves.
-_SOLVER_OPTIONS = {
-    "ipopt": {"ipopt.mumps_pivot_order": 0, "ipopt.min_refinement_steps": 0, "ipopt.tol": 1e-3}
-}
-# A re-plan (primal and dual from the previous plan shifted by the time since) may step 99.99 %
-# of the way to the bounds instead of 99 % (`tau_min`): its first step is a full Newton step
-# cut to that fraction, so the dual infeasibility fell only 100x per iteration and most valet-b
-# re-plans stopped after two iterations just above the tolerance. With it: one iteration on 33
-# of 39 valet-b re-plans, 39 of 39 on valet-a (docs/realtime.md). Cold solves keep 0.99
-# (0.9999 was no better there).
-_WARM_OPTIONS = {"ipopt": {"ipopt.tau_min": 0.9999}}
+# the samples): MUMPS with the AMD ordering instead of its automatic choice. Same iterations
+# and solutions; valet-a / valet-b CPU per warm re-plan -28 % / -38 %, per cold solve -15 % /
+# -10 to -30 % (docs/realtime.md). Not a Problem default: on the small stlpy examples it was
+# up to 35 % slower. And no iterative refinement of a linear solve whose residual is already
+# small (IPOPT refines at least once by default; it still refines a solve whose residual ratio
+# is above its 1e-10): the same optima on 16 first plans (valet-a, valet-b), CPU -7 to -9 %
+# cold and -5 % warm.
+_SOLVER_OPTIONS = {"ipopt": {"ipopt.mumps_pivot_order": 0, "ipopt.min_refinement_steps": 0}}
+# A re-plan starts from the previous plan shifted by the time since (primal and dual), next to
+# its optimum, so its instance stops at IPOPT's tolerance 1e-3 instead of 1e-6 (objectives
+# within 1e-5 and the encoded robustness within 2e-5 of the strict solves), and its steps may
+# go 99.99 % of the way to the bounds instead of 99 % (`tau_min`): the first step from a warm
+# start is a full Newton step cut to that fraction, so the dual infeasibility fell only 100x
+# per iteration and most valet-b re-plans stopped after two iterations just above the
+# tolerance. Together: one iteration on 33 of 39 valet-b re-plans, 39 of 39 on valet-a
+# (docs/realtime.md). Cold solves keep IPOPT's defaults (there 0.9999 was no better). The
+# constraint and complementarity tolerances (1e-4) still hold; the plan is judged by its exact
+# robustness as any other.
+_WARM_OPTIONS = {"ipopt": {"ipopt.tol": 1e-3, "ipopt.tau_min": 0.9999}}
 
 
 @dataclass(frozen=True)
