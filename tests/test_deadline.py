@@ -73,9 +73,9 @@ def test_a_timed_solve_stops_its_solver_the_judging_reserve_before_the_deadline(
         runs.append(run.deadline)
         return attempt(self, run, *args)
 
-    def spy_solve(self, args, deadline=np.inf, second_start=False):
+    def spy_solve(self, args, deadline=np.inf, second_start=False, polish=False):
         stops.append(deadline)
-        return solve(self, args, deadline, second_start)
+        return solve(self, args, deadline, second_start, polish)
 
     monkeypatch.setattr(SolveLoop, "attempt", spy_attempt)
     monkeypatch.setattr(backends.Backend, "solve", spy_solve)

@@ -104,8 +104,8 @@ def test_a_second_start_runs_without_the_warm_options(monkeypatch):
     seen = []
     solve = backends.Backend.solve
 
-    def recording(self, args, deadline=np.inf, second_start=False):
-        raw = solve(self, args, deadline, second_start)
+    def recording(self, args, deadline=np.inf, second_start=False, polish=False):
+        raw = solve(self, args, deadline, second_start, polish)
         seen.append((second_start, raw.iterations))
         return raw
 
@@ -117,6 +117,33 @@ def test_a_second_start_runs_without_the_warm_options(monkeypatch):
         results.append(list(seen))
     assert [second for second, _ in results[0]] == [False, True]
     assert results[1] == results[0] and results[0][1][1] > 1
+
+
+def test_cold_solver_options_end_cold_solves_loose_and_the_next_warm_start_polishes():
+    # cold starts stop at the cold options' tolerance (fewer iterations; the solution says it
+    # is loose); a warm start from a loose solution runs without the warm options (here: one
+    # iteration at most) to the strict tolerance, and the one after it on the warm instance
+    strict = reach_avoid()
+    loose = reach_avoid(
+        cold_solver_options={"ipopt.tol": 1e-2}, warm_solver_options={"ipopt.max_iter": 1}
+    )
+    cold, rough = strict.solve(strategy="local"), loose.solve(strategy="local")
+    assert not cold.loose and rough.loose
+    assert rough.robustness >= loose.margin - 1e-6  # no second start
+    assert 1 < rough.iterations < cold.iterations
+    moved = np.array([0.05, 0.0, 0.02, 0.0])
+    polished = loose.solve(strategy="local", x0=moved, warm_start=rough)
+    assert polished.success and not polished.loose and polished.iterations > 1
+    reference = strict.solve(strategy="local", x0=moved, warm_start=cold)
+    assert polished.objective == pytest.approx(reference.objective, rel=1e-6)
+    again = loose.solve(strategy="local", x0=moved, warm_start=polished)
+    assert again.iterations == 1 and not again.loose
+
+
+def test_cold_solver_options_need_a_solver_with_a_cold_instance():
+    prob = reach_avoid(u_bounds=U_BOUNDS, cold_solver_options={"fatrop.max_iter": 3})
+    with pytest.raises(ProblemError, match="cold_solver_options apply to ipopt only"):
+        prob.solve(solver="fatrop")
 
 
 def test_warm_solver_options_need_a_solver_with_a_warm_instance():
@@ -164,9 +191,9 @@ def test_a_warm_start_keeps_the_previous_auxiliaries_while_every_row_holds(monke
     lay, starts = built.layout, []
     solve = backends.Backend.solve
 
-    def recording(self, args, deadline=np.inf, second_start=False):
+    def recording(self, args, deadline=np.inf, second_start=False, polish=False):
         starts.append(np.array(args["x0"]))
-        return solve(self, args, deadline, second_start)
+        return solve(self, args, deadline, second_start, polish)
 
     monkeypatch.setattr(backends.Backend, "solve", recording)
     prob.solve(strategy="local", warm_start=first)  # the same parameters: every row holds

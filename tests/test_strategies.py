@@ -208,8 +208,8 @@ def test_a_cold_start_that_misses_the_margin_is_solved_again_on_the_second_start
     calls = []
     original = backends.Backend.solve
 
-    def recording(self, args, deadline=np.inf, second_start=False):
-        raw = original(self, args, deadline, second_start)
+    def recording(self, args, deadline=np.inf, second_start=False, polish=False):
+        raw = original(self, args, deadline, second_start, polish)
         calls.append((backends.starts_warm(args), second_start, args["x0"].copy(), raw))
         return raw
 

@@ -61,6 +61,14 @@ _SOLVER_OPTIONS = {"ipopt": {"ipopt.mumps_pivot_order": 0, "ipopt.min_refinement
 # constraint and complementarity tolerances (1e-4) still hold; the plan is judged by its exact
 # robustness as any other.
 _WARM_OPTIONS = {"ipopt": {"ipopt.tol": 1e-3, "ipopt.tau_min": 0.9999}}
+# A cold solve (a first plan) stops at that tolerance too: its last iterations only polish a
+# point that already holds the margin (valet-a / valet-b first plans 21 -> 16 and 34 -> 30
+# iterations, the same encoded robustness). Its multipliers keep a complementarity near the
+# tolerance, and warm re-plans from them stayed there (valet-b's took 2 - 5 iterations,
+# median 37 ms instead of 16): so the first warm start from a cold result runs to IPOPT's
+# 1e-6 on the plain instance (3 - 9 iterations, once), and the re-plans after it take one
+# iteration again (docs/realtime.md).
+_COLD_OPTIONS = {"ipopt": {"ipopt.tol": 1e-3}}
 
 
 @dataclass(frozen=True)
@@ -145,6 +153,7 @@ class NLPPlanner:
             limit_weight=s.fail_safe_weight,
             solver_options=_SOLVER_OPTIONS.get(s.solver),
             warm_solver_options=_WARM_OPTIONS.get(s.solver),
+            cold_solver_options=_COLD_OPTIONS.get(s.solver),
             compiled=s.compiled,
         )
         self.problem.prepare(s.solver, s.encoding)

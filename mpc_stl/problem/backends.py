@@ -220,6 +220,9 @@ class RawResult:
     success: bool
     iterations: int
     interrupted: bool
+    # from the cold instance with cold options (e.g. a looser tolerance): a warm start from it
+    # polishes (Backend.solve's ``polish``)
+    loose: bool = False
 
 
 def _at_start(args: dict, status: str, iterations: int, interrupted: bool) -> RawResult:
@@ -250,16 +253,18 @@ class Backend:
         options: dict,
         library: Path | None = None,
         warm_options: Mapping | None = None,
+        cold_options: Mapping | None = None,
     ) -> None:
         """``nlp``: the SX graph, evaluated in CasADi's virtual machine; or None with a
-        compiled ``library`` of it (IPOPT). ``warm_options``: merged over ``options`` on the
-        instance of warm starts (IPOPT only)."""
+        compiled ``library`` of it (IPOPT). ``warm_options`` / ``cold_options``: merged over
+        ``options`` on the instance of warm / cold starts (IPOPT only)."""
         check_solver(solver)
-        if warm_options and solver != "ipopt":
-            raise ProblemError(
-                f"warm_solver_options apply to ipopt only (its warm starts have an instance "
-                f"of their own); {solver!r} has one instance for every start"
-            )
+        for name, given in (("warm", warm_options), ("cold", cold_options)):
+            if given and solver != "ipopt":
+                raise ProblemError(
+                    f"{name}_solver_options apply to ipopt only (its {name} starts have an "
+                    f"instance of their own); {solver!r} has one instance for every start"
+                )
         self.solver = solver
         # (no multipliers of the parameters: nothing reads them, and they cost one more
         # gradient evaluation per solve, 1 ms of a valet-b re-plan's 20)
@@ -287,18 +292,19 @@ class Backend:
                 ) from None
 
         # IPOPT's instances share the first one's derivative functions: warm starts (with the
-        # warm options, if any, on an instance of their own), cold starts (_IPOPT_COLD) and
-        # second starts (a cold start the other way: the options without either)
+        # warm options, if any, on an instance of their own), cold starts (_IPOPT_COLD and the
+        # cold options), and second starts and polishing warm starts (the options alone)
         base = build("", {})
         shared = {}
         if solver == "ipopt" and library is None:
             shared = {key: base.get_function(name) for key, name in _DERIVATIVES.items()}
         warm = build("_warm", shared | dict(warm_options)) if warm_options else base
         cold = base
+        # a cold result of the cold options is to be polished (RawResult.loose)
+        self._cold_loose = bool(cold_options)
         if solver == "ipopt":
-            cold = build(
-                "_cold", shared | {k: v for k, v in _IPOPT_COLD.items() if k not in options}
-            )
+            pushes = {k: v for k, v in _IPOPT_COLD.items() if k not in options}
+            cold = build("_cold", shared | pushes | dict(cold_options or {}))
         self._rows = None  # the constraint rows at a point, where the solver has them
         if "nlp_g" in base.get_function():
             self._rows = Call(base.get_function("nlp_g"))
@@ -336,10 +342,18 @@ class Backend:
         other local optima."""
         return self._cold_call is not self._second_call
 
-    def solve(self, args: dict, deadline: float = np.inf, second_start: bool = False) -> RawResult:
+    def solve(
+        self,
+        args: dict,
+        deadline: float = np.inf,
+        second_start: bool = False,
+        polish: bool = False,
+    ) -> RawResult:
         """Solve from ``args`` (``x0``, ``p``, bounds, multipliers); never raises for a solver
         failure: an evaluation error comes back as an unsuccessful result at the start point.
-        ``second_start``: a cold start the other way (:attr:`second_start`)."""
+        ``second_start``: a cold start the other way (:attr:`second_start`). ``polish``: a
+        warm start from a ``loose`` result, run without the warm options (to the plain
+        tolerance), so that its multipliers are those of a strict solve again."""
         check_solver(self.solver, timed=bool(np.isfinite(deadline)))
         if self.solver != "ipopt":
             args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
@@ -348,7 +362,10 @@ class Backend:
             if self._deadline.too_short(deadline, warm):
                 return _at_start(args, "time limit reached before the first iteration", 0, True)
             self._deadline.arm(deadline, warm)
-        call = self._warm_call if warm else self._second_call if second_start else self._cold_call
+        if warm:
+            call = self._second_call if polish else self._warm_call
+        else:
+            call = self._second_call if second_start else self._cold_call
         try:
             res = call.named(**args)
         except RuntimeError as err:  # evaluation errors inside the solver
@@ -367,6 +384,7 @@ class Backend:
             bool(stats.get("success", False)),
             _iterations(stats, self._deadline),
             self._deadline is not None and self._deadline.fired,
+            call is self._cold_call and self._cold_loose,
         )
 
 
@@ -401,25 +419,28 @@ def shared_backend(
     graph: Callable[[], dict],
     library: Path | None = None,
     warm_options: Mapping | None = None,
+    cold_options: Mapping | None = None,
 ) -> Backend:
     """The back-end for ``solver`` with ``options`` of the NLP whose structure key is ``key``
     (:mod:`mpc_stl.problem.structure`), built once per thread (the least recently used of
     :data:`SHARED_BACKENDS` is dropped). ``graph`` builds the NLP's SX graph when CasADi's
     virtual machine evaluates it; ``library``, a compiled library of that NLP, is loaded
     instead, and when it does not load, the virtual machine runs with a one-line notice.
-    ``warm_options``: options of the warm starts' instance (:class:`Backend`)."""
-    warm = dict(warm_options or {})
-    cache_key = (solver, key, repr(sorted(options.items())), repr(sorted(warm.items())), library)
+    ``warm_options`` / ``cold_options``: options of the warm / cold starts' instances
+    (:class:`Backend`)."""
+    warm, cold = dict(warm_options or {}), dict(cold_options or {})
+    settings = [repr(sorted(o.items())) for o in (options, warm, cold)]
+    cache_key = (solver, key, *settings, library)
     backend = _BACKENDS.get(cache_key)
     if backend is None:
         try:
             nlp = graph() if library is None else None
-            backend = Backend(solver, nlp, dict(options), library, warm)
+            backend = Backend(solver, nlp, dict(options), library, warm, cold)
         except ProblemError as err:  # e.g. a cache shared with a machine of another kind
             if library is None:
                 raise
             first = str(err).splitlines()[0]
             notice(f"the compiled NLP {library} does not load ({first}): using the VM")
-            backend = Backend(solver, graph(), dict(options), warm_options=warm)
+            backend = Backend(solver, graph(), dict(options), None, warm, cold)
         _BACKENDS.keep(cache_key, backend)
     return backend

@@ -77,6 +77,7 @@ class Transcription:
                 lambda: self._graph(encoding, built),
                 self._library(built, encoding, solver),
                 self.problem.warm_solver_options,
+                self.problem.cold_solver_options,
             )
         return self._backends[key]
 

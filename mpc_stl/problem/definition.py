@@ -58,6 +58,10 @@ class Definition:
         from the previous solution, a solve resumed after a time limit), merged over
         ``solver_options``; IPOPT only, whose warm starts have their own instance (e.g. a
         looser ``ipopt.tol`` for re-plans that start next to their optimum).
+    cold_solver_options: options for cold starts only, merged over ``solver_options``; IPOPT
+        only. A warm start from a cold solve's result runs with neither (``Solution.loose``):
+        e.g. a looser ``ipopt.tol`` that ends a first plan sooner, whose multipliers the next
+        re-plan brings back to the strict tolerance.
     compiled: IPOPT's functions from a compiled library (:mod:`mpc_stl.problem.compiled`):
         ``"auto"`` when the user cache has one for this structure, ``"yes"`` compiling it
         first if not (minutes, once per structure), ``"no"`` never.
@@ -93,6 +97,7 @@ class Definition:
         k: float = 10.0,
         solver_options: Mapping[str, object] | None = None,
         warm_solver_options: Mapping[str, object] | None = None,
+        cold_solver_options: Mapping[str, object] | None = None,
         outputs: Mapping[str, Callable[[ca.SX, ca.SX], ca.SX]] | None = None,
         input_limits: Mapping[str, str | ArcLengthLimit] | None = None,
         limit_weight: float = 1e3,
@@ -108,6 +113,7 @@ class Definition:
         self._output_maps = None if self.outputs is None else Mapped(self.outputs)
         self.solver_options = _options(solver_options, "solver_options")
         self.warm_solver_options = _options(warm_solver_options, "warm_solver_options")
+        self.cold_solver_options = _options(cold_solver_options, "cold_solver_options")
         check_mode(compiled)
         self.compiled = compiled
         if not isinstance(spec, str | Formula):

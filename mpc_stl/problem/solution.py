@@ -36,6 +36,9 @@ class Solution:
     lam_g: np.ndarray = field(repr=False)
     costs: Mapping[str, float] = field(default_factory=dict, repr=False)
     timed_out: bool = False  # the solve's time limit stopped it
+    # solved on the cold starts' own options (Problem's cold_solver_options, e.g. a looser
+    # tolerance): a warm start from it polishes (Backend.solve)
+    loose: bool = False
     # the solver's own last iterate (z, lam_x, lam_g) when the returned point is a rollout of
     # it: a warm start goes on from where the solver stopped, not from the rollout
     iterate: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)

@@ -236,8 +236,8 @@ class SolveLoop:
         """A stage's solution judged by the problem's own NLP (its objective and encoding)."""
         if sol.encoding == self.run.built.description:
             return sol
-        info = {k: getattr(sol, k) for k in ("status", "success", "iterations", "solve_time")}
-        info["timed_out"] = sol.timed_out
+        kept = ("status", "success", "iterations", "solve_time", "timed_out", "loose")
+        info = {k: getattr(sol, k) for k in kept}
         return self.trajectory_solution(self.run, sol.x, sol.u, info, sol.lam_x, sol.lam_g)
 
     # ------------------------------------------------------------------ candidates
@@ -279,15 +279,19 @@ class SolveLoop:
         different local optima, and the better one is kept."""
         args = self.arguments(run, initial_guess, warm_start)
         backend = self.transcription.backend(run.built, run.encoding, run.solver)
-        best = self._solve_once(run, backend, args, second=False)
+        polish = warm_start is not None and warm_start.loose
+        best = self._solve_once(run, backend, args, second=False, polish=polish)
         missed = not reached(best, self.problem.margin)
         if missed and backend.second_start and not starts_warm(args) and not run.out_of_time():
             other = self._solve_once(run, backend, args, second=True)
             best = better(best, other, self.problem.margin)
         return best
 
-    def _solve_once(self, run: Run, backend: Backend, args: dict, second: bool) -> Solution:
-        """One solve of ``backend`` from ``args``, judged (``second``: on its second start)."""
+    def _solve_once(
+        self, run: Run, backend: Backend, args: dict, second: bool, polish: bool = False
+    ) -> Solution:
+        """One solve of ``backend`` from ``args``, judged (``second``: on its second start;
+        ``polish``: a warm start from a loose result, :meth:`Backend.solve`)."""
         pb, built = self.problem, run.built
         z0, lam_x0, lam_g0 = args["x0"], args["lam_x0"], args["lam_g0"]
         stop = run.deadline
@@ -296,7 +300,7 @@ class SolveLoop:
                 self.time_judging(args)
             stop -= self.judging.seconds
         start = time.perf_counter()
-        raw = backend.solve(args, stop, second_start=second)
+        raw = backend.solve(args, stop, second_start=second, polish=polish)
         returned = time.perf_counter()
         elapsed = returned - start
         run.iterations += max(raw.iterations, 0)
@@ -306,7 +310,7 @@ class SolveLoop:
         status = "time limit reached" if raw.interrupted else raw.status
         info = {"status": status, "success": raw.success, "iterations": raw.iterations}
         info |= {"solve_time": elapsed, "solver": run.solver, "encoding": built.description}
-        info["timed_out"] = raw.interrupted
+        info["timed_out"], info["loose"] = raw.interrupted, raw.loose
         best = judge(pb, built, run.p, run.sig, z, lam_x, lam_g, info)
         if not raw.success or dynamics_residual(pb, built, z) > 1e-6:
             best = self.best_rollout(run, (z, lam_x, lam_g), (z0, lam_x0, lam_g0), info)
