@@ -119,25 +119,74 @@ def test_a_second_start_runs_without_the_warm_options(monkeypatch):
     assert results[1] == results[0] and results[0][1][1] > 1
 
 
-def test_cold_solver_options_end_cold_solves_loose_and_the_next_warm_start_polishes():
+def _recording_solves(monkeypatch) -> list:
+    """(warm, second_start, polish) of every back-end solve from now on."""
+    from mpc_stl.problem import backends
+
+    seen = []
+    solve = backends.Backend.solve
+
+    def recording(self, args, deadline=np.inf, second_start=False, polish=False):
+        seen.append((backends.starts_warm(args), second_start, polish))
+        return solve(self, args, deadline, second_start, polish)
+
+    monkeypatch.setattr(backends.Backend, "solve", recording)
+    return seen
+
+
+def test_cold_solver_options_end_cold_solves_loose_and_the_next_warm_start_polishes(
+    monkeypatch,
+):
     # cold starts stop at the cold options' tolerance (fewer iterations; the solution says it
-    # is loose); a warm start from a loose solution runs without the warm options (here: one
-    # iteration at most) to the strict tolerance, and the one after it on the warm instance
+    # is loose); a warm start from a loose solution polishes (its inactive multipliers
+    # cleared), and the one after it is a plain warm start
     strict = reach_avoid()
-    loose = reach_avoid(
-        cold_solver_options={"ipopt.tol": 1e-2}, warm_solver_options={"ipopt.max_iter": 1}
-    )
+    loose = reach_avoid(cold_solver_options={"ipopt.tol": 1e-2})
     cold, rough = strict.solve(strategy="local"), loose.solve(strategy="local")
     assert not cold.loose and rough.loose
-    assert rough.robustness >= loose.margin - 1e-6  # no second start
+    assert rough.robustness >= loose.margin - 1e-6  # no finishing, no second start
     assert 1 < rough.iterations < cold.iterations
+    seen = _recording_solves(monkeypatch)
+    backend = loose._transcription.backend(loose._transcription.built("smooth"), "smooth", "ipopt")
+    given, named = [], backend._warm_call.named
+    monkeypatch.setattr(backend._warm_call, "named", lambda **a: given.append(a) or named(**a))
     moved = np.array([0.05, 0.0, 0.02, 0.0])
     polished = loose.solve(strategy="local", x0=moved, warm_start=rough)
-    assert polished.success and not polished.loose and polished.iterations > 1
-    reference = strict.solve(strategy="local", x0=moved, warm_start=cold)
-    assert polished.objective == pytest.approx(reference.objective, rel=1e-6)
+    # the polishing start's inactive multipliers are zero, the active ones kept
+    start = given[0]["lam_g0"]
+    assert np.count_nonzero(start) < np.count_nonzero(rough.lam_g)
+    assert np.all((start == 0) | (start == rough.lam_g))
     again = loose.solve(strategy="local", x0=moved, warm_start=polished)
-    assert again.iterations == 1 and not again.loose
+    assert seen == [(True, False, True), (True, False, False)]
+    assert polished.success and not polished.loose and not again.loose
+    reference = strict.solve(strategy="local", x0=moved, warm_start=cold)
+    assert polished.robustness == pytest.approx(reference.robustness, abs=1e-3)
+
+
+def test_a_loose_result_short_of_the_margin_is_finished_from_itself_before_a_second_start(
+    monkeypatch,
+):
+    # three cold iterations end far from the margin: the result is finished by a warm start
+    # on the plain instance (the strict tolerance), which reaches it: no cold second start
+    prob = reach_avoid(cold_solver_options={"ipopt.max_iter": 3})
+    seen = _recording_solves(monkeypatch)
+    sol = prob.solve(strategy="local")
+    assert seen == [(False, False, False), (True, True, False)]
+    assert sol.robustness >= prob.margin - 1e-6 and not sol.loose
+
+
+def test_inactive_multipliers_are_cleared_by_the_slack_indicator():
+    from mpc_stl.problem.backends import inactive_cleared
+
+    inf = np.inf
+    lam = np.array([-2.0, 1e-3, 0.5, 1e-4, -1e-4, 3.0])
+    values = np.array([0.0, 1.0, 2.0, 5.0, 0.0, 0.1])
+    lower = np.array([0.0, -inf, -inf, 0.0, -inf, 0.1])
+    upper = np.array([0.0, 1.5, 2.0, inf, inf, 4.0])
+    # equality (kept), inactive upper row, active upper row (kept), inactive lower bound,
+    # a free row (infinitely far from both bounds), an active lower bound (kept)
+    cleared = inactive_cleared(lam, values, lower, upper)
+    np.testing.assert_array_equal(cleared, [-2.0, 0.0, 0.5, 0.0, 0.0, 3.0])
 
 
 def test_cold_solver_options_need_a_solver_with_a_cold_instance():

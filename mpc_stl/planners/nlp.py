@@ -63,11 +63,11 @@ _SOLVER_OPTIONS = {"ipopt": {"ipopt.mumps_pivot_order": 0, "ipopt.min_refinement
 _WARM_OPTIONS = {"ipopt": {"ipopt.tol": 1e-3, "ipopt.tau_min": 0.9999}}
 # A cold solve (a first plan) stops at that tolerance too: its last iterations only polish a
 # point that already holds the margin (valet-a / valet-b first plans 21 -> 16 and 34 -> 30
-# iterations, the same encoded robustness). Its multipliers keep a complementarity near the
-# tolerance, and warm re-plans from them stayed there (valet-b's took 2 - 5 iterations,
-# median 37 ms instead of 16): so the first warm start from a cold result runs to IPOPT's
-# 1e-6 on the plain instance (3 - 9 iterations, once), and the re-plans after it take one
-# iteration again (docs/realtime.md).
+# iterations). Its multipliers keep a complementarity near the tolerance, and warm re-plans
+# from them stayed there (valet-b's took 2 - 5 iterations, median 37 ms instead of 16): so
+# the first warm start from a cold result starts with the inactive rows' multipliers cleared
+# (1 - 5 iterations, once), and the re-plans after it take one iteration again; a cold result
+# just short of the margin is finished to 1e-6 from itself (docs/realtime.md).
 _COLD_OPTIONS = {"ipopt": {"ipopt.tol": 1e-3}}
 
 

@@ -293,14 +293,14 @@ class Backend:
 
         # IPOPT's instances share the first one's derivative functions: warm starts (with the
         # warm options, if any, on an instance of their own), cold starts (_IPOPT_COLD and the
-        # cold options), and second starts and polishing warm starts (the options alone)
+        # cold options) and second starts (a cold start the other way: the options alone)
         base = build("", {})
         shared = {}
         if solver == "ipopt" and library is None:
             shared = {key: base.get_function(name) for key, name in _DERIVATIVES.items()}
         warm = build("_warm", shared | dict(warm_options)) if warm_options else base
         cold = base
-        # a cold result of the cold options is to be polished (RawResult.loose)
+        # a cold result of the cold options is polished by the next warm start (RawResult.loose)
         self._cold_loose = bool(cold_options)
         if solver == "ipopt":
             pushes = {k: v for k, v in _IPOPT_COLD.items() if k not in options}
@@ -351,9 +351,10 @@ class Backend:
     ) -> RawResult:
         """Solve from ``args`` (``x0``, ``p``, bounds, multipliers); never raises for a solver
         failure: an evaluation error comes back as an unsuccessful result at the start point.
-        ``second_start``: a cold start the other way (:attr:`second_start`). ``polish``: a
-        warm start from a ``loose`` result, run without the warm options (to the plain
-        tolerance), so that its multipliers are those of a strict solve again."""
+        ``second_start``: on the instance of the plain options: a cold start the other way
+        (:attr:`second_start`), or a warm start to the plain tolerance. ``polish``: a warm
+        start from a ``loose`` result, whose multipliers of inactive rows and bounds start at
+        zero (:func:`inactive_cleared`)."""
         check_solver(self.solver, timed=bool(np.isfinite(deadline)))
         if self.solver != "ipopt":
             args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
@@ -362,10 +363,14 @@ class Backend:
             if self._deadline.too_short(deadline, warm):
                 return _at_start(args, "time limit reached before the first iteration", 0, True)
             self._deadline.arm(deadline, warm)
-        if warm:
-            call = self._second_call if polish else self._warm_call
-        else:
-            call = self._second_call if second_start else self._cold_call
+        if warm and polish and self._cold_loose:
+            rows = self._rows(args["x0"], args["p"])[0]
+            args = args | {
+                "lam_g0": inactive_cleared(args["lam_g0"], rows, args["lbg"], args["ubg"]),
+                "lam_x0": inactive_cleared(args["lam_x0"], args["x0"], args["lbx"], args["ubx"]),
+            }
+        call = self._warm_call if warm else self._cold_call
+        call = self._second_call if second_start else call
         try:
             res = call.named(**args)
         except RuntimeError as err:  # evaluation errors inside the solver
@@ -386,6 +391,19 @@ class Backend:
             self._deadline is not None and self._deadline.fired,
             call is self._cold_call and self._cold_loose,
         )
+
+
+def inactive_cleared(
+    lam: np.ndarray, values: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> np.ndarray:
+    """``lam`` with zeros where its row or bound is inactive by the interior-point indicator:
+    ``values`` lie farther from the nearest bound than the multiplier's size (equalities are
+    never inactive). An iterate that stopped at a loose tolerance keeps each slack and
+    multiplier about ``mu`` from complementarity; warm starts from it at that tolerance stayed
+    there (2 - 5 iterations each on valet-b instead of one), from the cleared multipliers the
+    re-plans after the first take one iteration again (docs/realtime.md)."""
+    slack = np.minimum(values - lower, upper - values)
+    return np.where(slack > np.abs(lam), 0.0, lam)
 
 
 def _iterations(stats: dict, deadline: _Deadline | None) -> int:

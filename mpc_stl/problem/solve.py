@@ -274,13 +274,21 @@ class SolveLoop:
     # ------------------------------------------------------------------ NLP attempts
     def attempt(self, run: Run, initial_guess, warm_start: Solution | None) -> Solution:
         """One NLP solve of ``run`` from a guess, a warm start or the default start point. A
-        cold start that misses the margin is solved once more from the same point on the
-        solver's second start, when it has one (``Backend.second_start``): the two end in
-        different local optima, and the better one is kept."""
+        loose result (``Solution.loose``) that misses the margin is first finished from
+        itself to the plain tolerance. A cold start that still misses the margin is solved
+        once more from the same point on the solver's second start, when it has one
+        (``Backend.second_start``): the two end in different local optima, and the better one
+        is kept."""
         args = self.arguments(run, initial_guess, warm_start)
         backend = self.transcription.backend(run.built, run.encoding, run.solver)
         polish = warm_start is not None and warm_start.loose
         best = self._solve_once(run, backend, args, second=False, polish=polish)
+        if best.loose and not reached(best, self.problem.margin) and not run.out_of_time():
+            # a loose cold result just short of the margin: finished to the plain tolerance
+            # from itself (a few iterations) before any second start
+            finished = self.arguments(run, None, best)
+            strict = self._solve_once(run, backend, finished, second=True)
+            best = better(best, strict, self.problem.margin)
         missed = not reached(best, self.problem.margin)
         if missed and backend.second_start and not starts_warm(args) and not run.out_of_time():
             other = self._solve_once(run, backend, args, second=True)
