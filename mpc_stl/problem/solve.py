@@ -298,8 +298,9 @@ class SolveLoop:
     def _solve_once(
         self, run: Run, backend: Backend, args: dict, second: bool, polish: bool = False
     ) -> Solution:
-        """One solve of ``backend`` from ``args``, judged (``second``: on its second start;
-        ``polish``: a warm start from a loose result, :meth:`Backend.solve`)."""
+        """One solve of ``backend`` from ``args``, judged (``second``: on the plain instance,
+        a second start or the finishing of a loose result; ``polish``: a warm start from a
+        loose result; :meth:`Backend.solve`)."""
         pb, built = self.problem, run.built
         z0, lam_x0, lam_g0 = args["x0"], args["lam_x0"], args["lam_g0"]
         stop = run.deadline
