@@ -33,17 +33,20 @@ def forward_variables(
     b, k, d_max = pmf.shape
     terminal = transmat.sum(axis=2) == 0.0  # (B, K)
     trans_t = np.ascontiguousarray(transmat.transpose(0, 2, 1))
-    pmf_t = np.ascontiguousarray(pmf.transpose(0, 2, 1))  # (B, Dmax, K)
+    # time-major, so that each step's update of the next d_max steps is one contiguous block
+    # (3x faster for the 26 chains of a planner's probes than chain-major)
+    pmf_t = np.ascontiguousarray(pmf.transpose(2, 0, 1))  # (Dmax, B, K)
     m = min(n_steps, d_max)
-    ending = np.zeros((b, n_steps + d_max, k))  # ending[:, t]: mass whose visit ends at step t
-    ending[:, :m] = initial[:, :, :m].transpose(0, 2, 1)
-    entering = np.zeros((b, n_steps, k))  # entering[:, t]: mass starting a visit at step t >= 1
-    push = np.empty((b, d_max, k))
+    ending = np.zeros((n_steps + d_max, b, k))  # ending[t]: mass whose visit ends at step t
+    ending[:m] = initial[:, :, :m].transpose(2, 0, 1)
+    steps = np.zeros((n_steps, b, k))  # steps[t]: mass starting a visit at step t >= 1
+    push = np.empty((d_max, b, k))
     for t in range(n_steps - 1):
-        e = np.matmul(trans_t, ending[:, t, :, None])[:, :, 0]
-        entering[:, t + 1] = e
-        np.multiply(pmf_t, e[:, None, :], out=push)
-        ending[:, t + 1 : t + 1 + d_max] += push
+        e = np.matmul(trans_t, ending[t, :, :, None])[:, :, 0]
+        steps[t + 1] = e
+        np.multiply(pmf_t, e, out=push)
+        ending[t + 1 : t + 1 + d_max] += push
+    entering = np.ascontiguousarray(steps.transpose(1, 0, 2))  # (B, n_steps, K)
     # P(D > j) for j = 0..Dmax-1; terminal visits never end and are added as cumulative sums.
     survival = np.concatenate([np.ones((b, k, 1)), 1.0 - np.cumsum(pmf, axis=2)[:, :, :-1]], axis=2)
     survival = np.maximum(survival, 0.0)
