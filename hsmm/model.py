@@ -382,11 +382,19 @@ def forward_variables(
     return _forward(initial, transmat, pmf, int(n_steps))
 
 
+def state_paths(
+    models: Sequence[HSMM], n_steps: int, start: np.ndarray | None = None
+) -> np.ndarray:
+    """``(B, n_steps)``: each model's most likely state per step (the argmax of its forward
+    variables), computed in one pass."""
+    return forward_variables(models, n_steps, start).argmax(axis=2)
+
+
 def references(
     models: Sequence[HSMM], n_steps: int, start: np.ndarray | None = None
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """``HSMM.reference`` of each of ``models``, their forward variables in one pass."""
-    states = forward_variables(models, n_steps, start).argmax(axis=2)
+    states = state_paths(models, n_steps, start)
     return [(m.means_[q], m.covariances_[q]) for m, q in zip(models, states, strict=True)]
 
 

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from hsmm import HSMM
-from hsmm.model import references
+from hsmm.model import state_paths
 from mpc_stl.tracking import track
 from mpc_stl.vehicles import VehicleModel
 
@@ -52,9 +52,11 @@ def soft_references(
     HSMM reproductions in one pass."""
     start = None if start_pose is None else VehicleModel.features(np.asarray(start_pose)[:3])
     out = []
-    for means, covs in references(models, n_steps, start):
-        d = means.shape[1]
-        out.append((means, np.linalg.inv(covs + (min_std**2) * np.eye(d))))
+    for model, states in zip(models, state_paths(models, n_steps, start), strict=True):
+        d = model.means_.shape[1]
+        # one precision per state (the same values as inverting every step's covariance)
+        precisions = np.linalg.inv(model.covariances_ + (min_std**2) * np.eye(d))
+        out.append((model.means_[states], precisions[states]))
     return out
 
 

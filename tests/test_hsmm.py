@@ -99,6 +99,20 @@ def test_forward_variable_matches_naive_recursion_and_sampling(truth):
     assert np.abs(freq - truth.forward_variable(100)).max() < 0.1
 
 
+def test_soft_references_are_each_steps_mean_and_inverted_widened_covariance(model):
+    # one precision per state, indexed by the state path: the same values as inverting
+    # every step's covariance (plus min_std^2 on the diagonal)
+    from mpc_stl.references import soft_references
+
+    timings = [model, model.with_timing(duration_shifts=[0, -5, 12, 0], skip=[1])]
+    for m, (means, precisions) in zip(
+        timings, soft_references(timings, 90, None, 0.3), strict=True
+    ):
+        ref_means, ref_covs = m.reference(90)
+        np.testing.assert_array_equal(means, ref_means)
+        np.testing.assert_array_equal(precisions, np.linalg.inv(ref_covs + 0.09 * np.eye(2)))
+
+
 def test_many_timings_reproduce_in_one_pass_as_each_alone(model, truth):
     """The planner's screening path: one model under many timings (duration supports of
     different lengths, a skipped state), with and without a start, in one recursion."""
