@@ -78,12 +78,19 @@ def _naive_forward(initial, transmat, pmf, n_steps):
     return np.array(out)
 
 
-def test_forward_variable_matches_naive_recursion_and_sampling(truth):
+@pytest.mark.parametrize("chain", ["ergodic", "forward-only"])
+def test_forward_variable_matches_naive_recursion_and_sampling(truth, chain):
+    # an ergodic chain runs the recursion step by step, a left-to-right one (with skips)
+    # state by state
     rng = np.random.default_rng(3)
     k, d = 5, 12
     trans = rng.random((k, k)) * (1 - np.eye(k))
-    trans /= trans.sum(axis=1, keepdims=True)
-    trans[2] = 0.0  # one terminal state in an ergodic chain
+    if chain == "forward-only":
+        trans = np.triu(trans, 1)
+        trans[-1] = 0.0
+    rows = trans.sum(axis=1, keepdims=True)
+    trans = np.divide(trans, rows, out=np.zeros_like(trans), where=rows > 0)
+    trans[2] = 0.0  # one terminal state inside the chain
     pmf = rng.random((k, d))
     pmf /= pmf.sum(axis=1, keepdims=True)
     initial = rng.random((k, d))
