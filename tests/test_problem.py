@@ -163,16 +163,34 @@ def test_cold_solver_options_end_cold_solves_loose_and_the_next_warm_start_polis
     assert polished.robustness == pytest.approx(reference.robustness, abs=1e-3)
 
 
-def test_a_loose_result_short_of_the_margin_is_finished_from_itself_before_a_second_start(
-    monkeypatch,
+@pytest.mark.parametrize("short, finished", [(1e-4, True), (0.5, False)])
+def test_a_loose_result_just_short_of_the_margin_is_finished_before_a_second_start(
+    monkeypatch, short, finished
 ):
-    # three cold iterations end far from the margin: the result is finished by a warm start
-    # on the plain instance (the strict tolerance), which reaches it: no cold second start
-    prob = reach_avoid(cold_solver_options={"ipopt.max_iter": 3})
+    # the loose cold result judged ``short`` below the margin: 1e-4 short it is finished by a
+    # warm start on the plain instance (which reaches the margin: no second start); 0.5
+    # short, the cold second start runs at once (a finish would end next to it)
+    from dataclasses import replace
+
+    from mpc_stl.problem import solve
+
+    prob = reach_avoid(cold_solver_options={"ipopt.tol": 1e-2})
     seen = _recording_solves(monkeypatch)
+    once = solve.SolveLoop._solve_once
+
+    def judged(self, run, backend, args, second, polish=False):
+        sol = once(self, run, backend, args, second, polish)
+        if sol.loose:
+            sol = replace(sol, robustness=prob.margin - short)
+        return sol
+
+    monkeypatch.setattr(solve.SolveLoop, "_solve_once", judged)
     sol = prob.solve(strategy="local")
-    assert seen == [(False, False, False), (True, True, False)]
-    assert sol.robustness >= prob.margin - 1e-6 and not sol.loose
+    second = (True, True, False) if finished else (False, True, False)
+    assert seen == [(False, False, False), second]
+    assert not sol.loose
+    if finished:
+        assert sol.robustness >= prob.margin - 1e-6
 
 
 def test_inactive_multipliers_are_cleared_by_the_slack_indicator():

@@ -30,6 +30,13 @@ from mpc_stl.problem.transcription import (
 from mpc_stl.timing import decayed_max
 from mpc_stl.validate import number
 
+# A loose result (Solution.loose) at most this far below the margin (times max(1, margin)) is
+# finished from itself to the plain tolerance: valet-b variant 3's loose first plan ended
+# 3e-6 short and took 7 iterations to reach it, where a second start took 56. Farther below,
+# a finish ends next to the loose result (pullout variant 5: -0.56 -> -0.56 in 8 - 28
+# iterations), so the second start runs at once.
+FINISH_GAP = 1e-2
+
 
 @dataclass
 class Run:
@@ -274,18 +281,16 @@ class SolveLoop:
     # ------------------------------------------------------------------ NLP attempts
     def attempt(self, run: Run, initial_guess, warm_start: Solution | None) -> Solution:
         """One NLP solve of ``run`` from a guess, a warm start or the default start point. A
-        loose result (``Solution.loose``) that misses the margin is first finished from
-        itself to the plain tolerance. A cold start that still misses the margin is solved
-        once more from the same point on the solver's second start, when it has one
-        (``Backend.second_start``): the two end in different local optima, and the better one
-        is kept."""
+        loose result (``Solution.loose``) just short of the margin (:data:`FINISH_GAP`) is
+        first finished from itself to the plain tolerance. A cold start that still misses the
+        margin is solved once more from the same point on the solver's second start, when it
+        has one (``Backend.second_start``): the two end in different local optima, and the
+        better one is kept."""
         args = self.arguments(run, initial_guess, warm_start)
         backend = self.transcription.backend(run.built, run.encoding, run.solver)
         polish = warm_start is not None and warm_start.loose
         best = self._solve_once(run, backend, args, second=False, polish=polish)
-        if best.loose and not reached(best, self.problem.margin) and not run.out_of_time():
-            # a loose cold result just short of the margin: finished to the plain tolerance
-            # from itself (a few iterations) before any second start
+        if self._just_short(best) and not run.out_of_time():
             finished = self.arguments(run, None, best)
             strict = self._solve_once(run, backend, finished, second=True)
             best = better(best, strict, self.problem.margin)
@@ -294,6 +299,12 @@ class SolveLoop:
             other = self._solve_once(run, backend, args, second=True)
             best = better(best, other, self.problem.margin)
         return best
+
+    def _just_short(self, sol: Solution) -> bool:
+        """``sol`` is loose and misses the margin by at most :data:`FINISH_GAP`."""
+        margin = self.problem.margin
+        gap = FINISH_GAP * max(1.0, margin)
+        return sol.loose and not reached(sol, margin) and sol.robustness >= margin - gap
 
     def _solve_once(
         self, run: Run, backend: Backend, args: dict, second: bool, polish: bool = False
