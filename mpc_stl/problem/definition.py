@@ -60,8 +60,9 @@ class Definition:
         looser ``ipopt.tol`` for re-plans that start next to their optimum).
     cold_solver_options: options for cold starts only, merged over ``solver_options``; IPOPT
         only. Their results are ``Solution.loose``: a warm start from one starts with the
-        multipliers of its inactive rows cleared, and one that misses the margin is finished
-        from itself without them (e.g. a looser ``ipopt.tol`` that ends a first plan sooner).
+        multipliers of its inactive rows cleared, and one just short of the margin is
+        finished from itself without them (e.g. a looser ``ipopt.tol`` that ends a first plan
+        sooner).
     compiled: IPOPT's functions from a compiled library (:mod:`mpc_stl.problem.compiled`):
         ``"auto"`` when the user cache has one for this structure, ``"yes"`` compiling it
         first if not (minutes, once per structure), ``"no"`` never.
