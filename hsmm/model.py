@@ -260,7 +260,7 @@ class HSMM:
 
     def state_sequence(self, n_steps: int, start: np.ndarray | None = None) -> np.ndarray:
         """The most probable state at each step (argmax of the forward variable)."""
-        return self.forward_variable(n_steps, start).argmax(axis=1)
+        return state_paths([self], n_steps, start)[0]
 
     def reference(
         self, n_steps: int, start: np.ndarray | None = None
