@@ -81,6 +81,7 @@ class _Stage:
         self.x, self.u = ca.SX.sym("x", dyn.nx), ca.SX.sym("u", dyn.nu)
         self.known = ca.SX.sym("known", len(self.per_sample))
         columns = {name: self.known[i] for i, name in enumerate(self.per_sample)}
+        self.xu = ca.vertcat(self.x, self.u)  # a sample's stage arguments: state, input
         columns |= problem.sample_signals(self.x, self.u)
         enc = ex.encoding
         self.values = sample_values(enc.outlined, columns, enc.k, enc.smooth_max)
@@ -130,9 +131,8 @@ class _Stage:
         """The outlined values ``t(z)`` and ``T = dt/dz`` (sparse: row i holds the stage
         Jacobian's row of symbol i at its sample's arguments), from one call per sample of
         the stage function's values and Jacobian together."""
-        xu = ca.vertcat(self.x, self.u)
-        nxu = xu.shape[0]
-        jacobian = ca.jacobian(self.values, xu)
+        nxu = self.xu.shape[0]
+        jacobian = ca.jacobian(self.values, self.xu)
         stage_jac = ca.Function(
             "stage_jac",
             [self.x, self.u, self.known],
@@ -143,14 +143,12 @@ class _Stage:
         by_output = defaultdict(list)
         for r, c in zip(*jacobian.sparsity().get_triplet(), strict=True):
             by_output[r].append(c)
-        rows, cols, entries = [], [], []
-        for i, (q, k) in enumerate(self.sources):
-            for j in by_output[q]:
-                rows.append(i)
-                cols.append(self._column(k, j))
-                entries.append(jacobians[q, k * nxu + j])
-        shape = (self.symbols.shape[0], self.ex.z.shape[0])
-        T = ca.SX.triplet(rows, cols, ca.vertcat(ca.SX(0, 1), *entries), *shape)
+        entries = {
+            (i, self._column(k, j)): jacobians[q, k * nxu + j]
+            for i, (q, k) in enumerate(self.sources)
+            for j in by_output[q]
+        }
+        T = _triplet(entries, self.symbols.shape[0], self.ex.z.shape[0])
         return self._pick(values), T
 
     def _jac_g(self, t_of_z: ca.SX, T: ca.SX) -> ca.Function:
@@ -179,10 +177,9 @@ class _Stage:
         for i, (q, k) in enumerate(self.sources):
             weight[q, k] = weight[q, k] + l_t[i]
         W = _triplet(weight, self.values.shape[0], n + 1)
-        xu = ca.vertcat(self.x, self.u)
-        nxu = xu.shape[0]
+        nxu = self.xu.shape[0]
         weights = ca.SX.sym("weights", self.values.shape[0])
-        hessian = ca.triu(ca.hessian(ca.dot(weights, self.values), xu)[0])
+        hessian = ca.triu(ca.hessian(ca.dot(weights, self.values), self.xu)[0])
         stage_hess = ca.Function(
             "stage_hess",
             [self.x, self.u, self.known, weights],
