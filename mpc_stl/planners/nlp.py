@@ -59,8 +59,19 @@ _SOLVER_OPTIONS = {"ipopt": {"ipopt.mumps_pivot_order": 0, "ipopt.min_refinement
 # tolerance. Together: one iteration on 33 of 39 valet-b re-plans, 39 of 39 on valet-a
 # (docs/realtime.md). Cold solves keep IPOPT's defaults (there 0.9999 was no better). The
 # constraint and complementarity tolerances (1e-4) still hold; the plan is judged by its exact
-# robustness as any other.
-_WARM_OPTIONS = {"ipopt": {"ipopt.tol": 1e-3, "ipopt.tau_min": 0.9999}}
+# robustness as any other. MUMPS orders a warm solve's KKT system by QAMD and without the
+# permuting scaling (a weighted matching on the values): each IPOPT call redoes the analysis,
+# a third of a one-iteration solve; captured re-plans (39 each, CPU median) valet-a 13.4 ->
+# 11.4 ms, valet-b 17.4 -> 14.5 ms, crosswalk / occluded / pullout within 5 %. Cold solves
+# keep AMD with the scaling (no faster without it: 314 -> 311 iterations, CPU +5 %).
+_WARM_OPTIONS = {
+    "ipopt": {
+        "ipopt.tol": 1e-3,
+        "ipopt.tau_min": 0.9999,
+        "ipopt.mumps_pivot_order": 6,
+        "ipopt.mumps_permuting_scaling": 0,
+    }
+}
 # A cold solve (a first plan) stops at that tolerance too: its last iterations only polish a
 # point that already holds the margin (valet-a / valet-b first plans 21 -> 16 and 34 -> 30
 # iterations). Its multipliers keep a complementarity near the tolerance, and warm re-plans
