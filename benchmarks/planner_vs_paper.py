@@ -5,9 +5,10 @@ cycle's request: what the sensor sees at t = 0), median of ``--repeats`` runs, a
 the 5 s cycle (goal <= 5 %); a single plan of the whole 20 s task from the start (true obstacle
 motion as the known signals) by each planner: planning time, the ratio paper / nlp, the exact
 space robustness of the plan and the geometric check. Then the receding-horizon case: the
-paper's 4 cycles per planner, and the nlp planner every 0.5 s with its budget as a hard limit
-(rows stopped by the budget, rows over it, the median and p95 of the warm re-plans). Last, the
-NLP solvers side by side on the same single plan.
+paper's 4 cycles per planner (each plan's time, their ratio, and the whole run's planning time,
+plans the loop rejected and planned again included), and the nlp planner every 0.5 s with its
+budget as a hard limit (rows stopped by the budget, rows over it, the median and p95 of the
+warm re-plans). Last, the NLP solvers side by side on the same single plan.
 
     python benchmarks/planner_vs_paper.py [--scenarios valet-a,valet-b] [--solvers ipopt,sqpmethod,fatrop]
 """
@@ -114,6 +115,13 @@ def main() -> None:
                 f"{planner_name:>8} {np.array2string(per_cycle[planner_name], precision=3)} "
                 f"spec {result.spec_robustness:+.3f} collision {result.geometry.collision}"
             )
+        totals = {name: float(times.sum()) for name, times in per_cycle.items()}
+        print(
+            f"whole run: planning time paper {totals['paper']:.2f} s in "
+            f"{len(per_cycle['paper'])} plans, nlp {totals['nlp']:.3f} s in "
+            f"{len(per_cycle['nlp'])}: {totals['paper'] / totals['nlp']:.1f}x (goal >= 50x; "
+            "a plan the loop rejects is planned again, and those plans count)"
+        )
         if len(per_cycle["paper"]) == len(per_cycle["nlp"]):
             ratio = per_cycle["paper"] / per_cycle["nlp"]
             print(
