@@ -144,3 +144,29 @@ def test_the_key_is_the_same_in_another_process():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == _key(_problem())
+
+
+def test_the_code_in_the_key_is_its_syntax_without_docstrings_and_comments():
+    source = '"""Module."""\n\ndef f(x):\n    """Doc."""\n    return x + 1  # one\n\n\nclass A:\n    """Doc."""\n\n    y = "data"\n'
+    edited = (
+        '"""Another text."""\n# a comment\ndef f(x):\n    """Other doc."""\n    return (x\n'
+        '            + 1)\n\nclass A:\n    y = "data"\n'
+    )
+    assert structure.code_of(edited) == structure.code_of(source)
+    for changed in (source.replace("x + 1", "x + 2"), source.replace('"data"', '"other"')):
+        assert structure.code_of(changed) != structure.code_of(source)
+
+
+def test_the_code_digest_is_kept_in_the_cache_and_read_back(tmp_path, monkeypatch):
+    fresh = structure._code_digest.__wrapped__
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    digest = fresh()
+    (kept,) = tmp_path.glob("code-*.txt")
+    assert kept.read_text() == digest
+    kept.write_text("f" * 64)  # what is kept is what is used (no parsing)
+    assert fresh() == "f" * 64
+    kept.write_text("torn")  # not a digest: parsed again
+    assert fresh() == digest
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / "file"))
+    (tmp_path / "file").write_text("")  # an unusable cache folder only costs the parsing
+    assert fresh() == digest

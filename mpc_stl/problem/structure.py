@@ -5,8 +5,8 @@ expressions), and hashing the graph another 0.4 s, while a study's variants and 
 run share one structure. The key hashes what the transcription reads instead: every field of
 the :class:`~mpc_stl.problem.definition.Definition` that a graph depends on (:data:`FIELDS`,
 the functions among them traced once on symbols and serialised), the encoding, the smooth
-temperature, the CasADi version and the source of the code that builds the graph
-(:data:`BUILDERS`), so a changed problem, CasADi or transcription never finds a stale entry.
+temperature, the CasADi version and the code that builds the graph (:data:`BUILDERS`, its
+syntax without docstrings and comments), so a changed problem, CasADi or transcription never finds a stale entry.
 ``tests/test_structure.py`` records which fields the transcription reads and checks that
 :data:`FIELDS` names all of them. Per-solve data (signals, the reference's values, ``x0``,
 solver options) are parameters, bounds or options of the solver, not part of the graph.
@@ -14,6 +14,8 @@ solver options) are parameters, bounds or options of the solver, not part of the
 
 from __future__ import annotations
 
+import ast
+import contextlib
 import hashlib
 from functools import cache
 from pathlib import Path
@@ -21,6 +23,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from mpc_stl.atomic import write_text
+from mpc_stl.problem.compiled import cache_dir
 from mpc_stl.problem.definition import Definition
 
 FIELDS = (  # the Definition's fields an NLP graph (with its bounds and judges) depends on
@@ -111,11 +115,48 @@ def _data(value) -> bytes:
 
 @cache
 def _code_digest() -> str:
-    """The SHA-256 of the source files that build NLP graphs (read once per process)."""
-    digest = hashlib.sha256()
+    """The SHA-256 of the code of the files that build NLP graphs (once per process). Parsing
+    them takes 0.1 s, so the digest is kept in the cache folder under the digest of their
+    bytes (hashed in a millisecond)."""
+    paths = []
     for name in BUILDERS:
         root = _PACKAGE / name
-        for path in sorted(root.rglob("*.py")) if root.is_dir() else [root]:
-            digest.update(str(path.relative_to(_PACKAGE)).encode() + b"\0")
-            digest.update(path.read_bytes())
-    return digest.hexdigest()
+        paths += sorted(root.rglob("*.py")) if root.is_dir() else [root]
+    sources = {str(path.relative_to(_PACKAGE)): path.read_text() for path in paths}
+    text = hashlib.sha256()
+    for name, source in sources.items():
+        text.update(name.encode() + b"\0" + source.encode() + b"\0")
+    kept = cache_dir() / f"code-{text.hexdigest()[:32]}.txt"
+    with contextlib.suppress(OSError):
+        digest = kept.read_text().strip()
+        if len(digest) == 64:
+            return digest
+    code = hashlib.sha256()
+    for name, source in sources.items():
+        code.update(name.encode() + b"\0" + code_of(source).encode() + b"\0")
+    with contextlib.suppress(OSError):  # a read-only cache only costs the parsing
+        kept.parent.mkdir(parents=True, exist_ok=True)
+        write_text(kept, code.hexdigest())
+    return code.hexdigest()
+
+
+def code_of(source: str) -> str:
+    """``source``'s syntax tree without docstrings, comments, line numbers or layout: an edit
+    of the text alone keeps the compiled libraries (recompiling valet-b takes minutes)."""
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if isinstance(node, _DOCUMENTED) and body and _is_docstring(body[0]):
+            node.body = body[1:]
+    return ast.dump(tree, annotate_fields=False)
+
+
+_DOCUMENTED = (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)
+
+
+def _is_docstring(statement: ast.stmt) -> bool:
+    return (
+        isinstance(statement, ast.Expr)
+        and isinstance(statement.value, ast.Constant)
+        and isinstance(statement.value.value, str)
+    )
