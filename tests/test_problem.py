@@ -96,20 +96,34 @@ def test_the_nlp_planners_warm_options_end_next_to_the_strict_optimum_in_fewer_i
         assert b.robustness == pytest.approx(a.robustness, abs=1e-4)
 
 
-def test_a_second_start_runs_without_the_warm_options(monkeypatch):
-    # a margin out of reach: the cold start misses it and is solved once more the other way,
-    # as many iterations with the warm options as without them
+def _recording_solves(monkeypatch, record=None) -> list:
+    """``record(args, second_start, polish, raw)`` of every back-end solve from now on
+    (default: ``(warm, second_start, polish)``)."""
     from mpc_stl.problem import backends
+
+    if record is None:
+
+        def record(args, second_start, polish, raw):
+            return backends.starts_warm(args), second_start, polish
 
     seen = []
     solve = backends.Backend.solve
 
     def recording(self, args, deadline=np.inf, second_start=False, polish=False):
         raw = solve(self, args, deadline, second_start, polish)
-        seen.append((second_start, raw.iterations))
+        seen.append(record(args, second_start, polish, raw))
         return raw
 
     monkeypatch.setattr(backends.Backend, "solve", recording)
+    return seen
+
+
+def test_a_second_start_runs_without_the_warm_options(monkeypatch):
+    # a margin out of reach: the cold start misses it and is solved once more the other way,
+    # as many iterations with the warm options as without them
+    seen = _recording_solves(
+        monkeypatch, lambda args, second, polish, raw: (second, raw.iterations)
+    )
     results = []
     for options in (None, {"ipopt.max_iter": 1}):
         seen.clear()
@@ -117,21 +131,6 @@ def test_a_second_start_runs_without_the_warm_options(monkeypatch):
         results.append(list(seen))
     assert [second for second, _ in results[0]] == [False, True]
     assert results[1] == results[0] and results[0][1][1] > 1
-
-
-def _recording_solves(monkeypatch) -> list:
-    """(warm, second_start, polish) of every back-end solve from now on."""
-    from mpc_stl.problem import backends
-
-    seen = []
-    solve = backends.Backend.solve
-
-    def recording(self, args, deadline=np.inf, second_start=False, polish=False):
-        seen.append((backends.starts_warm(args), second_start, polish))
-        return solve(self, args, deadline, second_start, polish)
-
-    monkeypatch.setattr(backends.Backend, "solve", recording)
-    return seen
 
 
 def test_cold_solver_options_end_cold_solves_loose_and_the_next_warm_start_polishes(
@@ -250,19 +249,10 @@ def test_known_signals_are_parameters():
 def test_a_warm_start_keeps_the_previous_auxiliaries_while_every_row_holds(monkeypatch):
     # the eventually's smooth max reads epigraph variables that the solver pushes below their
     # values (their weights vanish); at their natural values the max, and the root, read less
-    from mpc_stl.problem import backends
-
     prob = _below_a_wall("x > 1 and y > -1")
     first = prob.solve(strategy="local")
-    built = prob._transcription.built("smooth")
-    lay, starts = built.layout, []
-    solve = backends.Backend.solve
-
-    def recording(self, args, deadline=np.inf, second_start=False, polish=False):
-        starts.append(np.array(args["x0"]))
-        return solve(self, args, deadline, second_start, polish)
-
-    monkeypatch.setattr(backends.Backend, "solve", recording)
+    lay = prob._transcription.built("smooth").layout
+    starts = _recording_solves(monkeypatch, lambda args, *_: np.array(args["x0"]))
     prob.solve(strategy="local", warm_start=first)  # the same parameters: every row holds
     # the plan now crosses the wall: rows fail
     prob.solve(strategy="local", warm_start=first, signals={"wall": CLOSING_WALL})
