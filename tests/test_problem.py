@@ -162,6 +162,22 @@ def test_cold_solver_options_end_cold_solves_loose_and_the_next_warm_start_polis
     assert polished.robustness == pytest.approx(reference.robustness, abs=1e-3)
 
 
+def test_a_polishing_start_refused_by_the_deadline_hands_back_cleared_multipliers():
+    # a warm start's first iteration "took" 10 s, so a 1 s limit refuses it; the result is its
+    # start, which is not loose: its multipliers must be the cleared ones, or the warm starts
+    # after it would keep the loose complementarity for the rest of the run
+    prob = reach_avoid(cold_solver_options={"ipopt.tol": 1e-2})
+    rough = prob.solve(strategy="local")
+    backend = prob._transcription.backend(prob._transcription.built("smooth"), "smooth", "ipopt")
+    backend._deadline.first_s[True] = 10.0
+    moved = np.array([0.05, 0.0, 0.02, 0.0])
+    cut = prob.solve(strategy="local", x0=moved, warm_start=rough, time_limit=1.0)
+    assert rough.loose and cut.timed_out and cut.iterations == 0 and not cut.loose
+    lam_g = cut.iterate[2]
+    assert np.count_nonzero(lam_g) < np.count_nonzero(rough.lam_g)
+    assert np.all((lam_g == 0) | (lam_g == rough.lam_g))
+
+
 @pytest.mark.parametrize("short, finished", [(1e-4, True), (0.5, False)])
 def test_a_loose_result_just_short_of_the_margin_is_finished_before_a_second_start(
     monkeypatch, short, finished

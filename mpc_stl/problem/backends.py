@@ -354,21 +354,22 @@ class Backend:
         ``second_start``: on the instance of the plain options: a cold start the other way
         (:attr:`second_start`), or a warm start to the plain tolerance. ``polish``: a warm
         start from a ``loose`` result, whose multipliers of inactive rows and bounds start at
-        zero (:func:`inactive_cleared`)."""
+        zero (:func:`inactive_cleared`; a start refused by the deadline returns them cleared,
+        so the warm start after it needs no polish)."""
         check_solver(self.solver, timed=bool(np.isfinite(deadline)))
         if self.solver != "ipopt":
             args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
         warm = starts_warm(args)
-        if self._deadline is not None:
-            if self._deadline.too_short(deadline, warm):
-                return _at_start(args, "time limit reached before the first iteration", 0, True)
-            self._deadline.arm(deadline, warm)
-        if warm and polish and self._cold_loose:
+        if warm and polish and self._cold_loose:  # also when refused: the start is the result
             rows = self._rows(args["x0"], args["p"])[0]
             args = args | {
                 "lam_g0": inactive_cleared(args["lam_g0"], rows, args["lbg"], args["ubg"]),
                 "lam_x0": inactive_cleared(args["lam_x0"], args["x0"], args["lbx"], args["ubx"]),
             }
+        if self._deadline is not None:
+            if self._deadline.too_short(deadline, warm):
+                return _at_start(args, "time limit reached before the first iteration", 0, True)
+            self._deadline.arm(deadline, warm)
         call = self._warm_call if warm else self._cold_call
         call = self._second_call if second_start else call
         try:
