@@ -11,6 +11,7 @@ import scenarios
 from mpc_stl import bayesopt
 from mpc_stl.planners import NLPPlanner, NLPSettings
 from mpc_stl.planners.base import PlanRequest
+from mpc_stl.planners.nlp import Screening
 from mpc_stl.problem import Problem, Solution
 from mpc_stl.references import fit_demonstrations
 from mpc_stl.world import World
@@ -30,7 +31,8 @@ def test_screened_timings_are_ranked_best_first(setting):
     scenario, model, request = setting
     planner = NLPPlanner(scenario, model, NLPSettings(screen_budget=12, solve_budget=1))
     signals = planner._signals(request)
-    candidates = planner._screen(request, signals)
+    candidates, complete = planner._screen(request, signals)
+    assert complete
     scores = [score for score, *_ in candidates]
     assert len(scores) >= 10 and scores[0] > scores[-1]
     assert scores == sorted(scores, reverse=True)
@@ -65,14 +67,14 @@ def test_screening_in_batches_before_a_deadline_scores_as_one_batch(setting):
     scenario, model, request = setting
     planner = NLPPlanner(scenario, model, NLPSettings(solve_budget=1))
     signals = planner._signals(request)
-    whole = planner._screen(request, signals)
-    batched = planner._screen(request, signals, time.perf_counter() + 600.0)
+    whole = planner._screen(request, signals).candidates
+    batched = planner._screen(request, signals, time.perf_counter() + 600.0).candidates
     assert len(batched) == len(whole) > 26
     for (a, model_a, _, (x_a, _)), (b, model_b, _, (x_b, _)) in zip(whole, batched, strict=True):
         assert a == pytest.approx(b, abs=1e-12)
         np.testing.assert_array_equal(model_a.duration_means_, model_b.duration_means_)
         np.testing.assert_array_equal(x_a, x_b)
-    assert planner._screen(request, signals, time.perf_counter() - 1.0) == []
+    assert planner._screen(request, signals, time.perf_counter() - 1.0) == Screening([], False)
 
 
 def test_the_warm_up_does_the_one_time_set_up_and_leaves_no_trace(setting, monkeypatch):
@@ -123,7 +125,8 @@ def _scripted(setting, monkeypatch, robustness: list[float]) -> tuple[NLPPlanner
 
     def screen(request, signals, deadline=np.inf):
         screened.append(request.step)
-        return [(100.0, model, planner.nominal, planner.initial_candidate(request))]
+        candidate = (100.0, model, planner.nominal, planner.initial_candidate(request))
+        return Screening([candidate], complete=True)
 
     def solve(request, signals, reference, deadline, guess=None, warm=None, strategy="local"):
         x, u = planner.initial_candidate(request)
@@ -167,3 +170,37 @@ def test_a_search_the_budget_cut_sets_no_ceiling(setting, monkeypatch) -> None:
     assert cut.timed_out and cut.info["nlp_solves"] == 0 and screened == [0]
     again = planner.plan(request)  # solves from the screened timing: 0.3, then searches
     assert again.robustness == 0.3 and again.info["nlp_solves"] == 2 and screened == [0, 0]
+
+
+def test_a_search_cut_before_its_candidate_solve_sets_no_ceiling(setting, monkeypatch) -> None:
+    """A budgeted step whose search screens but has no time left for a candidate solve did
+    not run to its end: the warm plan it keeps (0.2) is no ceiling, so an unbudgeted step
+    whose warm plan stays at 0.2 searches."""
+    _, _, request = setting
+    planner, screened = _scripted(setting, monkeypatch, [-1.0, 0.2, 0.2, 0.1])
+    planner.plan(request)  # searches, ends unsatisfied at -1: no ceiling
+    x, u = planner.initial_candidate(request)
+    monkeypatch.setattr(planner.problem, "shortest_solve_s", lambda *a: 10.0)
+    tight = PlanRequest(10, x[:11], u[:10], request.signals, budget_s=0.5)
+    cut = planner.plan(tight)  # warm 0.2: screens, then no candidate solve fits
+    assert screened == [0, 10] and cut.info["nlp_solves"] == 1
+    assert planner._search_ceiling is None
+    monkeypatch.setattr(planner.problem, "shortest_solve_s", lambda *a: 0.0)
+    planner.plan(PlanRequest(10, x[:11], u[:10], request.signals))  # warm 0.2: searches
+    assert screened == [0, 10, 10]
+
+
+def test_a_search_whose_screening_the_deadline_cut_sets_no_ceiling(setting, monkeypatch):
+    """The same for a screening cut short by the deadline (``Screening.complete`` False): its
+    candidate's solve ending at 0.2 is no ceiling either."""
+    _, _, request = setting
+    planner, screened = _scripted(setting, monkeypatch, [-1.0, 0.2, 0.2, 0.2, 0.2])
+    planner.plan(request)  # searches, ends unsatisfied at -1
+    scripted = planner._screen
+    monkeypatch.setattr(planner, "_screen", lambda *a: scripted(*a)._replace(complete=False))
+    x, u = planner.initial_candidate(request)
+    step = PlanRequest(10, x[:11], u[:10], request.signals)
+    planner.plan(step)  # warm 0.2 searches; the cut screening's candidate also ends at 0.2
+    assert planner._search_ceiling is None
+    planner.plan(step)  # warm 0.2 again: no search ended at 0.2, so it searches
+    assert screened == [0, 10, 10]

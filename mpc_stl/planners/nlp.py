@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -80,6 +81,14 @@ _WARM_OPTIONS = {
 # (1 - 5 iterations, once), and the re-plans after it take one iteration again; a cold result
 # just short of the margin is finished to 1e-6 from itself (docs/realtime.md).
 _COLD_OPTIONS = {"ipopt": {"ipopt.tol": 1e-3}}
+
+
+class Screening(NamedTuple):
+    """Screened HSMM timings, best first, as ``(score, model, reference, guess)``; and whether
+    the screening ran to its end (False: the deadline cut it)."""
+
+    candidates: list[tuple]
+    complete: bool
 
 
 @dataclass(frozen=True)
@@ -402,10 +411,11 @@ class NLPPlanner:
                 and time.perf_counter() < deadline
             )
         ):
-            candidates = []
+            candidates, complete = [], False  # complete: the search ran to its end
             if self.settings.search == "timing":
-                candidates = self._screen(request, signals, deadline)
+                candidates, complete = self._screen(request, signals, deadline)
             elif time.perf_counter() < deadline:  # Problem.solve's generic search
+                complete = True
                 reference = self._reference(self.model, request)
                 guess = self._guess(reference, request)
                 sol = self._solve(
@@ -423,14 +433,15 @@ class NLPPlanner:
                     self.settings.solver, self.settings.encoding
                 )
                 if time.perf_counter() + shortest >= deadline:
-                    break  # no time left for an iteration and judging its result
+                    complete = False  # no time left for an iteration and judging its result
+                    break
                 sol = self._solve(request, signals, reference, deadline, guess=guess)
                 solves += 1
                 if best is None or self.problem.rank(sol) > self.problem.rank(best):
                     best, timing, used = sol, model, reference
                 if best.robustness >= margin:
                     break
-            if best is not None and time.perf_counter() < deadline:  # the search ran to its end
+            if best is not None and complete and time.perf_counter() < deadline:
                 self._search_ceiling = best.robustness if 0 < best.robustness < margin else None
         if best is None:  # the budget ran out before any NLP solve: the best screened path
             self._resume = fallback[1]
@@ -504,15 +515,14 @@ class NLPPlanner:
             },
         )
 
-    def _screen(self, request: PlanRequest, signals, deadline: float = np.inf) -> list[tuple]:
+    def _screen(self, request: PlanRequest, signals, deadline: float = np.inf) -> Screening:
         """Rank HSMM timings by the exact robustness of a path along their reference.
 
         Each candidate costs a reproduction and a share of one vectorised robustness pass
         (milliseconds), so many timings are screened before any NLP is solved: the nominal
         and current timings and structured "wait longer in state j" probes (scored together),
         then Bayesian optimisation (bayes_opt with a sampled UCB) over per-state integer
-        duration shifts (and skips, if enabled). Stops at ``deadline``.
-        Returns ``(score, model, reference, guess)`` best first.
+        duration shifts (and skips, if enabled). Stops at ``deadline`` (the result says so).
         """
         s = self.settings
         k = self.model.n_states
@@ -552,6 +562,7 @@ class NLPPlanner:
         # without one, else one probe (to time it), then as many as the last batch's time per
         # probe says fit (a batch's time per probe falls with its size)
         timings = [found for found in map(timing, probes[:budget]) if found is not None]
+        complete = True
         fixed: list[tuple] = []
         ranked: list[tuple] = []
         size, per_probe = 1, None
@@ -562,6 +573,7 @@ class NLPPlanner:
             elif per_probe is not None:
                 size = int((deadline - start) / per_probe)
             if size < 1 or start >= deadline:
+                complete = False
                 break
             batch = candidates(timings[len(fixed) : len(fixed) + size])
             xs = np.stack([c[3][0] for c in batch])
@@ -577,6 +589,7 @@ class NLPPlanner:
         clock = _Steps(deadline, self._suggestion_s)
         for _ in range(len(probes[:budget]), budget):
             if clock.late():
+                complete = False
                 break
             found = timing(optimizer.suggest())
             if found is None:
@@ -587,7 +600,7 @@ class NLPPlanner:
             ranked.append((score, model, reference, guess))
         self._suggestion_s = clock.step
         ranked.sort(key=lambda c: -c[0])
-        return ranked
+        return Screening(ranked, complete)
 
 
 class _Steps:
