@@ -12,6 +12,7 @@ import pytest
 from mpc_stl.problem import backends
 from mpc_stl.problem.backends import _Deadline
 from mpc_stl.problem.solve import JudgingTime, SolveLoop
+from tests.test_problem import reach_avoid as reach_avoid_with
 from tests.test_strategies import reach_avoid
 
 
@@ -161,3 +162,25 @@ def test_a_solve_that_fails_before_iterating_reports_no_iterations() -> None:
     failed = failing.solve(args)
     assert not failed.success and failed.iterations == 0
     assert failed.status == "Unrecoverable_Exception"
+
+
+def test_no_second_start_follows_a_solve_the_deadline_stopped(monkeypatch) -> None:
+    # a margin out of reach: untimed, the cold start is solved once more on the second start;
+    # stopped by the deadline, it is not (the solver stopped one judging before the deadline,
+    # so a second start would only be refused and judged again, past it)
+    prob = reach_avoid_with(margin=50.0)
+    prob.prepare()
+    calls, solve = [], backends.Backend.solve
+
+    def spy_solve(self, args, deadline=np.inf, second_start=False, polish=False):
+        raw = solve(self, args, deadline, second_start, polish)
+        calls.append((second_start, raw.interrupted))
+        return raw
+
+    monkeypatch.setattr(backends.Backend, "solve", spy_solve)
+    prob.solve(strategy="local")
+    assert [second for second, _ in calls] == [False, True]
+    for _ in range(5):
+        calls.clear()
+        cut = prob.solve(strategy="local", time_limit=2.0 * prob.shortest_solve_s())
+        assert cut.timed_out and calls == [(False, True)]

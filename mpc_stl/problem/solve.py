@@ -285,17 +285,21 @@ class SolveLoop:
         first finished from itself to the plain tolerance. A cold start that still misses the
         margin is solved once more from the same point on the solver's second start, when it
         has one (``Backend.second_start``): the two end in different local optima, and the
-        better one is kept."""
+        better one is kept. Neither follows a solve that the deadline stopped (the solver
+        stops one judging before the deadline: a next solve would only be refused and judged
+        again, past it)."""
         args = self.arguments(run, initial_guess, warm_start)
         backend = self.transcription.backend(run.built, run.encoding, run.solver)
         polish = warm_start is not None and warm_start.loose
         best = self._solve_once(run, backend, args, second=False, polish=polish)
-        if self._just_short(best) and not run.out_of_time():
+        late = best.timed_out or run.out_of_time()  # stopped: no time for another solve
+        if self._just_short(best) and not late:
             finished = self.arguments(run, None, best)
             strict = self._solve_once(run, backend, finished, second=True)
+            late = strict.timed_out or run.out_of_time()
             best = better(best, strict, self.problem.margin)
         missed = not reached(best, self.problem.margin)
-        if missed and backend.second_start and not starts_warm(args) and not run.out_of_time():
+        if missed and backend.second_start and not starts_warm(args) and not late:
             other = self._solve_once(run, backend, args, second=True)
             best = better(best, other, self.problem.margin)
         return best
