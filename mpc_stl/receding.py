@@ -471,11 +471,16 @@ class _Policy:
         bounds = perception.bounds(self.n)
         check = verify(self.formula, world, plan.x, plan.u, signals, settings)
         runs_anyway = settings.open_loop and np.isfinite(check.deviation_m)
-        if (check.verified and late is None) or runs_anyway:
+        close = None  # why a verified plan is refused: too close for the monitor
+        if check.verified:
+            clearance = self._clearance(bounds, self.vehicle.disc_centres(check.trajectory))[0]
+            if clearance < settings.clearance_threshold:
+                close = f"clearance {clearance:.2f} m below {settings.clearance_threshold:g} m"
+        if (check.verified and close is None and late is None) or runs_anyway:
             self._execute(plan.x, plan.u, check, bounds, signals, braking=False)
             return _Decision(None, check)
         rejected = Rejected(
-            reason=late or check.reason() or "",
+            reason=late or close or check.reason() or "",
             solver_status=plan.status,
             solver_success=plan.success,
             verification=check,
@@ -489,7 +494,7 @@ class _Policy:
         u_prev = world.inputs[-1] if world.k else self.vehicle.rest()
         braking = self.vehicle.brake(u_prev, self.n - 1 - world.k)
         u = np.vstack([world.inputs, braking])
-        x = np.vstack([world.states[:-1], _rollout(world, braking)])
+        x = np.vstack([world.states[:-1], _rollout(world, braking)[0]])
         check = verify(self.formula, world, x, u, signals, settings)
         self._execute(x, u, check, bounds, signals, braking=True)
         return _Decision("brake", check, rejected, self.stop_is_safe(perception))
@@ -507,15 +512,19 @@ class _Policy:
         )
         return bool(np.all(gaps > 0.0))
 
-    def _clearance(self, bounds: np.ndarray) -> tuple[float, int, int]:
-        """Smallest signed distance (m) from the executing plan's disc centres over the next
-        ``monitor_horizon`` to the obstacles' predicted boxes (grown by the disc radius, as the
-        STL signals), with the obstacle index and the sample where it occurs."""
+    def _clearance(
+        self, bounds: np.ndarray, centres: np.ndarray | None = None
+    ) -> tuple[float, int, int]:
+        """Smallest signed distance (m) from the disc centres of the executing plan (or
+        ``centres``, of a whole-task trajectory) over the next ``monitor_horizon`` to the
+        obstacles' predicted boxes (grown by the disc radius, as the STL signals), with the
+        obstacle index and the first sample below ``clearance_threshold`` (where there is
+        none: the sample of the smallest distance)."""
         k = self.world.k
         stop = min(self.n, k + self.horizon_steps + 1)
         k += self.standing_now()  # now is excused while the ego stands: from the next on
-        centres = self._centres[k:stop][None, :, :, :]  # (1, m, discs, 2)
-        box = bounds[:, k:stop, None, :]  # (n_obs, m, 1, 4)
+        centres = (self._centres if centres is None else centres)[k:stop][None, :, :, :]
+        box = bounds[:, k:stop, None, :]  # (n_obs, m, 1, 4); centres (1, m, discs, 2)
         if box.shape[0] == 0 or box.shape[1] == 0:
             return np.inf, -1, k
         dx = np.maximum(box[..., 0] - centres[..., 0], centres[..., 0] - box[..., 1])
@@ -523,7 +532,9 @@ class _Policy:
         outside = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
         signed = np.where((dx > 0) | (dy > 0), outside, np.maximum(dx, dy)).min(axis=-1)
         j, i = np.unravel_index(int(np.argmin(signed)), signed.shape)
-        return float(signed[j, i]), int(j), k + int(i)
+        below = (signed < self.settings.clearance_threshold).any(axis=0)
+        first = int(np.argmax(below)) if below.any() else int(i)  # braking must avoid the first
+        return float(signed[j, i]), int(j), k + first
 
     def _stop_steps(self) -> int:
         """Samples the vehicle's brake needs from the current input to stand still (at most
@@ -682,30 +693,32 @@ def run(
     )
 
 
-def _rollout(world: World, inputs: np.ndarray) -> np.ndarray:
-    """States from the current one on as the world's ego drives ``inputs`` (limits applied)."""
+def _rollout(world: World, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The states from the current one on as the world's ego drives ``inputs``, and the
+    inputs it applies (``inputs`` within the vehicle's bounds and rate limits)."""
     vehicle = world.scenario.ego.vehicle
     applied = np.empty((len(inputs), vehicle.nu))
     u = world.inputs[-1] if world.k else vehicle.rest()
     for k, command in enumerate(inputs):
         applied[k] = u = vehicle.limit(command, u)
-    return vehicle.dynamics.simulate(world.ego_state, applied)
+    return vehicle.dynamics.simulate(world.ego_state, applied), applied
 
 
 def verify(
     formula, world: World, plan_x: np.ndarray, plan_u: np.ndarray, signals, settings: RunSettings
 ) -> Verification:
     """The loop's check of a whole-task plan at the world's current step: the rollout of its
-    remaining inputs against its positions, and the exact robustness of history + rollout."""
+    remaining inputs against its positions, and the exact robustness of history + rollout
+    (states and inputs as the vehicle drives them, within its bounds and rate limits)."""
     k = world.k
     future_u = np.asarray(plan_u, dtype=float)[k:]
     if not (np.all(np.isfinite(future_u)) and np.all(np.isfinite(plan_x))):
         return Verification(
             -np.inf, np.inf, settings.accept_threshold, settings.feasibility_tol_m, None
         )
-    driven = _rollout(world, future_u)
+    driven, applied = _rollout(world, future_u)
     deviation = float(np.max(np.hypot(*(driven[:, :2] - plan_x[k:, :2]).T), initial=0.0))
-    u = np.vstack([world.inputs, future_u])
+    u = np.vstack([world.inputs, applied])  # what the vehicle drives, not what was asked
     trajectory = np.hstack([np.vstack([world.states[:-1], driven]), np.vstack([u, u[-1:]])])
     value = whole_task_robustness(
         formula, trajectory, signals, world.scenario.dt, world.scenario.ego
@@ -726,6 +739,7 @@ def _failed(plan: Plan) -> Plan:
         status="injected failure",
         success=False,
         evaluations=plan.evaluations,
+        timed_out=plan.timed_out,
         info=plan.info,
     )
 

@@ -371,3 +371,41 @@ def test_paper_budget_gives_the_plans_the_papers_timing(clear):
 def test_bad_budget_settings(settings, message):
     with pytest.raises(ProblemError, match=message):
         RunSettings(**settings)
+
+
+def test_verification_judges_the_inputs_the_vehicle_applies(tmp_path):
+    # a spec on the speed (v <= 4 m/s on this ego): a planner that asks for 6 m/s, its states
+    # the honest rollout of what the vehicle applies, is judged on the 4 m/s it drives (and
+    # rejected), not on the 6 m/s it asked for
+    sc = road(
+        tmp_path,
+        name="road",
+        duration=8.0,
+        cycles=2,
+        sensor="range = 12.0",
+        end=40.0,
+        half_width=6.0,
+        slot=30.0,
+        goal=35.0,
+        obstacles=BOX.format(box_y=4.5),
+        spec="always[0,8](not in_box) and eventually[0,8](v > 4.5)",
+        via=[[20.0, 0.0], [35.0, 0.0]],
+        arrival=7.5,
+    )
+
+    class TooFast:
+        name = "too-fast"
+
+        def plan(self, request):
+            vehicle, n_future = sc.ego.vehicle, sc.n_samples - 1 - request.step
+            commands, u, xs = np.tile([6.0, 0.0], (n_future, 1)), request.u_prev, [request.x_now]
+            for command in commands:
+                u = vehicle.limit(command, u)
+                xs.append(vehicle.dynamics.next_state(xs[-1], u))
+            x = np.vstack([request.x_history[:-1], xs])
+            return Plan(x, np.vstack([request.u_history, commands]), 0.0, 1.0, 0.0, "ok", True)
+
+    result = run(sc, TooFast(), RunSettings(monitor=False))
+    assert result.spec_robustness < 0  # what was driven never exceeds 4 m/s
+    assert all(c.fallback is not None for c in result.cycles)
+    assert all(c.rejected.verification.robustness < 0 for c in result.cycles)

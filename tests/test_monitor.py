@@ -225,3 +225,47 @@ def test_the_robustness_check_sees_the_turn_in_the_first_step_after_it(reversing
     assert first.trigger.startswith("robustness") and first.action == "emergency stop"
     turn = 2.5 / 1.3  # s
     assert first.t_start == pytest.approx(np.ceil(turn / reversing.dt) * reversing.dt)
+
+
+def test_the_time_left_for_a_clearance_event_runs_to_the_first_conflict(tmp_path):
+    # driving straight into a box: the replan may take until braking would start too late
+    # for the first sample below the threshold, not for the deepest one
+    from mpc_stl.receding import _rollout
+
+    sc = _scenario(tmp_path, BOX, size=6.0, sensor_range=60.0)
+    world = World(sc)
+    for _ in range(25):
+        world.step(np.array([4.0, 0.0]))
+    n, k, settings = sc.n_samples, world.k, RunSettings()
+    policy = _Policy(sc.formula(), world, settings)
+    u = np.vstack([world.inputs, np.tile([4.0, 0.0], (n - 1 - k, 1))])
+    x = np.vstack([world.states[:-1], _rollout(world, u[k:])[0]])
+    perception = world.perceive()
+    signals = policy.signals(perception)
+    check = verify(policy.formula, world, x, u, signals, settings)
+    policy._execute(x, u, check, perception.bounds(n), signals, braking=False)
+    cause, left = policy.watch()
+    box, centres = perception.bounds(n)[0], policy._centres
+    inside = (
+        (box[:, None, 0] <= centres[..., 0])
+        & (centres[..., 0] <= box[:, None, 1])
+        & (box[:, None, 2] <= centres[..., 1])
+        & (centres[..., 1] <= box[:, None, 3])
+    ).any(axis=1)
+    first = k + int(np.argmax(inside[k:]))
+    assert left == max(1, first - k - policy._stop_steps())
+    assert f"at {first * sc.dt:.1f} s" in cause
+
+
+def test_a_new_plan_needs_the_clearance_the_monitor_asks_for(tmp_path_factory):
+    # a box beside the road, 2.36 m from the disc centres, and a clearance threshold of 3 m:
+    # the plan that passes it is refused like a kept previous plan would be (it was executed,
+    # and the monitor fired on it every step after)
+    from tests.test_fallback import _road
+
+    clear = _road(tmp_path_factory, 4.5)
+    result = run(clear, Scripted(clear), RunSettings(clearance_threshold=3.0))
+    assert sum(c.fallback is None for c in result.events) <= 1
+    refused = [c for c in result.cycles if c.rejected is not None]
+    assert refused and all(" m below 3 m" in c.rejected.reason for c in refused)
+    assert all(c.fallback in ("brake", "kept previous plan") for c in refused)
