@@ -53,44 +53,56 @@ def budget_rows(files: list[Path]) -> list[dict]:
 
 
 def study_rows(folder: Path, label: str | None = None) -> list[dict]:
-    """The finished cells of a compare study (``results.csv``)."""
+    """The cells of a compare study (``results.csv``); an errored cell is a failure (no
+    robustness or time of its own), as in the study's report."""
     with (folder / "results.csv").open() as f:
-        cells = [c for c in csv.DictReader(f) if c["status"] == "ok"]
-    return [
-        {
-            "scenario": c["scenario"],
-            "config": label or f"{c['planner']}, {c['mode']} ({folder.name})",
-            "success": _flag(c["success"]),
-            "collision": _flag(c["collision"]),
-            "reached_goal": _flag(c["reached_goal"]),
-            "spec_robustness": float(c["spec_robustness"]),
-            "seconds": float(c["planning_time_s"]),
-        }
-        for c in cells
-    ]
+        cells = list(csv.DictReader(f))
+    rows = []
+    for c in cells:
+        ok = c["status"] == "ok"
+        rows.append(
+            {
+                "scenario": c["scenario"],
+                "config": label or f"{c['planner']}, {c['mode']} ({folder.name})",
+                "error": not ok,
+                "success": ok and _flag(c["success"]),
+                "collision": ok and _flag(c["collision"]),
+                "reached_goal": ok and _flag(c["reached_goal"]),
+                "spec_robustness": float(c["spec_robustness"]) if ok else np.nan,
+                "seconds": float(c["planning_time_s"]) if ok else np.nan,
+            }
+        )
+    return rows
 
 
 def table(rows: list[dict]) -> str:
     """Markdown: one line per scenario x configuration."""
     lines = [
-        "| scenario | configuration | variants | success | collisions | goal reached "
+        "| scenario | configuration | variants (errors) | success | collisions | goal reached "
         "| spec robustness: median [min, max] | planning time per run: median |",
         "|---|---|---:|---:|---:|---:|---|---:|",
     ]
     keys = list(dict.fromkeys((r["scenario"], r["config"]) for r in rows))
     for scenario, config in sorted(keys, key=lambda k: k[0]):
         mine = [r for r in rows if (r["scenario"], r["config"]) == (scenario, config)]
-        n = len(mine)
+        n, errors = len(mine), sum(r.get("error", False) for r in mine)
         rob = np.array([r["spec_robustness"] for r in mine])
+        rob, seconds = rob[np.isfinite(rob)], [r["seconds"] for r in mine if not r.get("error")]
         count = {key: sum(bool(r[key]) for r in mine) for key in ("success", "collision")}
         goal = sum(bool(r["reached_goal"]) for r in mine)
         lines.append(
-            f"| {scenario} | {config} | {n} | {count['success']} / {n} "
+            f"| {scenario} | {config} | {n} ({errors}) | {count['success']} / {n} "
             f"({100 * count['success'] / n:.0f} %) | {count['collision']} | {goal} "
-            f"| {np.median(rob):+.3f} [{rob.min():+.2f}, {rob.max():+.2f}] "
-            f"| {np.median([r['seconds'] for r in mine]):.1f} s |"
+            f"| {_spread(rob)} | {np.median(seconds) if seconds else np.nan:.1f} s |"
         )
     return "\n".join(lines)
+
+
+def _spread(values: np.ndarray) -> str:
+    """Median [min, max] of ``values``, or n/a when there are none."""
+    if not values.size:
+        return "n/a"
+    return f"{np.median(values):+.3f} [{values.min():+.2f}, {values.max():+.2f}]"
 
 
 def figure(rows: list[dict], out: Path) -> None:

@@ -43,7 +43,15 @@ def _num(value: float, digits: int = 3) -> str:
 
 
 def _pct(value: float) -> str:
-    return "n/a" if not math.isfinite(value) else f"{100 * value:.0f} %"
+    """A rate in whole percent, with as many decimals as it takes for a rate that is not 0 or
+    1 not to read "0 %" or "100 %" (one collision in 300 runs is 0.3 %)."""
+    if not math.isfinite(value):
+        return "n/a"
+    for digits in range(5):
+        text = f"{100 * value:.{digits}f}"
+        if value in (0.0, 1.0) or float(text) not in (0.0, 100.0):
+            return f"{text} %"
+    return f"{100 * value:g} %"
 
 
 def _table(summaries: Sequence[Summary], baseline: str) -> list[str]:
@@ -58,7 +66,7 @@ def _table(summaries: Sequence[Summary], baseline: str) -> list[str]:
         lines.append(
             f"| {s.config} | {s.runs} | {s.errors} | {_pct(s.success_rate)} "
             f"| {_pct(s.success_rate_excused)} | {_pct(s.collision_rate)} | {_num(s.median_cycle_time_s)} "
-            f"| {_num(s.p95_cycle_time_s)} | {_num(s.worst_cycle_share, 2)} "
+            f"| {_num(s.p95_cycle_time_s)} | {_num(s.worst_cycle_share)} "
             f"| {_num(s.median_spec_robustness)} | {s.fallbacks} "
             f"| {s.events} ({s.emergency_stops}) | {_num(s.time_ratio, 2)} | {_num(s.success_ratio, 2)} |"
         )

@@ -169,6 +169,9 @@ def write_obstacles(result: RunResult, path: Path) -> None:
     """``obstacles.csv``: true poses of every obstacle at every sample."""
     obstacles = result.scenario.obstacles
     n, m = result.times.size, len(obstacles)
+    if m == 0:  # a scenario without obstacles: the header alone
+        _write_csv(path, OBSTACLE_COLUMNS, [np.zeros(0)] * len(OBSTACLE_COLUMNS))
+        return
     poses = np.stack([result.obstacles[o.id] for o in obstacles], axis=1).reshape(n * m, 3)
     sizes = np.tile([[o.length, o.width] for o in obstacles], (n, 1)).reshape(n * m, 2)
     ids = np.tile(np.array([o.id for o in obstacles], dtype=str), n)

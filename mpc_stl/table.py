@@ -52,9 +52,15 @@ def _cells(cycle: CycleLog) -> tuple[str, ...]:
         f"{cycle.optimized_robustness:+.3f}",
         f"{cycle.optimization_time_s:.3f}",
         f"{cycle.cycle_duration_s:.3f}",
-        f"{100 * share:.0f}%" + over,
+        budget_share(share) + over,
         status,
     )
+
+
+def budget_share(share: float) -> str:
+    """A planning time's share of its budget, to 0.1 % (a 5.2 % plan against a 5 % goal
+    does not read "5%")."""
+    return f"{100 * share:.1f}%"
 
 
 def cycle_table(cycles: Sequence[CycleLog]) -> str:
@@ -91,7 +97,7 @@ def result_block(result: RunResult) -> str:
         if geometry.collision
         else "no"
     )
-    worst = max(result.cycles, key=lambda c: c.optimization_time_s / c.cycle_duration_s)
+    worst = max(result.cycles, key=lambda c: c.share)  # the cycle of worst_cycle_share
     verdict = "satisfied" if result.spec_satisfied else "VIOLATED"
     lines = [
         ("goal reached", geometry.goal_verdict(ego.heading_tolerance, ego.goal_region)),
@@ -103,7 +109,7 @@ def result_block(result: RunResult) -> str:
         ("red-light entries", _spans(geometry.red_entries)),
         (
             "worst planning share",
-            f"{100 * result.worst_cycle_share:.0f}% of the budget (cycle {worst.cycle})",
+            f"{budget_share(result.worst_cycle_share)} of the budget (cycle {worst.cycle})",
         ),
     ]
     width = max(len(key) for key, _ in lines)

@@ -109,7 +109,7 @@ def test_result_block_and_files_match_the_summary(cli_run):
     assert f"spec robustness       {verdict['spec_robustness']:+.3f}" in text
     assert ("satisfied" if verdict["spec_satisfied"] else "VIOLATED") in text
     assert f"min clearance         {verdict['min_clearance_m']:.3f} m" in text
-    assert f"{100 * verdict['worst_cycle_share']:.0f}% of the budget" in text
+    assert f"{100 * verdict['worst_cycle_share']:.1f}% of the budget" in text
     assert f"files in {cli_run['out']}: " in text
     for name in summary["files"]:
         assert (cli_run["out"] / name).is_file()
