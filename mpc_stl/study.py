@@ -416,6 +416,7 @@ def _load(cells_dir: Path, cell: Cell) -> dict | None:
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
         stored = Cell(**record["cell"])
+        _check_record(record)
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise DataError(f"{path}: not a cell record ({err}); delete it to rerun the cell") from None
     if stored != cell:
@@ -424,6 +425,25 @@ def _load(cells_dir: Path, cell: Cell) -> dict | None:
             f"{cell.digest}; use a new --out directory (or delete the old cells)"
         )
     return record
+
+
+def _check_record(record: dict) -> None:
+    """A ``TypeError`` unless ``record`` holds what the report reads: a row with a status and,
+    for a completed run, its flags, numbers and per-cycle times."""
+    row = record.get("row")
+    if not isinstance(row, dict) or not isinstance(row.get("status"), str):
+        raise TypeError("no row with a status")
+    if row["status"] != "ok":
+        return
+    for name in ("success", "collision"):
+        if not isinstance(row.get(name), bool):
+            raise TypeError(f"row {name!r} is not true or false")
+    for name in ("spec_robustness", "worst_cycle_share", "fallbacks"):
+        if isinstance(row.get(name), bool) or not isinstance(row.get(name), int | float):
+            raise TypeError(f"row {name!r} is not a number")
+    times = record.get("cycle_times_s")
+    if not isinstance(times, list) or not all(isinstance(t, int | float) for t in times):
+        raise TypeError("cycle_times_s is not a list of numbers")
 
 
 def _stop(results: Iterable[dict], *, joblib: bool) -> None:

@@ -305,3 +305,89 @@ def test_the_excused_success_rate_is_aggregated_next_to_the_strict_one():
     # a cell recorded before the excused value was kept: n/a, not a guess
     (old,) = aggregate([_record_of(True, None), _record_of(True, True)], "nlp:ipopt")
     assert old.success_rate == 1.0 and np.isnan(old.success_rate_excused)
+
+
+def _done_record(cell: study.Cell) -> dict:
+    """A finished cell's record as a run writes it (made by hand: no run)."""
+    row = dict.fromkeys(COLUMNS) | {
+        "scenario": cell.scenario,
+        "planner": cell.planner,
+        "solver": cell.solver,
+        "mode": cell.mode,
+        "seed": cell.seed,
+        "status": "ok",
+        "success": True,
+        "success_excused": True,
+        "reached_goal": True,
+        "collision": False,
+        "spec_robustness": 0.1,
+        "spec_robustness_excused": 0.1,
+        "min_clearance_m": 1.0,
+        "fallbacks": 0,
+        "cycles": 1,
+        "events": 0,
+        "emergency_stops": 0,
+        "error": "",
+        "planning_time_s": 0.1,
+        "median_cycle_time_s": 0.1,
+        "p95_cycle_time_s": 0.1,
+        "worst_cycle_share": 0.02,
+        "evaluations": 1,
+        "wall_time_s": 1.0,
+    }
+    cell_fields = {name: getattr(cell, name) for name in cell.__dataclass_fields__}
+    return {
+        "cell": cell_fields,
+        "row": row,
+        "cycle_times_s": [0.1],
+        "cycle_budgets_s": [5.0],
+        "traceback": None,
+    }
+
+
+_ONE_CELL = [
+    "compare",
+    "--scenarios",
+    "valet-a",
+    "--planners",
+    "nlp",
+    "--solvers",
+    "ipopt",
+    "--seeds",
+    "1",
+    "--mode",
+    "cycles",
+    "--cycles",
+    "1",
+    "--untimed",
+    "--jobs",
+    "1",
+    "--quiet",
+]
+
+
+@pytest.mark.parametrize(
+    "broken",
+    [
+        lambda r: r.pop("row"),
+        lambda r: r["row"].pop("status"),
+        lambda r: r["row"].update(fallbacks=None),
+        lambda r: r["row"].update(success="yes"),
+        lambda r: r["row"].update(spec_robustness=None),
+        lambda r: r.update(cycle_times_s=None),
+    ],
+)
+def test_a_broken_cell_record_is_one_error_at_the_cli(tmp_path, capsys, broken):
+    (cell,) = make_grid(
+        ["valet-a"], ["nlp"], ["ipopt"], 1, mode="cycles", cycles=1, timed=False
+    ).cells
+    (tmp_path / "cells").mkdir()
+    record = _done_record(cell)
+    path = tmp_path / "cells" / f"{cell.key}.json"
+    path.write_text(json.dumps(record))
+    assert main([*_ONE_CELL, "--out", str(tmp_path)]) == 0  # a whole record is read, not rerun
+    broken(record)
+    path.write_text(json.dumps(record))
+    assert main([*_ONE_CELL, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "not a cell record" in err and "Traceback" not in err
