@@ -114,8 +114,8 @@ class Cell:
             text = json.dumps(self.overrides).encode()
             knobs = "_set" + hashlib.sha256(text).hexdigest()[:8]
         budget = "" if self.budget == "cycle" else f"_b{self.budget}"
-        budget += "" if self.budget_scale == 1 else f"_x{self.budget_scale:g}"
-        budget += "" if self.period == PERIOD_S else f"_p{self.period:g}"
+        budget += "" if self.budget_scale == 1 else f"_x{_exact(self.budget_scale)}"
+        budget += "" if self.period == PERIOD_S else f"_p{_exact(self.period)}"
         budget += "" if self.monitor else "_nomonitor"
         stem = (
             f"{self.scenario}_{self.planner}_{self.solver}_{self.mode}{cycles}{timed}{budget}"
@@ -425,6 +425,13 @@ def _load(cells_dir: Path, cell: Cell) -> dict | None:
             f"{cell.digest}; use a new --out directory (or delete the old cells)"
         )
     return record
+
+
+def _exact(value: float) -> str:
+    """``value`` as short as ``:g`` writes it where that is exact, else in full (two budget
+    scales that ``:g`` writes alike would share a record)."""
+    short = f"{value:g}"
+    return short if float(short) == value else repr(float(value))
 
 
 def _check_record(record: dict) -> None:

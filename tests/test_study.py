@@ -391,3 +391,12 @@ def test_a_broken_cell_record_is_one_error_at_the_cli(tmp_path, capsys, broken):
     assert main([*_ONE_CELL, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "not a cell record" in err and "Traceback" not in err
+
+
+def test_budget_scales_that_print_alike_get_records_of_their_own():
+    def key(scale: float) -> str:
+        grid = make_grid(["valet-a"], ["nlp"], ["ipopt"], 1, budget_scale=scale)
+        return grid.cells[0].key
+
+    assert key(2.0000001) != key(2.0000004) != key(2.0)
+    assert "_x2_" in key(2.0)  # as short as before where that is exact: old records resume
