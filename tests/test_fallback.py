@@ -32,7 +32,12 @@ pose = {{ x = 20.0, y = {box_y}, heading_deg = 0.0 }}"""
 SCHEDULED = RunSettings(monitor=False)
 
 
-def _road(tmp_path_factory, box_y: float, noise: float = 0.0):
+def _road(
+    tmp_path_factory,
+    box_y: float,
+    noise: float = 0.0,
+    spec: str = "always[0,8](not in_box) and eventually[0,8](x > 5)",
+):
     return road(
         tmp_path_factory.mktemp("road"),
         name="road",
@@ -45,7 +50,7 @@ def _road(tmp_path_factory, box_y: float, noise: float = 0.0):
         slot=30.0,
         goal=35.0,
         obstacles=BOX.format(box_y=box_y),
-        spec="always[0,8](not in_box) and eventually[0,8](x > 5)",
+        spec=spec,
         via=[[20.0, 0.0], [35.0, 0.0]],
         arrival=7.5,
     )
@@ -373,25 +378,12 @@ def test_bad_budget_settings(settings, message):
         RunSettings(**settings)
 
 
-def test_verification_judges_the_inputs_the_vehicle_applies(tmp_path):
+def test_verification_judges_the_inputs_the_vehicle_applies(tmp_path_factory):
     # a spec on the speed (v <= 4 m/s on this ego): a planner that asks for 6 m/s, its states
     # the honest rollout of what the vehicle applies, is judged on the 4 m/s it drives (and
     # rejected), not on the 6 m/s it asked for
-    sc = road(
-        tmp_path,
-        name="road",
-        duration=8.0,
-        cycles=2,
-        sensor="range = 12.0",
-        end=40.0,
-        half_width=6.0,
-        slot=30.0,
-        goal=35.0,
-        obstacles=BOX.format(box_y=4.5),
-        spec="always[0,8](not in_box) and eventually[0,8](v > 4.5)",
-        via=[[20.0, 0.0], [35.0, 0.0]],
-        arrival=7.5,
-    )
+    spec = "always[0,8](not in_box) and eventually[0,8](v > 4.5)"
+    sc = _road(tmp_path_factory, 4.5, spec=spec)
 
     class TooFast:
         name = "too-fast"
