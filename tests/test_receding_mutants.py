@@ -60,9 +60,10 @@ def test_clearance_is_the_smallest_signed_distance_over_the_monitor_horizon(road
         for s in range(k, k + h + 1)
         for o in range(4)
     }
-    (s_min, o_min), best = min(brute.items(), key=lambda item: item[1])
+    (_, o_min), best = min(brute.items(), key=lambda item: item[1])
     assert value == pytest.approx(best, abs=1e-9)
-    assert (j, at) == (o_min, s_min)
+    # the sample is the first below the threshold (0 m): braking has to avoid that one
+    assert (j, at) == (o_min, min(s for (s, _), v in brute.items() if v < 0))
     assert any(v < 0 for v in brute.values()) and any(v > 0 for v in brute.values())
     # no obstacle perceived: nothing to be close to
     assert policy._clearance(bounds[:0]) == (np.inf, -1, k)
@@ -72,8 +73,9 @@ def test_clearance_is_the_smallest_signed_distance_over_the_monitor_horizon(road
     excused = _policy(road, k)
     excused._centres = centres
     brute_next = {key: v for key, v in brute.items() if key[0] > k}
-    (s_next, o_next), best_next = min(brute_next.items(), key=lambda item: item[1])
-    assert excused._clearance(bounds) == (pytest.approx(best_next, abs=1e-9), o_next, s_next)
+    (_, o_next), best_next = min(brute_next.items(), key=lambda item: item[1])
+    first_next = min(s for (s, _), v in brute_next.items() if v < 0)
+    assert excused._clearance(bounds) == (pytest.approx(best_next, abs=1e-9), o_next, first_next)
 
 
 class _Prediction:
