@@ -466,8 +466,8 @@ def test_the_first_plan_is_pre_start_not_over():
         for i, t0 in enumerate([0.0, 0.5])
     ]
     lines = cycle_table(rows).splitlines()
-    assert "180% pre-start" in lines[2] and "OVER" not in lines[2]
-    assert "180% OVER" in lines[3]
+    assert "180.0% pre-start" in lines[2] and "OVER" not in lines[2]
+    assert "180.0% OVER" in lines[3]
 
 
 def test_a_plan_stopped_by_its_budget_says_so_in_the_table():
