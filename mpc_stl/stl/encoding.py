@@ -225,7 +225,8 @@ def _check_options(min_encoding: str, max_encoding: str, k: float, smooth_max: s
 
 
 def _columns(root: Formula, signals: Mapping) -> tuple[dict[str, ca.SX], int | None]:
-    """The signals the formula reads, as SX columns of one common length (None: reads none)."""
+    """The signals the formula reads, as SX columns of one common length (the length of the
+    first given signal when it reads none; None: none given)."""
     missing = sorted(root.signals - set(signals))
     if missing:
         known = ", ".join(sorted(signals)) or "none"
@@ -237,7 +238,10 @@ def _columns(root: Formula, signals: Mapping) -> tuple[dict[str, ca.SX], int | N
         raise SignalError(f"signals must all have the same length, got {listing}")
     if lengths == {0}:
         raise SignalError("signals are empty")
-    return columns, lengths.pop() if lengths else None
+    if not columns:  # reads none: the first given signal's length, as the numpy semantics take
+        first = next(iter(signals), None)
+        return columns, None if first is None else _column(first, signals[first]).numel()
+    return columns, lengths.pop()
 
 
 def _column(name: str, value: object) -> ca.SX:
@@ -420,7 +424,9 @@ class _Builder(SampleTree):
         c = fixed[0].expr if len(fixed) == 1 else ca.mmax(ca.vertcat(*[t.expr for t in fixed]))
         if c.is_constant():
             return _const(c) if float(c) >= 0 else free
-        return _Term(ca.if_else(c >= 0, c, free.expr), ca.if_else(c >= 0, c, free.guess))
+        guesses = [t.guess for t in fixed]
+        cg = guesses[0] if len(guesses) == 1 else ca.mmax(ca.vertcat(*guesses))
+        return _Term(ca.if_else(c >= 0, c, free.expr), ca.if_else(cg >= 0, cg, free.guess))
 
     def _values(self, node: Formula, indices: range) -> list[_Term]:
         self._prefetch(node, indices)

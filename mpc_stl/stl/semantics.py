@@ -229,6 +229,11 @@ def _arrays(names: frozenset[str], signals: Any) -> tuple[dict[str, np.ndarray],
     return {name: arrays[name] for name in names}, lengths[used[0]]
 
 
+def _is_float_array(values: Any) -> bool:
+    """An array whose bytes are float64 values (others are converted before bytes compare)."""
+    return isinstance(values, np.ndarray) and values.dtype == np.float64
+
+
 def _array(name: str, values: Any) -> np.ndarray:
     try:
         arr = np.asarray(values, dtype=float)
@@ -591,7 +596,7 @@ class IncrementalRobustness(_Compiled):
         for name, values in changes.items():
             if name not in self._affected:
                 continue
-            a = values if isinstance(values, np.ndarray) else _array(name, values)
+            a = values if _is_float_array(values) else _array(name, values)
             if a.shape != (self._n,):
                 raise SignalError(
                     f"signal {name!r} has shape {a.shape}; the evaluated signals have ({self._n},)"
