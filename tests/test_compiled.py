@@ -320,3 +320,13 @@ def test_the_compile_command_fills_the_cache_that_a_run_then_loads(tmp_path, mon
     signals = world.perceive().signals(scenario.n_samples)
     plan = planner.plan(PlanRequest(0, world.states, world.inputs, signals))
     assert plan.success and plan.robustness > 0
+
+
+def test_a_traffic_light_disjunction_of_known_signals_transcribes():
+    # "red or amber implies out of the junction": the fixed operand is an or of known
+    # signals; its warm-start guess reads the signals only (it read free variables, and
+    # building the auxiliaries' start function failed)
+    spec = "always[0,6](((light > 0.5) or (light > 0.7)) implies not (x > 1.0 and x < 1.5))"
+    problem = _problem(spec=spec)
+    built = transcribe(problem, "smooth", problem.k)
+    assert built.layout.n_aux > 0

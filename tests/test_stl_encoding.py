@@ -763,3 +763,31 @@ def test_a_known_guard_does_not_flatten_the_robustness(max_encoding):
         assert float(r) == pytest.approx(value, abs=1e-3)
         if max_encoding == "smooth":  # bilinear: the slope lives in the simplex weights
             assert float(grad) == pytest.approx(slope, abs=1e-3)
+
+
+@pytest.mark.parametrize("max_encoding", ["smooth", "bilinear"])
+def test_a_known_disjunction_with_an_epigraph_operand_guesses_from_the_signals(max_encoding):
+    # the fixed operand (o1 > 0 and o2 > 0) is an epigraph variable: the guess must read its
+    # guess, not the variable, or w_guess depends on w and is infeasible where w is far off
+    spec = "always[0,1](((o1 > 0) and (o2 > 0)) or (x > 0))"
+    names = ("o1", "o2", "x")
+    values = {"o1": [-1.0, 1.0], "o2": [2.0, 1.0], "x": [3.0, 0.5]}
+    symbols = {name: ca.SX.sym(name, 2) for name in names}
+    enc = encode(spec, symbols, 1.0, known=("o1", "o2"), max_encoding=max_encoding)
+    assert not ca.depends_on(enc.w_guess, enc.w)
+    signals = ca.vertcat(*symbols.values())
+    f = ca.Function("f", [signals, enc.w], [enc.robustness, enc.g, enc.w_guess])
+    point = np.concatenate([values[name] for name in names])
+    guess = np.asarray(f(point, np.full(enc.w.numel(), 10.0))[2]).ravel()
+    value, g, _ = f(point, guess)
+    assert np.all(np.asarray(g).ravel() <= enc.ubg + 1e-12)
+    exact = robustness(spec, {k: np.array(v) for k, v in values.items()}, 1.0)
+    assert float(value) <= exact + 1e-12
+
+
+def test_a_formula_without_signals_runs_over_the_given_signals_length():
+    # as the numpy semantics: an unbounded window over a constant spans the given samples
+    spec = "always(1.0 > 0.0)"
+    enc = encode(spec, {"x": ca.SX.sym("x", 5)}, 1.0, min_encoding="smooth", max_encoding="smooth")
+    value = robustness(spec, {"x": np.zeros(5)}, 1.0, semantics="smooth")
+    assert float(ca.evalf(enc.robustness)) == pytest.approx(value, abs=1e-12)

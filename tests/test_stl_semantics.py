@@ -637,3 +637,13 @@ def test_a_bound_off_the_sampling_grid_names_its_operator(spec, message) -> None
     with pytest.raises(SignalError) as info:
         robustness(spec, X, 0.1)
     assert str(info.value) == message
+
+
+def test_an_incremental_update_reads_values_not_bytes_of_another_dtype():
+    # int64 ones have other bytes than float64 ones, and the same bytes as no float: compared
+    # as bytes without a conversion, the update kept the old value
+    spec = "always[0,2](x < 2)"
+    incremental = IncrementalRobustness(spec, 1.0)
+    incremental.evaluate({"x": np.ones(3)})
+    new = np.ones(3).view(np.int64)
+    assert incremental.update({"x": new}) == robustness(spec, {"x": new}, 1.0)
