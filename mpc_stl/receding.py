@@ -304,9 +304,14 @@ class RunResult:
         return [c for c in self.cycles if c.trigger is not None]
 
     @property
+    def worst_cycle(self) -> CycleLog | None:
+        """The row with the largest planning time as a share of its budget (None: no row)."""
+        return max(self.cycles, key=lambda c: c.share, default=None)
+
+    @property
     def worst_cycle_share(self) -> float:
         """Largest planning time as a share of its budget (cycle duration / period)."""
-        return max((c.share for c in self.cycles), default=0)
+        return 0 if self.worst_cycle is None else self.worst_cycle.share
 
 
 def _boundaries(n_steps: int, mode: str, cycles: int, period_steps: int) -> list[int]:
@@ -473,9 +478,7 @@ class _Policy:
         runs_anyway = settings.open_loop and np.isfinite(check.deviation_m)
         close = None  # why a verified plan is refused: too close for the monitor
         if check.verified:
-            clearance = self._clearance(bounds, self.vehicle.disc_centres(check.trajectory))[0]
-            if clearance < settings.clearance_threshold:
-                close = f"clearance {clearance:.2f} m below {settings.clearance_threshold:g} m"
+            close = self._too_close(bounds, self.vehicle.disc_centres(check.trajectory))
         if (check.verified and close is None and late is None) or runs_anyway:
             self._execute(plan.x, plan.u, check, bounds, signals, braking=False)
             return _Decision(None, check)
@@ -488,7 +491,7 @@ class _Policy:
         )
         if self.executing is not None and self.braking_since is None:
             previous = verify(self.formula, world, *self.executing, signals, settings)
-            if previous.verified and self._clearance(bounds)[0] >= settings.clearance_threshold:
+            if previous.verified and self._too_close(bounds) is None:
                 self._execute(*self.executing, previous, bounds, signals, braking=False)
                 return _Decision("kept previous plan", previous, rejected)
         u_prev = world.inputs[-1] if world.k else self.vehicle.rest()
@@ -511,6 +514,15 @@ class _Policy:
             self.scenario.ego, self._trajectory[samples], perception.footprints(samples)
         )
         return bool(np.all(gaps > 0.0))
+
+    def _too_close(self, bounds: np.ndarray, centres: np.ndarray | None = None) -> str | None:
+        """Why the executing plan (or the trajectory of disc ``centres``) is too close for the
+        monitor: its clearance below ``clearance_threshold``; None when it is not."""
+        clearance = self._clearance(bounds, centres)[0]
+        threshold = self.settings.clearance_threshold
+        if clearance < threshold:
+            return f"clearance {clearance:.2f} m below {threshold:g} m"
+        return None
 
     def _clearance(
         self, bounds: np.ndarray, centres: np.ndarray | None = None

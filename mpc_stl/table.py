@@ -97,7 +97,6 @@ def result_block(result: RunResult) -> str:
         if geometry.collision
         else "no"
     )
-    worst = max(result.cycles, key=lambda c: c.share)  # the cycle of worst_cycle_share
     verdict = "satisfied" if result.spec_satisfied else "VIOLATED"
     lines = [
         ("goal reached", geometry.goal_verdict(ego.heading_tolerance, ego.goal_region)),
@@ -109,7 +108,8 @@ def result_block(result: RunResult) -> str:
         ("red-light entries", _spans(geometry.red_entries)),
         (
             "worst planning share",
-            f"{budget_share(result.worst_cycle_share)} of the budget (cycle {worst.cycle})",
+            f"{budget_share(result.worst_cycle_share)} of the budget "
+            f"(cycle {result.worst_cycle.cycle})",
         ),
     ]
     width = max(len(key) for key, _ in lines)

@@ -6,7 +6,8 @@ run share one structure. The key hashes what the transcription reads instead: ev
 the :class:`~mpc_stl.problem.definition.Definition` that a graph depends on (:data:`FIELDS`,
 the functions among them traced once on symbols and serialised), the encoding, the smooth
 temperature, the CasADi version and the code that builds the graph (:data:`BUILDERS`, its
-syntax without docstrings and comments), so a changed problem, CasADi or transcription never finds a stale entry.
+syntax without docstrings and comments), so a changed problem, CasADi or transcription never
+finds a stale entry.
 ``tests/test_structure.py`` records which fields the transcription reads and checks that
 :data:`FIELDS` names all of them. Per-solve data (signals, the reference's values, ``x0``,
 solver options) are parameters, bounds or options of the solver, not part of the graph.
